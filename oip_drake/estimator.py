@@ -1,0 +1,336 @@
+"""The shifting-horizon intention estimator (the paper's Algorithm 1), free of any framework.
+
+At each step t >= 1 the estimator re-solves the agent's OCP with theta_{t-1} from the state
+observed at the window start, differentiates the predicted state at t with PDP and corrects theta
+with one EKF update. ``memory=None`` keeps the window start at 0: the OCIL full-horizon baseline.
+
+The estimator object holds only configuration. Everything that changes from step to step lives in
+an :class:`EstimatorState`, so that a Drake system can keep it in its Context; :meth:`advance`
+is a pure function of (state, observation). :meth:`update` is a convenience for scripts.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from oip_drake.ekf import apply_floor, kalman_update
+from oip_drake.model import ControlModel
+from oip_drake.ocp import NewtonOCPSolver, NewtonOptions, Policy
+from oip_drake.pdp import PDPError, solution_sensitivity
+
+RESIDUAL_CONVENTIONS = ("paper", "reference-code")
+
+#: Status strings reported by each update.
+STATUS_INITIAL = "initial"
+STATUS_UPDATED = "updated"
+STATUS_NOT_CONVERGED = "updated-not-converged"
+STATUS_SKIPPED_OBSERVATION = "skipped-non-finite-observation"
+STATUS_SKIPPED_SOLVER = "skipped-solver-failure"
+STATUS_SKIPPED_UPDATE = "skipped-invalid-update"
+STATUS_HORIZON_ENDED = "skipped-horizon-ended"
+
+
+@dataclass(frozen=True)
+class FilterSettings:
+    """Covariances and the floor of the parameter filter (full matrices)."""
+
+    initial_covariance: np.ndarray  # P0 (s x s)
+    measurement_covariance: np.ndarray  # R (n x n)
+    process_covariance: np.ndarray | None = None  # Q (s x s); None means 0
+    floor: float = 1e-8
+
+    @classmethod
+    def from_scalars(
+        cls,
+        model: ControlModel,
+        P0: float = 1e-7,
+        P0_goal_position: float | None = 1e-4,
+        R: float = 1e-7,
+        Q: float = 0.0,
+        floor: float = 1e-8,
+    ) -> FilterSettings:
+        """P0 = P0 I with ``P0_goal_position`` on the goal's position entries, R = R I, Q = Q I."""
+        s, n = model.parameter_size, model.state_size
+        diagonal = np.full(s, float(P0))
+        if P0_goal_position is not None:
+            goal_start = model.parameter_layout.goal_slice.start
+            diagonal[[goal_start + i for i in model.goal_position_indices]] = float(P0_goal_position)
+        return cls(
+            initial_covariance=np.diag(diagonal),
+            measurement_covariance=float(R) * np.eye(n),
+            process_covariance=None if Q == 0.0 else float(Q) * np.eye(s),
+            floor=float(floor),
+        )
+
+
+@dataclass
+class WarmStart:
+    """What the next solve starts from: the last solution as a policy and its sensitivity."""
+
+    window_start: int
+    policy: Policy
+    feedforward: np.ndarray  # (N, m, s): du/dtheta feedforward of the PDP feedback law
+    theta: np.ndarray  # the theta the policy was solved with
+
+
+@dataclass
+class EstimatorState:
+    """Everything that changes between updates (kept in a Drake Context by the LeafSystem)."""
+
+    step: int  # index of the last observation received; -1 before the first
+    theta: np.ndarray
+    covariance: np.ndarray
+    observations: np.ndarray  # (T + 1, n), rows 0..step filled
+    warm_start: WarmStart | None = None
+
+
+@dataclass
+class UpdateReport:
+    """What one call of :meth:`ShiftingHorizonEstimator.advance` did."""
+
+    step: int
+    status: str
+    theta: np.ndarray
+    covariance: np.ndarray
+    goal: np.ndarray
+    window_start: int = 0
+    prediction_index: int = 0
+    predicted_states: np.ndarray | None = None  # (N + 1, n), absolute times window_start .. T
+    innovation: np.ndarray | None = None
+    solver_iterations: int = 0
+    converged: bool = True
+    timings: dict[str, float] = field(default_factory=lambda: dict(ocp=0.0, pdp=0.0, filter=0.0, total=0.0))
+
+    @property
+    def skipped(self) -> bool:
+        return self.status.startswith("skipped") or self.status == STATUS_INITIAL
+
+
+class ShiftingHorizonEstimator:
+    """Online estimator of theta (and so of the goal) from observations of the agent's state.
+
+    Args:
+        model: the agent's control model.
+        dt: the sample period (s).
+        horizon: T, the agent's final time in steps.
+        memory: T_m, or None for the full-horizon OCIL baseline.
+        initial_theta: the initial guess of theta.
+        filter_settings: covariances and floor.
+        residual_convention: "paper" (default) or "reference-code" (DESIGN section 2).
+        solver_options: settings of the Newton OCP solver.
+    """
+
+    def __init__(
+        self,
+        model: ControlModel,
+        dt: float,
+        horizon: int,
+        memory: int | None,
+        initial_theta: np.ndarray,
+        filter_settings: FilterSettings,
+        residual_convention: str = "paper",
+        solver_options: NewtonOptions | None = None,
+    ):
+        if not isinstance(model, ControlModel):
+            raise TypeError(f"model: expected a ControlModel, got {type(model).__name__}")
+        if not (isinstance(dt, (int, float)) and np.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt: expected a positive number, got {dt!r}")
+        if not (isinstance(horizon, (int, np.integer)) and not isinstance(horizon, bool) and horizon >= 2):
+            raise ValueError(f"horizon: expected an integer >= 2, got {horizon!r}")
+        if memory is not None and not (
+            isinstance(memory, (int, np.integer)) and not isinstance(memory, bool) and memory >= 1
+        ):
+            raise ValueError(f"memory: expected an integer >= 1 or None, got {memory!r}")
+        if residual_convention not in RESIDUAL_CONVENTIONS:
+            raise ValueError(
+                f"residual_convention: expected one of {RESIDUAL_CONVENTIONS}, got {residual_convention!r}"
+            )
+        self.model = model
+        self.dt = float(dt)
+        self.horizon = int(horizon)
+        self.memory = None if memory is None else int(memory)
+        self.residual_convention = residual_convention
+        s, n = model.parameter_size, model.state_size
+        self.initial_theta = _finite_vector(initial_theta, s, "initial_theta")
+        self.filter_settings = _validated_filter(filter_settings, s, n)
+        self.solver = NewtonOCPSolver(model, self.dt, solver_options)
+        self._non_goal = model.parameter_layout.non_goal_mask
+        self.state = self.initial_state()
+
+    # --- the functional core ----------------------------------------------------------------
+
+    def initial_state(self) -> EstimatorState:
+        """The state before any observation."""
+        return EstimatorState(
+            step=-1,
+            theta=apply_floor(self.initial_theta, self._non_goal, self.filter_settings.floor),
+            covariance=self.filter_settings.initial_covariance.copy(),
+            observations=np.full((self.horizon + 1, self.model.state_size), np.nan),
+        )
+
+    def window(self, step: int) -> tuple[int, int]:
+        """(window start, prediction index within the window) for the update at ``step`` >= 1."""
+        memory = self.memory
+        if self.residual_convention == "paper":
+            start = 0 if memory is None else max(step - memory, 0)
+            return start, step - start
+        if memory is None or step <= memory:
+            return 0, step
+        return step - 1 - memory, memory
+
+    def advance(self, state: EstimatorState, observation: np.ndarray) -> tuple[EstimatorState, UpdateReport]:
+        """Takes the observation of the next step; returns the new state and a report."""
+        started = time.perf_counter()
+        observation = np.array(observation, dtype=float).reshape(-1)
+        n = self.model.state_size
+        if observation.shape != (n,):
+            raise ValueError(f"observation: expected {n} numbers, got {observation.shape[0]}")
+        step = state.step + 1
+        observations = state.observations.copy() if step <= self.horizon else state.observations
+        if step <= self.horizon:
+            observations[step] = observation
+        new_state = replace(state, step=step, observations=observations)
+
+        def held(status: str) -> tuple[EstimatorState, UpdateReport]:
+            report = self._report(step, status, new_state)
+            report.timings["total"] = time.perf_counter() - started
+            return new_state, report
+
+        if not np.all(np.isfinite(observation)):
+            return held(STATUS_SKIPPED_OBSERVATION)
+        if step == 0:
+            return held(STATUS_INITIAL)
+        if step >= self.horizon:
+            return held(STATUS_HORIZON_ENDED)
+        window_start, index = self.window(step)
+        start_state = observations[window_start]
+        if not np.all(np.isfinite(start_state)):
+            return held(STATUS_SKIPPED_OBSERVATION)
+        theta = state.theta
+        timings = dict(ocp=0.0, pdp=0.0, filter=0.0, total=0.0)
+
+        tic = time.perf_counter()
+        solution = self.solver.solve(
+            theta, start_state, self.horizon - window_start, initial_policy=self._warm_policy(state, window_start)
+        )
+        timings["ocp"] = time.perf_counter() - tic
+        if not (np.all(np.isfinite(solution.states)) and np.all(np.isfinite(solution.controls))):
+            return held(STATUS_SKIPPED_SOLVER)
+
+        tic = time.perf_counter()
+        try:
+            sensitivity = solution_sensitivity(self.solver.derivatives, solution, theta, stop_index=index)
+        except PDPError:
+            return held(STATUS_SKIPPED_SOLVER)
+        timings["pdp"] = time.perf_counter() - tic
+
+        tic = time.perf_counter()
+        innovation = observation - solution.states[index]
+        settings = self.filter_settings
+        try:
+            update = kalman_update(
+                theta,
+                state.covariance,
+                sensitivity.state[index],
+                innovation,
+                settings.measurement_covariance,
+                settings.process_covariance,
+            )
+        except np.linalg.LinAlgError:
+            return held(STATUS_SKIPPED_UPDATE)
+        new_theta = apply_floor(update.theta, self._non_goal, settings.floor)
+        timings["filter"] = time.perf_counter() - tic
+        if not (np.all(np.isfinite(new_theta)) and np.all(np.isfinite(update.covariance))):
+            return held(STATUS_SKIPPED_UPDATE)
+
+        new_state.theta = new_theta
+        new_state.covariance = update.covariance
+        new_state.warm_start = WarmStart(
+            window_start=window_start,
+            policy=Policy(solution.controls, solution.states[:-1], sensitivity.gains),
+            feedforward=sensitivity.feedforward,
+            theta=theta,
+        )
+        status = STATUS_UPDATED if solution.converged else STATUS_NOT_CONVERGED
+        report = self._report(step, status, new_state)
+        report.window_start = window_start
+        report.prediction_index = index
+        report.predicted_states = solution.states
+        report.innovation = innovation
+        report.solver_iterations = solution.iterations
+        report.converged = solution.converged
+        timings["total"] = time.perf_counter() - started
+        report.timings = timings
+        return new_state, report
+
+    # --- the stateful convenience -----------------------------------------------------------
+
+    def reset(self) -> None:
+        self.state = self.initial_state()
+
+    def update(self, observation: np.ndarray) -> UpdateReport:
+        """Feeds one observation to the estimator's own state (see :meth:`advance`)."""
+        self.state, report = self.advance(self.state, observation)
+        return report
+
+    # --- internals --------------------------------------------------------------------------
+
+    def _warm_policy(self, state: EstimatorState, window_start: int) -> Policy | None:
+        warm = state.warm_start
+        if warm is None or warm.window_start > window_start:
+            return None
+        offset = window_start - warm.window_start
+        policy = warm.policy.shifted(offset)
+        correction = warm.feedforward[offset:] @ (state.theta - warm.theta)
+        return Policy(policy.controls + correction, policy.states, policy.gains)
+
+    def _report(self, step: int, status: str, state: EstimatorState) -> UpdateReport:
+        goal = state.theta[self.model.parameter_layout.goal_slice].copy()
+        return UpdateReport(step=step, status=status, theta=state.theta.copy(), covariance=state.covariance.copy(), goal=goal)
+
+
+def _finite_vector(value, size: int, name: str) -> np.ndarray:
+    try:
+        array = np.array(value, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}: expected {size} numbers, got {value!r}") from None
+    if array.shape != (size,):
+        raise ValueError(f"{name}: expected {size} numbers, got {array.shape[0]}")
+    if not np.all(np.isfinite(array)):
+        raise ValueError(f"{name}: expected finite numbers")
+    return array
+
+
+def _psd_matrix(value, size: int, name: str, positive_definite: bool) -> np.ndarray:
+    matrix = np.array(value, dtype=float)
+    if matrix.shape != (size, size):
+        raise ValueError(f"{name}: expected a {size}x{size} matrix, got shape {matrix.shape}")
+    if not np.all(np.isfinite(matrix)):
+        raise ValueError(f"{name}: expected finite numbers")
+    if not np.allclose(matrix, matrix.T, rtol=1e-10, atol=1e-14):
+        raise ValueError(f"{name}: expected a symmetric matrix")
+    smallest = np.linalg.eigvalsh(matrix).min() if size else 0.0
+    scale = max(1.0, np.abs(matrix).max())
+    if positive_definite and smallest <= 0:
+        raise ValueError(f"{name}: expected a positive definite matrix (smallest eigenvalue {smallest:g})")
+    if smallest < -1e-12 * scale:
+        raise ValueError(f"{name}: expected a positive semi-definite matrix (smallest eigenvalue {smallest:g})")
+    return matrix
+
+
+def _validated_filter(settings: FilterSettings, s: int, n: int) -> FilterSettings:
+    if not isinstance(settings, FilterSettings):
+        raise TypeError(f"filter_settings: expected FilterSettings, got {type(settings).__name__}")
+    floor = settings.floor
+    if not (isinstance(floor, (int, float)) and np.isfinite(floor) and floor >= 0):
+        raise ValueError(f"floor: expected a non-negative number, got {floor!r}")
+    Q = settings.process_covariance
+    return FilterSettings(
+        initial_covariance=_psd_matrix(settings.initial_covariance, s, "P0", positive_definite=False),
+        measurement_covariance=_psd_matrix(settings.measurement_covariance, n, "R", positive_definite=True),
+        process_covariance=None if Q is None else _psd_matrix(Q, s, "Q", positive_definite=False),
+        floor=float(floor),
+    )

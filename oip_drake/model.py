@@ -1,0 +1,170 @@
+"""The control model of an observed agent: sizes, parameter layout and scalar-generic equations.
+
+A model is written once, in code that runs on ``float``, ``AutoDiffXd`` and
+``pydrake.symbolic.Expression`` alike. Everything the solvers need (discrete dynamics, cost,
+their first and second derivatives) is derived from it by :mod:`oip_drake.derivatives`.
+
+The parameter vector ``theta`` is laid out in four named blocks, always in this order:
+``dynamics`` (p), ``running_weights`` (w_r), ``final_weights`` (w_f) and ``goal`` (x_g).
+"""
+
+from __future__ import annotations
+
+import abc
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+BLOCK_KINDS = ("dynamics", "running_weights", "final_weights", "goal")
+
+
+@dataclass(frozen=True)
+class ParameterBlock:
+    """One named block of theta."""
+
+    kind: str
+    labels: tuple[str, ...]
+
+    def __post_init__(self) -> None:
+        if self.kind not in BLOCK_KINDS:
+            raise ValueError(f"ParameterBlock.kind must be one of {BLOCK_KINDS}, got {self.kind!r}")
+
+    @property
+    def size(self) -> int:
+        return len(self.labels)
+
+
+class ParameterLayout:
+    """The layout of theta: the four blocks of :data:`BLOCK_KINDS`, in order."""
+
+    def __init__(self, blocks: Sequence[ParameterBlock]):
+        kinds = tuple(block.kind for block in blocks)
+        if kinds != BLOCK_KINDS:
+            raise ValueError(f"ParameterLayout needs the blocks {BLOCK_KINDS} in order, got {kinds}")
+        self.blocks = tuple(blocks)
+        self.slices: dict[str, slice] = {}
+        start = 0
+        for block in self.blocks:
+            self.slices[block.kind] = slice(start, start + block.size)
+            start += block.size
+        self.size = start
+        self.labels = tuple(label for block in self.blocks for label in block.labels)
+
+    def block(self, kind: str) -> ParameterBlock:
+        return self.blocks[BLOCK_KINDS.index(kind)]
+
+    def split(self, theta):
+        """Returns (p, w_r, w_f, goal) as views of ``theta``."""
+        return tuple(theta[self.slices[kind]] for kind in BLOCK_KINDS)
+
+    @property
+    def goal_slice(self) -> slice:
+        return self.slices["goal"]
+
+    @property
+    def non_goal_mask(self) -> np.ndarray:
+        """True for the physical parameters and weights (the entries kept above the floor)."""
+        mask = np.ones(self.size, dtype=bool)
+        mask[self.goal_slice] = False
+        return mask
+
+
+class ControlModel(abc.ABC):
+    """An optimal-control model of an agent.
+
+    Subclasses set the class attributes and write three scalar-generic methods:
+    :meth:`continuous_dynamics`, :meth:`running_features` and :meth:`final_features`
+    (or override :meth:`running_cost` / :meth:`final_cost` for costs that are not a weighted sum
+    of features). Arguments are 1-D numpy arrays whose dtype is ``float`` or ``object``
+    (``AutoDiffXd`` or ``Expression``); return a 1-D numpy array (or a scalar for costs).
+    """
+
+    #: Registry name, e.g. ``"quadrotor"``.
+    name: str
+    state_names: tuple[str, ...]
+    input_names: tuple[str, ...]
+    parameter_layout: ParameterLayout
+    #: Indices, within the goal block, of the goal's position entries (for err3).
+    goal_position_indices: tuple[int, ...]
+    #: Indices, within the state, that the goal's position entries correspond to.
+    position_state_indices: tuple[int, ...]
+
+    @property
+    def state_size(self) -> int:
+        return len(self.state_names)
+
+    @property
+    def input_size(self) -> int:
+        return len(self.input_names)
+
+    @property
+    def parameter_size(self) -> int:
+        return self.parameter_layout.size
+
+    @property
+    def goal_size(self) -> int:
+        return self.parameter_layout.block("goal").size
+
+    # --- equations, written once ------------------------------------------------------------
+
+    @abc.abstractmethod
+    def continuous_dynamics(self, x, u, p):
+        """Returns xdot = f(x, u; p)."""
+
+    @abc.abstractmethod
+    def running_features(self, x, u, goal):
+        """Returns c_r(x, u, x_g), one entry per running weight."""
+
+    @abc.abstractmethod
+    def final_features(self, x, goal):
+        """Returns c_f(x_N, x_g), one entry per final weight."""
+
+    def running_cost(self, x, u, theta):
+        """Returns w_r . c_r(x, u, x_g); override for costs with fixed terms."""
+        _, w_r, _, goal = self.parameter_layout.split(theta)
+        return _dot(w_r, self.running_features(x, u, goal))
+
+    def final_cost(self, x, theta):
+        """Returns w_f . c_f(x_N, x_g)."""
+        _, _, w_f, goal = self.parameter_layout.split(theta)
+        return _dot(w_f, self.final_features(x, goal))
+
+    def discrete_dynamics(self, x, u, theta, dt: float):
+        """The forward-Euler step x + dt f(x, u; p) that the agent and the estimator use."""
+        p = theta[self.parameter_layout.slices["dynamics"]]
+        return x + dt * self.continuous_dynamics(x, u, p)
+
+    # --- defaults ---------------------------------------------------------------------------
+
+    @abc.abstractmethod
+    def default_theta(self) -> np.ndarray:
+        """The true parameters used by the reference scenarios (goal entries included)."""
+
+    @abc.abstractmethod
+    def default_initial_state(self) -> np.ndarray:
+        """The start state of the reference scenarios."""
+
+    def nominal_input(self, theta: np.ndarray) -> np.ndarray:
+        """An input that makes a sensible cold start for the OCP solver (default: zeros)."""
+        return np.zeros(self.input_size)
+
+    def default_goal_guess(self) -> np.ndarray:
+        """The estimator's default initial goal guess."""
+        return np.zeros(self.goal_size)
+
+    def goal_from_position(self, position: Sequence[float]) -> np.ndarray:
+        """The full goal vector for a goal given by its position entries only."""
+        goal = self.default_theta()[self.parameter_layout.goal_slice].copy()
+        goal[list(self.goal_position_indices)] = position
+        return goal
+
+    def __repr__(self) -> str:
+        return f"<{type(self).__name__} {self.name!r}: n={self.state_size}, m={self.input_size}, s={self.parameter_size}>"
+
+
+def _dot(weights, features):
+    total = weights[0] * features[0]
+    for w, c in zip(weights[1:], features[1:]):
+        total = total + w * c
+    return total

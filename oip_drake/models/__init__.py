@@ -1,0 +1,35 @@
+"""Registered control models, by name."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+from oip_drake.model import ControlModel
+from oip_drake.models.point_mass import PlanarPointMass
+from oip_drake.models.quadrotor import Quadrotor
+
+_REGISTRY: dict[str, Callable[[], ControlModel]] = {
+    "quadrotor": Quadrotor,
+    "point-mass": PlanarPointMass,
+}
+
+
+def register_model(name: str, factory: Callable[[], ControlModel]) -> None:
+    """Makes ``factory()`` available as ``get_model(name)`` (and in scenario files)."""
+    _REGISTRY[name] = factory
+
+
+def model_names() -> list[str]:
+    return sorted(_REGISTRY)
+
+
+def get_model(name: str) -> ControlModel:
+    """Returns a new instance of the registered model ``name``."""
+    try:
+        factory = _REGISTRY[name]
+    except KeyError:
+        raise ValueError(f"model: unknown model {name!r}; known models: {', '.join(model_names())}") from None
+    return factory()
+
+
+__all__ = ["ControlModel", "PlanarPointMass", "Quadrotor", "get_model", "model_names", "register_model"]

@@ -1,0 +1,124 @@
+"""The quadrotor of the paper and of the reference code (DESIGN section 4)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from oip_drake.model import ControlModel, ParameterBlock, ParameterLayout
+
+GRAVITY = 10.0
+
+STATE_NAMES = (
+    "rx", "ry", "rz", "vx", "vy", "vz", "qw", "qx", "qy", "qz", "wx", "wy", "wz",
+)  # fmt: skip
+INPUT_NAMES = ("f1", "f2", "f3", "f4")
+
+
+def rotation_matrix(q):
+    """Body-to-inertial rotation of the Hamilton quaternion q = [w, x, y, z] (unit form)."""
+    w, x, y, z = q
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def quaternion_rate(q, w):
+    """q' = 1/2 Omega(w) q."""
+    wx, wy, wz = w
+    omega = np.array(
+        [
+            [0, -wx, -wy, -wz],
+            [wx, 0, wz, -wy],
+            [wy, -wz, 0, wx],
+            [wz, wy, -wx, 0],
+        ]
+    )
+    return 0.5 * omega.dot(q)
+
+
+def attitude_error(q, q_goal):
+    """3 - trace(R(q_g)' R(q)): zero when the attitudes agree."""
+    return 3 - np.trace(rotation_matrix(q_goal).T.dot(rotation_matrix(q)))
+
+
+def squared_norm(v):
+    return v.dot(v)
+
+
+class Quadrotor(ControlModel):
+    """Rigid-body quadrotor with four rotor thrusts as inputs.
+
+    State [r, v, q, w] (13), input [f1..f4], theta = [Jx, Jy, Jz, mass, l, c, w_thrust,
+    w_r, w_v, w_q, w_w, r_g, v_g, q_g, w_g] (24). Gravity is a constant of the model.
+    """
+
+    name = "quadrotor"
+    state_names = STATE_NAMES
+    input_names = INPUT_NAMES
+    parameter_layout = ParameterLayout(
+        [
+            ParameterBlock("dynamics", ("Jx", "Jy", "Jz", "mass", "l", "c")),
+            ParameterBlock("running_weights", ("w_thrust",)),
+            ParameterBlock("final_weights", ("w_r", "w_v", "w_q", "w_w")),
+            ParameterBlock("goal", tuple(f"goal_{name}" for name in STATE_NAMES)),
+        ]
+    )
+    goal_position_indices = (0, 1, 2)
+    position_state_indices = (0, 1, 2)
+
+    def __init__(self, gravity: float = GRAVITY):
+        self.gravity = float(gravity)
+
+    def continuous_dynamics(self, x, u, p):
+        jx, jy, jz, mass, arm, torque_coefficient = p
+        v, q, w = x[3:6], x[6:10], x[10:13]
+        f1, f2, f3, f4 = u
+        thrust = f1 + f2 + f3 + f4
+        acceleration = rotation_matrix(q)[:, 2] * (thrust / mass) + np.array([0.0, 0.0, -self.gravity])
+        moment = np.array(
+            [
+                (-f2 + f4) * arm / 2,
+                (-f1 + f3) * arm / 2,
+                (f1 - f2 + f3 - f4) * torque_coefficient,
+            ]
+        )
+        inertia = np.array([jx, jy, jz])
+        gyroscopic = np.cross(w, inertia * w)
+        angular_acceleration = (moment - gyroscopic) / inertia
+        return np.concatenate([v, acceleration, quaternion_rate(q, w), angular_acceleration])
+
+    def running_features(self, x, u, goal):
+        return np.array([squared_norm(u)])
+
+    def final_features(self, x, goal):
+        return np.array(
+            [
+                squared_norm(x[0:3] - goal[0:3]),
+                squared_norm(x[3:6] - goal[3:6]),
+                attitude_error(x[6:10], goal[6:10]),
+                squared_norm(x[10:13] - goal[10:13]),
+            ]
+        )
+
+    def default_theta(self) -> np.ndarray:
+        goal = np.zeros(13)
+        goal[6] = 1.0
+        return np.concatenate([[1.0, 1.0, 1.0, 1.0, 0.4, 0.01, 0.1, 10.0, 1.0, 5.0, 1.0], goal])
+
+    def default_initial_state(self) -> np.ndarray:
+        x0 = np.zeros(13)
+        x0[6] = 1.0
+        return x0
+
+    def nominal_input(self, theta: np.ndarray) -> np.ndarray:
+        mass = theta[3]
+        return np.full(4, mass * self.gravity / 4)
+
+    def default_goal_guess(self) -> np.ndarray:
+        goal = np.zeros(13)
+        goal[6] = 1.0
+        return goal
