@@ -249,6 +249,12 @@ class ModelDerivatives:
         theta = MakeVectorVariable(s, "theta")
         xe, ue, lame, thetae = (np.array([Expression(v) for v in vs]) for vs in (x, u, lam, theta))
 
+        # numpy's object loops over Drake scalars raise spurious floating-point flags.
+        with np.errstate(invalid="ignore"):
+            self._derive(model, x, u, lam, theta, xe, ue, lame, thetae)
+
+    def _derive(self, model, x, u, lam, theta, xe, ue, lame, thetae) -> None:
+        n = model.state_size
         step = _as_expressions(model.discrete_dynamics(xe, ue, thetae, self.dt))
         if step.shape != (n,):
             raise ValueError(f"model {model.name}: discrete_dynamics returned shape {step.shape}, expected ({n},)")
@@ -413,6 +419,11 @@ class AutoDiffDerivatives:
 
     def stage(self, x, u, lam, theta) -> dict[str, np.ndarray]:
         """F, G, E, l_x, l_u and the Hamiltonian Hessians at one stage."""
+        # numpy's object loops over AutoDiffXd raise spurious floating-point flags.
+        with np.errstate(invalid="ignore"):
+            return self._stage(x, u, lam, theta)
+
+    def _stage(self, x, u, lam, theta) -> dict[str, np.ndarray]:
         model = self.model
         n, m, s = model.state_size, model.input_size, model.parameter_size
         z = InitializeAutoDiff(np.concatenate([x, u, theta])).reshape(-1)
@@ -437,6 +448,11 @@ class AutoDiffDerivatives:
         return out
 
     def final(self, x, theta) -> dict[str, np.ndarray]:
+        """h and its derivatives at the final state."""
+        with np.errstate(invalid="ignore"):
+            return self._final(x, theta)
+
+    def _final(self, x, theta) -> dict[str, np.ndarray]:
         model = self.model
         n = model.state_size
         z = InitializeAutoDiff(np.concatenate([x, theta])).reshape(-1)

@@ -130,10 +130,13 @@ class ControlModel(abc.ABC):
         _, _, w_f, goal = self.parameter_layout.split(theta)
         return _dot(w_f, self.final_features(x, goal))
 
-    def discrete_dynamics(self, x, u, theta, dt: float):
-        """The forward-Euler step x + dt f(x, u; p) that the agent and the estimator use."""
-        p = theta[self.parameter_layout.slices["dynamics"]]
+    def euler_step(self, x, u, p, dt: float):
+        """The forward-Euler step x + dt f(x, u; p) (the reference code's discretisation)."""
         return x + dt * self.continuous_dynamics(x, u, p)
+
+    def discrete_dynamics(self, x, u, theta, dt: float):
+        """The discrete map F(x, u; theta) that the agent and the estimator use."""
+        return self.euler_step(x, u, theta[self.parameter_layout.slices["dynamics"]], dt)
 
     # --- defaults ---------------------------------------------------------------------------
 

@@ -18,7 +18,6 @@ import numpy as np
 
 from oip_drake.derivatives import ModelDerivatives, StageFirstOrder, derivatives_for
 from oip_drake.model import ControlModel
-DEBUG=False
 
 
 @dataclass(frozen=True)
@@ -119,8 +118,10 @@ class NewtonOCPSolver:
         if not (isinstance(horizon, (int, np.integer)) and horizon >= 1):
             raise ValueError(f"horizon: expected an integer >= 1, got {horizon!r}")
         horizon = int(horizon)
-        states, controls = self._initial_trajectory(theta, x0, horizon, initial_controls, initial_policy)
-        return self._newton(theta, states, controls)
+        # Trial rollouts may overflow; they are rejected as non-finite, so numpy's warnings are noise.
+        with np.errstate(over="ignore", invalid="ignore"):
+            states, controls = self._initial_trajectory(theta, x0, horizon, initial_controls, initial_policy)
+            return self._newton(theta, states, controls)
 
     def rollout(self, theta: np.ndarray, initial_state: np.ndarray, controls: np.ndarray) -> np.ndarray:
         """Open-loop states (N + 1, n) under ``controls`` (N, m)."""

@@ -1,0 +1,299 @@
+"""Builders of the canonical diagrams, and headless simulation of a scenario with Drake's Simulator.
+
+Simulation diagram::
+
+    GoalSwitchingAgent --thrusts--> plant --state--> ObservationNoise --observation--> IntentionEstimator
+          ^                            |
+          +----------state-------------+
+
+Replay diagram: a ``TrajectorySource`` of recorded states feeding the ``IntentionEstimator``.
+
+Timing: the plant, the noise and the estimator act at k dt; the agent re-plans at (k - 1/2) dt,
+once the plant has reached x[k]. Loggers publish at k dt *before* that time's updates, so the
+plant's state logged at k dt is x[k] and the estimate after the update at k is logged at (k + 1) dt.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import Diagram, DiagramBuilder
+from pydrake.systems.primitives import LogVectorOutput, TrajectorySource, VectorLogSink
+from pydrake.trajectories import PiecewisePolynomial
+
+from oip_drake.model import ControlModel
+from oip_drake.scenarios import Scenario
+from oip_drake.systems.agent import GoalSwitchingAgent
+from oip_drake.systems.estimator import STATUS_FIELDS, STATUS_NAMES, IntentionEstimator
+from oip_drake.systems.noise import ObservationNoise
+from oip_drake.systems.plant import ModelPlant, QuadrotorPlant
+
+DIAGRAM_NAMES = ("simulation", "replay")
+
+
+@dataclass
+class SimulationDiagram:
+    """A built diagram and named handles to its systems and loggers."""
+
+    diagram: Diagram
+    model: ControlModel
+    scenario: Scenario | None
+    plant: object | None = None
+    agent: GoalSwitchingAgent | None = None
+    noise: ObservationNoise | None = None
+    source: TrajectorySource | None = None
+    estimator: IntentionEstimator | None = None
+    loggers: dict[str, VectorLogSink] = field(default_factory=dict)
+
+    def create_context(self, seed: int | None = None):
+        """A default context; ``seed`` (default: the scenario's) seeds the observation noise."""
+        context = self.diagram.CreateDefaultContext()
+        if self.noise is not None:
+            noise_seed = self.scenario.noise.seed if seed is None else seed
+            self.noise.set_seed(self.noise.GetMyMutableContextFromRoot(context), noise_seed)
+        return context
+
+
+def _plant_for(model: ControlModel, dt: float, initial_state: np.ndarray):
+    if model.name == "quadrotor":
+        return QuadrotorPlant(dt, initial_state, model)
+    return ModelPlant(model, dt, initial_state, "input")
+
+
+def build_intention_prediction_diagram(scenario: Scenario, plant=None) -> SimulationDiagram:
+    """The simulation diagram of ``scenario``: agent, plant, observation noise, estimator, loggers.
+
+    ``plant`` replaces the default plant built from the scenario's model (it needs one input
+    port for the agent's input and a ``state`` output port).
+    """
+    if not isinstance(scenario, Scenario):
+        raise TypeError(f"scenario: expected a Scenario, got {type(scenario).__name__}")
+    model = scenario.model_instance()
+    dt = scenario.dt
+    builder = DiagramBuilder()
+    plant = builder.AddNamedSystem("plant", plant or _plant_for(model, dt, scenario.initial_state_array(model)))
+    agent = builder.AddNamedSystem(
+        "agent",
+        GoalSwitchingAgent(
+            model, dt, scenario.horizon, scenario.true_theta_array(model), scenario.goal_schedule_full(model)
+        ),
+    )
+    noise = builder.AddNamedSystem(
+        "observation_noise",
+        ObservationNoise(model.state_size, dt, scenario.noise.kind, scenario.noise.sigma, scenario.noise.seed),
+    )
+    estimator = builder.AddNamedSystem(
+        "intention_estimator",
+        IntentionEstimator(
+            model, dt, scenario.horizon, scenario.memory, scenario.filter_settings(model),
+            scenario.initial_theta(model), scenario.residual_convention,
+        ),
+    )  # fmt: skip
+    builder.Connect(agent.get_output_port(0), plant.get_input_port(0))
+    builder.Connect(plant.GetOutputPort("state"), agent.get_input_port(0))
+    builder.Connect(plant.GetOutputPort("state"), noise.get_input_port(0))
+    builder.Connect(noise.GetOutputPort("observation"), estimator.get_input_port(0))
+    loggers = {
+        "true_state": LogVectorOutput(plant.GetOutputPort("state"), builder, dt),
+        "observation": LogVectorOutput(noise.GetOutputPort("observation"), builder, dt),
+        "true_goal": LogVectorOutput(agent.GetOutputPort("current_goal"), builder, dt),
+    }
+    loggers.update(_log_estimator(builder, estimator, dt))
+    for name, logger in loggers.items():
+        logger.set_name(f"{name}_logger")
+    diagram = builder.Build()
+    diagram.set_name("intention_prediction")
+    return SimulationDiagram(diagram, model, scenario, plant, agent, noise, None, estimator, loggers)
+
+
+def _log_estimator(builder, estimator: IntentionEstimator, dt: float) -> dict[str, VectorLogSink]:
+    return {
+        name: LogVectorOutput(estimator.GetOutputPort(name), builder, dt)
+        for name in ("goal_estimate", "parameter_estimate", "parameter_covariance", "status")
+    }
+
+
+def build_replay_diagram(
+    times: np.ndarray,
+    observations: np.ndarray,
+    estimator: IntentionEstimator,
+) -> SimulationDiagram:
+    """A ``TrajectorySource`` of recorded observations (one column per sample) feeding ``estimator``.
+
+    ``times`` (K,) must be increasing; ``observations`` is (K, size of the estimator's input).
+    The source holds each sample until the next one (zero-order hold), so the estimator sees
+    sample k at k dt.
+    """
+    times = np.asarray(times, dtype=float)
+    observations = np.asarray(observations, dtype=float)
+    size = estimator.get_input_port(0).size()
+    if observations.ndim != 2 or observations.shape[1] != size:
+        raise ValueError(f"observations: expected shape (K, {size}), got {observations.shape}")
+    if times.shape != (observations.shape[0],) or times.shape[0] < 2 or np.any(np.diff(times) <= 0):
+        raise ValueError("times: expected at least 2 strictly increasing sample times, one per observation")
+    builder = DiagramBuilder()
+    trajectory = PiecewisePolynomial.ZeroOrderHold(times, observations.T)
+    source = builder.AddNamedSystem("recording", TrajectorySource(trajectory))
+    builder.AddNamedSystem("intention_estimator", estimator)
+    builder.Connect(source.get_output_port(0), estimator.get_input_port(0))
+    loggers = {"observation": LogVectorOutput(source.get_output_port(0), builder, estimator.dt)}
+    loggers.update(_log_estimator(builder, estimator, estimator.dt))
+    for name, logger in loggers.items():
+        logger.set_name(f"{name}_logger")
+    diagram = builder.Build()
+    diagram.set_name("replay")
+    return SimulationDiagram(diagram, estimator.model, None, source=source, estimator=estimator, loggers=loggers)
+
+
+def run_to_end(handles: SimulationDiagram, steps: int, context=None):
+    """Runs the Simulator through the updates at 0 .. (steps - 1) dt; returns the context.
+
+    It stops at steps * dt, where the loggers publish the result of the last update.
+    """
+    context = handles.create_context() if context is None else context
+    simulator = Simulator(handles.diagram, context)
+    simulator.Initialize()
+    simulator.AdvanceTo(steps * handles.estimator.dt)
+    return simulator.get_context()
+
+
+#: Loggers of estimator outputs: their value after the update at k is published at (k + 1) dt.
+_AFTER_UPDATE = {"goal_estimate", "parameter_estimate", "parameter_covariance", "status"}
+
+
+def logged(handles: SimulationDiagram, context, name: str, steps: int) -> np.ndarray:
+    """Logger ``name`` per step k = 0 .. steps - 1 as a (steps, size) array.
+
+    Signals (state, observation, true goal) are taken at k dt; estimator outputs after the
+    update at k, i.e. at (k + 1) dt.
+    """
+    log = handles.loggers[name].FindLog(context)
+    data = log.data().T
+    dt = handles.estimator.dt
+    lag = 1 if name in _AFTER_UPDATE else 0
+    out = np.full((steps, data.shape[1]), np.nan)
+    for time, row in zip(log.sample_times(), data):
+        k = int(math.floor(time / dt + 1e-6)) - lag
+        if 0 <= k < steps:
+            out[k] = row
+    return out
+
+
+@dataclass
+class SimulationResults:
+    """The arrays of DESIGN section 8, indexed by step k = 0 .. T - 1 (after the update at k)."""
+
+    scenario: Scenario
+    steps: np.ndarray
+    goal_estimate: np.ndarray
+    true_goal: np.ndarray
+    goal_error: np.ndarray
+    goal_position_error: np.ndarray
+    update_seconds: np.ndarray
+    solver_iterations: np.ndarray
+    theta: np.ndarray
+    parameter_variance: np.ndarray
+    status: list[str]
+    true_state: np.ndarray
+    observation: np.ndarray
+    predicted_trajectories: dict[int, np.ndarray] = field(default_factory=dict)
+
+    def to_json_dict(self) -> dict:
+        """Plain JSON (non-finite numbers as null), with extra keys for plotting."""
+        model = self.scenario.model_instance()
+        switch_steps = [step for step, _ in self.scenario.goal_schedule_full(model) if step > 0]
+        return {
+            "scenario": self.scenario.to_dict(),
+            "steps": self.steps.tolist(),
+            "goal_estimate": _plain(self.goal_estimate),
+            "true_goal": _plain(self.true_goal),
+            "goal_error": _plain(self.goal_error),
+            "goal_position_error": _plain(self.goal_position_error),
+            "update_seconds": _plain(self.update_seconds),
+            "solver_iterations": [int(i) for i in self.solver_iterations],
+            "theta": _plain(self.theta),
+            "parameter_variance": _plain(self.parameter_variance),
+            "status": list(self.status),
+            "true_state": _plain(self.true_state),
+            "observation": _plain(self.observation),
+            "switch_steps": switch_steps,
+            "dt": self.scenario.dt,
+            "position_state_indices": list(model.position_state_indices),
+            "goal_position_indices": list(model.goal_position_indices),
+            "parameter_labels": list(model.parameter_layout.labels),
+            "predicted_trajectories": {str(k): _plain(v) for k, v in self.predicted_trajectories.items()},
+        }
+
+    def write_json(self, path: str | Path) -> Path:
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(self.to_json_dict(), allow_nan=False))
+        return path
+
+
+def _plain(array) -> list:
+    """A nested list with non-finite numbers replaced by None."""
+    array = np.asarray(array, dtype=float)
+    if array.ndim == 0:
+        return None if not np.isfinite(array) else float(array)
+    return [_plain(row) for row in array] if array.ndim > 1 else [float(v) if np.isfinite(v) else None for v in array]
+
+
+def simulate(scenario: Scenario, seed: int | None = None, snapshot_steps: tuple[int, ...] = ()) -> SimulationResults:
+    """Simulates ``scenario`` through its Drake diagram with the Simulator (headless).
+
+    ``seed`` overrides the scenario's noise seed. The estimator's predicted trajectory is kept
+    at each step of ``snapshot_steps``.
+    """
+    handles = build_intention_prediction_diagram(scenario)
+    steps = scenario.horizon
+    context = handles.create_context(seed)
+    predicted = {}
+    if snapshot_steps:
+        simulator = Simulator(handles.diagram, context)
+        simulator.Initialize()
+        estimator_context = handles.estimator.GetMyContextFromRoot(context)
+        dt = scenario.dt
+        for k in sorted(set(snapshot_steps)):
+            if 0 <= k < steps:
+                simulator.AdvanceTo((k + 0.25) * dt)
+                predicted[k] = np.array(handles.estimator.get_memory(estimator_context).predicted_trajectory)
+        simulator.AdvanceTo(steps * dt)
+    else:
+        context = run_to_end(handles, steps, context)
+    return results_from_logs(handles, context, steps, predicted)
+
+
+def results_from_logs(handles: SimulationDiagram, context, steps: int, predicted=None) -> SimulationResults:
+    model = handles.model
+    goal_estimate = logged(handles, context, "goal_estimate", steps)
+    true_goal = logged(handles, context, "true_goal", steps)
+    theta = logged(handles, context, "parameter_estimate", steps)
+    covariance = logged(handles, context, "parameter_covariance", steps)
+    status = logged(handles, context, "status", steps)
+    s = model.parameter_size
+    variance = covariance.reshape(steps, s, s).diagonal(axis1=1, axis2=2)
+    difference = goal_estimate - true_goal
+    positions = list(model.goal_position_indices)
+    code = STATUS_FIELDS.index("code")
+    return SimulationResults(
+        scenario=handles.scenario,
+        steps=np.arange(steps),
+        goal_estimate=goal_estimate,
+        true_goal=true_goal,
+        goal_error=np.sum(difference**2, axis=1),
+        goal_position_error=np.sum(difference[:, positions] ** 2, axis=1),
+        update_seconds=status[:, STATUS_FIELDS.index("update_seconds")],
+        solver_iterations=status[:, STATUS_FIELDS.index("solver_iterations")].astype(int),
+        theta=theta,
+        parameter_variance=variance,
+        status=[STATUS_NAMES.get(int(c), "unknown") for c in status[:, code]],
+        true_state=logged(handles, context, "true_state", steps),
+        observation=logged(handles, context, "observation", steps),
+        predicted_trajectories=predicted or {},
+    )

@@ -1,0 +1,239 @@
+"""Figures of one simulation run, drawn from its results dict (DESIGN section 8 plus plot keys).
+
+Besides the keys of ``results.json`` the plots read ``true_state``, ``observation``,
+``switch_steps``, ``dt``, ``position_state_indices``, ``goal_position_indices`` and, optionally,
+``predicted_trajectories`` ({str(step): [[n numbers]...]}). Any value may be ``None`` where the
+run produced a non-finite number; such values are drawn as gaps. Only the Agg backend is used, so
+the module works headless, and every figure is closed after saving.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import matplotlib.pyplot as plt
+import numpy as np
+
+DPI = 120
+GOAL_ERROR_SIZE = (7.0, 4.0)
+TOP_VIEW_SIZE = (7.0, 6.0)
+#: Errors are clipped to this before the log plot, so an exact zero stays visible.
+LOG_FLOOR = 1e-16
+
+
+def _float_array(values: Any, ndim: int) -> np.ndarray:
+    """A float array with NaN for ``None``, so missing values become gaps in line plots."""
+    if values is None or len(values) == 0:
+        return np.empty((0,) * ndim)
+    if ndim == 1:
+        return np.array([np.nan if v is None else v for v in values], dtype=float)
+    return np.array(_rows(values), dtype=float).reshape(len(values), -1)
+
+
+def _rows(values: Sequence[Any]) -> list[list[float]]:
+    """Rows of a 2-D list, a ``None`` row or entry becoming NaN (a ``None`` row takes the width)."""
+    width = max((len(row) for row in values if row is not None), default=0)
+    return [[np.nan] * width if row is None else [np.nan if v is None else v for v in row] for row in values]
+
+
+def _steps(results: Mapping[str, Any], count: int) -> np.ndarray:
+    """The step index of each entry (``results["steps"]`` when consistent, else 0..count-1)."""
+    steps = results.get("steps")
+    if steps is not None and len(steps) == count:
+        return _float_array(steps, 1)
+    return np.arange(count, dtype=float)
+
+
+def _title(results: Mapping[str, Any]) -> str:
+    """The scenario name, or a neutral fallback."""
+    scenario = results.get("scenario") or {}
+    return str(scenario.get("name", "run")) if isinstance(scenario, Mapping) else "run"
+
+
+def _dt(results: Mapping[str, Any]) -> float | None:
+    """The time step, from the top level or the scenario."""
+    dt = results.get("dt")
+    if dt is None and isinstance(results.get("scenario"), Mapping):
+        dt = results["scenario"].get("dt")
+    return None if dt is None else float(dt)
+
+
+def _xy(indices: Sequence[int] | None) -> tuple[int, int]:
+    """The first two position indices (x, y); (0, 1) when none are given."""
+    indices = list(indices) if indices is not None else [0, 1]
+    if len(indices) < 2:
+        raise ValueError(f"need at least two position indices for a top view, got {indices}")
+    return int(indices[0]), int(indices[1])
+
+
+def _save(fig: plt.Figure, path: str | Path) -> Path:
+    """Save ``fig`` as PNG at ``path`` (creating its folder) and close it."""
+    path = Path(path)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(path, dpi=DPI, format="png")
+    finally:
+        plt.close(fig)
+    return path
+
+
+def plot_goal_error(results: Mapping[str, Any], path: str | Path) -> Path:
+    """Plot err13 and err3 against the step on a log scale, with the goal switches marked."""
+    err_full = _float_array(results.get("goal_error"), 1)
+    err_position = _float_array(results.get("goal_position_error"), 1)
+    count = max(err_full.size, err_position.size)
+    steps = _steps(results, count)
+
+    fig, ax = plt.subplots(figsize=GOAL_ERROR_SIZE, layout="constrained")
+    try:
+        finite = []
+        for values, label, style in (
+            (err_full, "goal error (all entries)", "-"),
+            (err_position, "goal position error", "-."),
+        ):
+            if values.size:
+                clipped = np.clip(values, LOG_FLOOR, None)
+                ax.plot(steps[: values.size], clipped, style, label=label, linewidth=1.5)
+                finite.append(clipped[np.isfinite(clipped)])
+        ax.set_yscale("log")
+        if not any(f.size for f in finite):
+            ax.set_ylim(LOG_FLOOR, 1.0)
+        for i, step in enumerate(results.get("switch_steps") or []):
+            ax.axvline(
+                step, color="0.4", linestyle="--", linewidth=1.0, label="goal switch" if i == 0 else None
+            )
+        dt = _dt(results)
+        ax.set_xlabel("step k" if dt is None else f"step k (dt = {dt:g} s)")
+        ax.set_ylabel("squared error")
+        ax.set_title(_title(results))
+        ax.grid(True, which="major", alpha=0.3)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(loc="best", fontsize="small")
+    except BaseException:
+        plt.close(fig)
+        raise
+    return _save(fig, path)
+
+
+def _goal_segments(true_goal: np.ndarray, steps: np.ndarray) -> list[tuple[float, np.ndarray]]:
+    """The distinct true goals in order, each with the step it becomes active."""
+    segments: list[tuple[float, np.ndarray]] = []
+    for step, goal in zip(steps, true_goal, strict=False):
+        if not np.all(np.isfinite(goal)):
+            continue
+        if not segments or not np.allclose(goal, segments[-1][1]):
+            segments.append((step, goal))
+    return segments
+
+
+def plot_top_view(results: Mapping[str, Any], path: str | Path) -> Path:
+    """Draw the x-y top view: trajectory, observations, true and estimated goals, predictions."""
+    sx, sy = _xy(results.get("position_state_indices"))
+    gx, gy = _xy(results.get("goal_position_indices"))
+    true_state = _float_array(results.get("true_state"), 2)
+    observation = _float_array(results.get("observation"), 2)
+    estimate = _float_array(results.get("goal_estimate"), 2)
+    true_goal = _float_array(results.get("true_goal"), 2)
+
+    fig, ax = plt.subplots(figsize=TOP_VIEW_SIZE, layout="constrained")
+    try:
+        if true_state.size:
+            ax.plot(true_state[:, sx], true_state[:, sy], "-", color="k", linewidth=1.5, label="true path")
+        if observation.size:
+            ax.plot(
+                observation[:, sx],
+                observation[:, sy],
+                ".",
+                color="0.45",
+                markersize=3,
+                label="observations",
+            )
+
+        predictions = results.get("predicted_trajectories") or {}
+        colours = plt.get_cmap("tab10")
+        for i, key in enumerate(sorted(predictions, key=lambda k: int(float(k)))):
+            predicted = _float_array(predictions[key], 2)
+            if predicted.size:
+                ax.plot(
+                    predicted[:, sx],
+                    predicted[:, sy],
+                    "--",
+                    color=colours((i + 2) % 10),
+                    linewidth=0.9,
+                    label=f"prediction at k = {int(float(key))}",
+                )
+
+        if estimate.size:
+            steps = _steps(results, estimate.shape[0])
+            ax.plot(estimate[:, gx], estimate[:, gy], "-", color="tab:blue", linewidth=0.7, alpha=0.5)
+            track = ax.scatter(
+                estimate[:, gx],
+                estimate[:, gy],
+                c=steps,
+                cmap="viridis",
+                s=14,
+                zorder=3,
+                label="estimated goal",
+            )
+            fig.colorbar(track, ax=ax, label="step k of the estimate", shrink=0.8)
+            finite = np.flatnonzero(np.isfinite(estimate[:, gx]) & np.isfinite(estimate[:, gy]))
+            if finite.size:
+                last = finite[-1]
+                ax.plot(
+                    estimate[last, gx],
+                    estimate[last, gy],
+                    "X",
+                    color="tab:red",
+                    markersize=11,
+                    markeredgecolor="k",
+                    zorder=5,
+                    label=f"final estimate (k = {int(steps[last])})",
+                )
+
+        if true_goal.size:
+            for i, (step, goal) in enumerate(_goal_segments(true_goal, _steps(results, true_goal.shape[0]))):
+                ax.plot(
+                    goal[gx],
+                    goal[gy],
+                    "*",
+                    color="gold",
+                    markersize=18,
+                    markeredgecolor="k",
+                    zorder=4,
+                    label="true goal" if i == 0 else None,
+                )
+                ax.annotate(
+                    f"from k = {int(step)}",
+                    (goal[gx], goal[gy]),
+                    xytext=(8, 8),
+                    textcoords="offset points",
+                    fontsize="small",
+                )
+
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.set_xlabel("x")
+        ax.set_ylabel("y")
+        ax.set_title(f"{_title(results)}: top view")
+        ax.grid(True, alpha=0.3)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(loc="best", fontsize="small")
+    except BaseException:
+        plt.close(fig)
+        raise
+    return _save(fig, path)
+
+
+def save_figures(results: Mapping[str, Any], out_dir: str | Path) -> list[Path]:
+    """Write ``goal_error.png`` and ``top_view.png`` into ``out_dir`` (created if needed)."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    return [
+        plot_goal_error(results, out_dir / "goal_error.png"),
+        plot_top_view(results, out_dir / "top_view.png"),
+    ]

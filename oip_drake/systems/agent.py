@@ -1,0 +1,111 @@
+"""The observed agent as a Drake system: plans to its goal, re-plans at each goal switch."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import LeafSystem
+
+from oip_drake.agent import AGENT_SOLVER_OPTIONS, goal_at, normalise_goal_schedule, plan
+from oip_drake.model import ControlModel
+from oip_drake.ocp import NewtonOCPSolver
+
+
+@dataclass(frozen=True)
+class AgentPlan:
+    """The agent's run-time state: the current step and the plan in force."""
+
+    step: int
+    plan_start: int
+    controls: np.ndarray  # (T - plan_start, m)
+    goal: np.ndarray
+
+
+class GoalSwitchingAgent(LeafSystem):
+    """Outputs the thrusts of the agent's optimal plan; re-plans when its goal switches.
+
+    At step 0 (an initialization event) and at each switch step k of ``goal_schedule`` it solves
+    its OCP with the true theta and the new goal from the plant's current state over the remaining
+    horizon T - k. Its plan is abstract state in the Context. The re-planning event fires half a
+    period before each sample time, once the plant has reached x[k], so that the plant's update
+    at k dt already uses the new plan.
+
+    .. pydrake_system::
+
+        name: GoalSwitchingAgent
+        input_ports:
+        - state
+        output_ports:
+        - thrusts
+        - current_goal
+    """
+
+    def __init__(
+        self,
+        model: ControlModel,
+        dt: float,
+        horizon: int,
+        true_theta: np.ndarray,
+        goal_schedule: Sequence,
+    ):
+        LeafSystem.__init__(self)
+        if not isinstance(model, ControlModel):
+            raise TypeError(f"model: expected a ControlModel, got {type(model).__name__}")
+        if not (isinstance(horizon, (int, np.integer)) and horizon >= 1):
+            raise ValueError(f"horizon: expected an integer >= 1, got {horizon!r}")
+        theta = np.array(true_theta, dtype=float).reshape(-1)
+        if theta.shape != (model.parameter_size,) or not np.all(np.isfinite(theta)):
+            raise ValueError(f"true_theta: expected {model.parameter_size} finite numbers")
+        self.model = model
+        self.dt = float(dt)
+        self.horizon = int(horizon)
+        self.true_theta = theta
+        self.schedule = normalise_goal_schedule(model, goal_schedule)
+        self.switch_steps = {step for step, _ in self.schedule}
+        self._solver = NewtonOCPSolver(model, self.dt, AGENT_SOLVER_OPTIONS)
+        n, m = model.state_size, model.input_size
+        empty = AgentPlan(0, 0, np.tile(model.nominal_input(theta), (self.horizon, 1)), self.schedule[0][1])
+        self._plan_index = self.DeclareAbstractState(AbstractValue.Make(empty))
+        self.DeclareVectorInputPort("state", n)
+        ticket = {self.abstract_state_ticket(self._plan_index)}
+        self.DeclareVectorOutputPort("thrusts", m, self._calc_thrusts, prerequisites_of_calc=ticket)
+        self.DeclareVectorOutputPort(
+            "current_goal", model.goal_size, self._calc_goal, prerequisites_of_calc=ticket
+        )
+        self.DeclareInitializationUnrestrictedUpdateEvent(self._initialize)
+        self.DeclarePeriodicUnrestrictedUpdateEvent(self.dt, 0.5 * self.dt, self._advance)
+
+    def get_plan(self, context) -> AgentPlan:
+        return context.get_abstract_state(self._plan_index).get_value()
+
+    def _plan_from(self, context, step: int) -> AgentPlan:
+        goal = goal_at(self.schedule, step)
+        state = np.array(self.get_input_port(0).Eval(context))
+        solution = plan(self._solver, self.true_theta, goal, state, self.horizon - step)
+        return AgentPlan(step, step, solution.controls, goal)
+
+    def _initialize(self, context, state):
+        state.get_mutable_abstract_state(self._plan_index).set_value(self._plan_from(context, 0))
+
+    def _advance(self, context, state):
+        current = self.get_plan(context)
+        step = current.step + 1
+        if step in self.switch_steps and step < self.horizon:
+            new = self._plan_from(context, step)
+        else:
+            new = AgentPlan(step, current.plan_start, current.controls, current.goal)
+        state.get_mutable_abstract_state(self._plan_index).set_value(new)
+
+    def _calc_thrusts(self, context, output):
+        current = self.get_plan(context)
+        index = current.step - current.plan_start
+        if 0 <= index < current.controls.shape[0]:
+            output.SetFromVector(current.controls[index])
+        else:
+            output.SetFromVector(self.model.nominal_input(self.true_theta))
+
+    def _calc_goal(self, context, output):
+        output.SetFromVector(self.get_plan(context).goal)

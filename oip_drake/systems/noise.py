@@ -1,0 +1,80 @@
+"""Additive observation noise, reproducible from a seed kept in the Context."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from pydrake.systems.framework import BasicVector, LeafSystem
+
+NOISE_KINDS = ("normal", "uniform")
+
+
+def noise_sample(kind: str, level: float, seed: int, step: int, size: int) -> np.ndarray:
+    """The noise added at sample ``step``: a pure function of (seed, step).
+
+    normal: N(0, level^2) per entry; uniform: U(-level, level) per entry.
+    """
+    if level == 0.0:
+        return np.zeros(size)
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), int(step)]))
+    if kind == "normal":
+        return level * rng.standard_normal(size)
+    return rng.uniform(-level, level, size)
+
+
+class ObservationNoise(LeafSystem):
+    """Adds noise to a state, sampled once per period: observation = state + v[k].
+
+    Seeding: ``RandomSource`` cannot be seeded from Python (DESIGN section 5), so the sample of
+    period k is drawn from numpy's generator seeded with (seed, k). The seed is a numeric
+    parameter of the Context (``set_seed``), so each context (e.g. each Monte-Carlo trial) has its
+    own stream, and a sample does not depend on how often or in what order outputs are evaluated.
+
+    .. pydrake_system::
+
+        name: ObservationNoise
+        input_ports:
+        - state
+        output_ports:
+        - observation
+    """
+
+    def __init__(self, size: int, dt: float, kind: str = "normal", level: float = 0.0, seed: int = 0):
+        LeafSystem.__init__(self)
+        if not (isinstance(size, int) and size >= 1):
+            raise ValueError(f"size: expected an integer >= 1, got {size!r}")
+        if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt: expected a positive number, got {dt!r}")
+        if kind not in NOISE_KINDS:
+            raise ValueError(f"kind: expected one of {NOISE_KINDS}, got {kind!r}")
+        if not (isinstance(level, (int, float)) and math.isfinite(level) and level >= 0):
+            raise ValueError(f"level: expected a number >= 0, got {level!r}")
+        _check_seed(seed)
+        self.size = size
+        self.dt = float(dt)
+        self.kind = kind
+        self.level = float(level)
+        self._seed_index = self.DeclareNumericParameter(BasicVector([float(seed)]))
+        self.DeclareVectorInputPort("state", size)
+        self.DeclareVectorOutputPort("observation", size, self._calc_observation)
+
+    def sample_index(self, time: float) -> int:
+        return int(math.floor(time / self.dt + 1e-6))
+
+    def get_seed(self, context) -> int:
+        return int(context.get_numeric_parameter(self._seed_index).GetAtIndex(0))
+
+    def set_seed(self, context, seed: int) -> None:
+        _check_seed(seed)
+        context.get_mutable_numeric_parameter(self._seed_index).SetAtIndex(0, float(seed))
+
+    def _calc_observation(self, context, output):
+        state = self.get_input_port(0).Eval(context)
+        noise = noise_sample(self.kind, self.level, self.get_seed(context), self.sample_index(context.get_time()), self.size)
+        output.SetFromVector(state + noise)
+
+
+def _check_seed(seed) -> None:
+    if not (isinstance(seed, (int, np.integer)) and not isinstance(seed, bool) and 0 <= seed < 2**52):
+        raise ValueError(f"seed: expected an integer in [0, 2**52), got {seed!r}")

@@ -1,0 +1,139 @@
+"""The whole pipeline against the reference code's numbers (DESIGN section 6) and convergence."""
+
+import numpy as np
+import pytest
+from conftest import R2_SCHEDULE, R3_SCHEDULE, default_guess, goal_errors
+
+from oip_drake.agent import simulate_agent
+from oip_drake.estimator import FilterSettings, ShiftingHorizonEstimator
+
+R2_REFERENCE = {10: 70.4, 19: 11.3, 20: 78.0, 49: 1.98, 59: 0.934, 60: 26.4, 79: 2.16, 99: 0.101}
+R4_REFERENCE = {49: 0.80, 79: 1.62, 100: 4.27, 119: 0.54}
+
+
+def run(model, states, horizon, memory, convention, settings=None, theta0=None):
+    estimator = ShiftingHorizonEstimator(
+        model, 0.15, horizon, memory,
+        default_guess(model) if theta0 is None else theta0,
+        settings or FilterSettings.from_scalars(model), convention,
+    )  # fmt: skip
+    return [estimator.update(states[k]) for k in range(horizon)]
+
+
+def test_r2_reference_convention_reproduces_reference_code(quadrotor, r2_states):
+    reports = run(quadrotor, r2_states, 100, 10, "reference-code")
+    err13, err3 = goal_errors(quadrotor, reports, R2_SCHEDULE)
+    for step, expected in R2_REFERENCE.items():
+        assert abs(err13[step] - expected) / expected < 0.01, (step, err13[step], expected)
+    assert abs(err3[99] - 0.0514) / 0.0514 < 0.01
+    np.testing.assert_allclose(reports[99].goal[:3], (9.959, 9.914, 0.795), atol=1e-3)
+    assert all(r.status == "updated" for r in reports[1:])
+
+
+def test_r4_reproduces_reference_code(quadrotor, r3_states):
+    reports = run(quadrotor, r3_states, 120, 10, "reference-code")
+    err13, _ = goal_errors(quadrotor, reports, R3_SCHEDULE)
+    for step, expected in R4_REFERENCE.items():
+        assert abs(err13[step] - expected) / expected < 0.01, (step, err13[step], expected)
+
+
+def test_r3_full_horizon_matches_reference_until_the_ocp_turns_stiff(quadrotor, r3_states):
+    """OCIL (memory None): the reference code's numbers at k = 49, 79, 100."""
+    reports = run(quadrotor, r3_states, 120, None, "reference-code")[:101]
+    err13, _ = goal_errors(quadrotor, reports, R3_SCHEDULE)
+    for step, expected in {49: 5.98, 79: 6.61, 100: 36.7}.items():
+        assert abs(err13[step] - expected) / expected < 0.01, (step, err13[step], expected)
+
+
+def test_r2_paper_convention_converges_on_each_goal(quadrotor, r2_states):
+    reports = run(quadrotor, r2_states, 100, 10, "paper")
+    _, err3 = goal_errors(quadrotor, reports, R2_SCHEDULE)
+    # Each goal segment (k = 1-19, 20-59, 60-99) ends with at most a quarter of its starting error
+    # (measured: 105 -> 25.2, 80.1 -> 3.79, 34.8 -> 0.001), and the last goal is found within 5 cm.
+    for first, last in ((1, 19), (20, 59), (60, 99)):
+        assert err3[last] < 0.25 * err3[first], (first, last, err3[first], err3[last])
+    assert err3[99] < 0.05**2, err3[99]
+    assert all(np.isfinite(r.theta).all() for r in reports)
+
+
+def test_point_mass_estimator_converges_from_wrong_guess(point_mass):
+    model = point_mass
+    horizon = 40
+    schedule = [(0, (3.0, -2.0))]
+    states, _ = simulate_agent(model, 0.1, horizon, model.default_theta(), schedule)
+    theta0 = model.default_theta().copy()
+    theta0[:5] *= (1.3, 0.7, 1.2, 0.8, 1.25)
+    theta0[model.parameter_layout.goal_slice] = (-1.0, 1.0, 0.0, 0.0)
+    settings = FilterSettings.from_scalars(model, P0=1e-3, P0_goal_position=10.0, R=1e-6)
+    estimator = ShiftingHorizonEstimator(model, 0.1, horizon, 10, theta0, settings)
+    reports = [estimator.update(states[k]) for k in range(horizon)]
+    final_error = np.linalg.norm(reports[-1].goal[:2] - np.array([3.0, -2.0]))
+    initial_error = np.linalg.norm(theta0[5:7] - np.array([3.0, -2.0]))
+    assert final_error < 0.05 * initial_error, final_error
+
+
+def test_report_contents_and_window(quadrotor, r2_states):
+    settings = FilterSettings.from_scalars(quadrotor)
+    estimator = ShiftingHorizonEstimator(quadrotor, 0.15, 100, 10, default_guess(quadrotor), settings)
+    first = estimator.update(r2_states[0])
+    assert first.status == "initial" and first.skipped
+    for k in range(1, 15):
+        report = estimator.update(r2_states[k])
+    assert report.step == 14 and report.window_start == 4 and report.prediction_index == 10
+    assert report.predicted_states.shape == (100 - 4 + 1, 13)
+    np.testing.assert_array_equal(report.predicted_states[0], r2_states[4])
+    assert set(report.timings) == {"ocp", "pdp", "filter", "total"}
+    assert report.timings["total"] >= report.timings["ocp"] > 0
+    assert report.covariance.shape == (24, 24) and report.solver_iterations >= 1
+    assert estimator.window(5) == (0, 5)
+    reference = ShiftingHorizonEstimator(
+        quadrotor, 0.15, 100, 10, default_guess(quadrotor), settings, "reference-code"
+    )
+    assert reference.window(10) == (0, 10) and reference.window(11) == (0, 10)
+    assert reference.window(30) == (19, 10)
+    ocil = ShiftingHorizonEstimator(quadrotor, 0.15, 100, None, default_guess(quadrotor), settings)
+    assert ocil.window(50) == (0, 50)
+
+
+def test_advance_is_pure(quadrotor, r2_states):
+    settings = FilterSettings.from_scalars(quadrotor)
+    estimator = ShiftingHorizonEstimator(quadrotor, 0.15, 100, 10, default_guess(quadrotor), settings)
+    state = estimator.initial_state()
+    for k in range(4):
+        state, _ = estimator.advance(state, r2_states[k])
+    snapshot = (state.theta.copy(), state.covariance.copy(), state.step)
+    a, report_a = estimator.advance(state, r2_states[4])
+    b, report_b = estimator.advance(state, r2_states[4])
+    np.testing.assert_array_equal(report_a.theta, report_b.theta)
+    np.testing.assert_array_equal(state.theta, snapshot[0])
+    np.testing.assert_array_equal(state.covariance, snapshot[1])
+    assert state.step == snapshot[2] and a.step == b.step == 4
+
+
+@pytest.mark.parametrize(
+    "kwargs, field",
+    [
+        (dict(dt=0.0), "dt"),
+        (dict(horizon=1), "horizon"),
+        (dict(memory=0), "memory"),
+        (dict(residual_convention="late"), "residual_convention"),
+        (dict(initial_theta=np.zeros(3)), "initial_theta"),
+    ],
+)
+def test_constructor_rejects_bad_arguments(quadrotor, kwargs, field):
+    arguments = dict(
+        model=quadrotor, dt=0.15, horizon=100, memory=10, initial_theta=default_guess(quadrotor),
+        filter_settings=FilterSettings.from_scalars(quadrotor),
+    )  # fmt: skip
+    arguments.update(kwargs)
+    with pytest.raises(ValueError, match=field):
+        ShiftingHorizonEstimator(**arguments)
+
+
+def test_bad_filter_matrices_are_rejected(quadrotor):
+    bad = FilterSettings(initial_covariance=-np.eye(24), measurement_covariance=np.eye(13))
+    with pytest.raises(ValueError, match="P0"):
+        ShiftingHorizonEstimator(quadrotor, 0.15, 100, 10, default_guess(quadrotor), bad)
+    bad = FilterSettings(initial_covariance=np.eye(24), measurement_covariance=np.zeros((13, 13)))
+    with pytest.raises(ValueError, match="R"):
+        ShiftingHorizonEstimator(quadrotor, 0.15, 100, 10, default_guess(quadrotor), bad)
