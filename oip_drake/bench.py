@@ -86,7 +86,9 @@ def run_estimator(name: str, horizon: int, memory: int | None, schedule, convent
 
 
 def _ms(values: np.ndarray) -> str:
-    return f"{1e3 * np.median(values):7.2f} {1e3 * np.percentile(values, 95):7.2f} {1e3 * np.max(values):7.2f}"
+    return (
+        f"{1e3 * np.median(values):7.2f} {1e3 * np.percentile(values, 95):7.2f} {1e3 * np.max(values):7.2f}"
+    )
 
 
 def solver_comparison(horizons=(20, 50), repeats: int = 3) -> list[tuple[int, float, float, float]]:
@@ -128,8 +130,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{'scenario':20s} {'total':>23s}   {'ocp':>6s} {'pdp':>6s} {'filter':>6s}  iters  final err13")
     for run in runs:
         print(
-            f"{run.name:20s} {_ms(run.total)}   {1e3 * np.median(run.ocp):6.2f} {1e3 * np.median(run.pdp):6.2f} "
-            f"{1e3 * np.median(run.filter):6.2f}  {np.mean(run.iterations):5.2f}  {run.final_goal_error:.4g}"
+            f"{run.name:20s} {_ms(run.total)}   {1e3 * np.median(run.ocp):6.2f} "
+            f"{1e3 * np.median(run.pdp):6.2f} {1e3 * np.median(run.filter):6.2f}  {np.mean(run.iterations):5.2f}  {run.final_goal_error:.4g}"
         )
     if not arguments.no_snopt:
         print("\ncold OCP solve from hover to (2, 10, 1), median of 3 (s)")

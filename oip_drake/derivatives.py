@@ -49,7 +49,10 @@ _BINARY_FUNCTIONS = {
 _FUNCTION_NAMES = (*_UNARY_FUNCTIONS.values(), *_BINARY_FUNCTIONS.values())
 
 _VECTOR_NAMESPACE = {
-    **{name: getattr(np, name) for name in ("sin", "cos", "tan", "sinh", "cosh", "tanh", "exp", "log", "sqrt")},
+    **{
+        name: getattr(np, name)
+        for name in ("sin", "cos", "tan", "sinh", "cosh", "tanh", "exp", "log", "sqrt")
+    },
     "asin": np.arcsin,
     "acos": np.arccos,
     "atan": np.arctan,
@@ -257,7 +260,9 @@ class ModelDerivatives:
         n = model.state_size
         step = _as_expressions(model.discrete_dynamics(xe, ue, thetae, self.dt))
         if step.shape != (n,):
-            raise ValueError(f"model {model.name}: discrete_dynamics returned shape {step.shape}, expected ({n},)")
+            raise ValueError(
+                f"model {model.name}: discrete_dynamics returned shape {step.shape}, expected ({n},)"
+            )
         running = _as_expressions(np.array([model.running_cost(xe, ue, thetae)]))
         final = _as_expressions(np.array([model.final_cost(xe, thetae)]))
 
@@ -287,7 +292,9 @@ class ModelDerivatives:
         costate_inputs = dict(x=x, u=u, lam=lam, theta=theta)
         final_inputs = dict(x=x, theta=theta)
 
-        self._step = _compile(sample_inputs, dict(x_next=step), "x, u, theta", "step", False, _FLOAT_NAMESPACE)
+        self._step = _compile(
+            sample_inputs, dict(x_next=step), "x, u, theta", "step", False, _FLOAT_NAMESPACE
+        )
         self._running_cost = _compile(
             sample_inputs, dict(cost=running[0]), "x, u, theta", "running_cost", True, _VECTOR_NAMESPACE
         )

@@ -76,7 +76,9 @@ def build_intention_prediction_diagram(scenario: Scenario, plant=None) -> Simula
     model = scenario.model_instance()
     dt = scenario.dt
     builder = DiagramBuilder()
-    plant = builder.AddNamedSystem("plant", plant or _plant_for(model, dt, scenario.initial_state_array(model)))
+    plant = builder.AddNamedSystem(
+        "plant", plant or _plant_for(model, dt, scenario.initial_state_array(model))
+    )
     agent = builder.AddNamedSystem(
         "agent",
         GoalSwitchingAgent(
@@ -85,7 +87,9 @@ def build_intention_prediction_diagram(scenario: Scenario, plant=None) -> Simula
     )
     noise = builder.AddNamedSystem(
         "observation_noise",
-        ObservationNoise(model.state_size, dt, scenario.noise.kind, scenario.noise.sigma, scenario.noise.seed),
+        ObservationNoise(
+            model.state_size, dt, scenario.noise.kind, scenario.noise.sigma, scenario.noise.seed
+        ),
     )
     estimator = builder.AddNamedSystem(
         "intention_estimator",
@@ -126,8 +130,8 @@ def build_replay_diagram(
     """A ``TrajectorySource`` of recorded observations (one column per sample) feeding ``estimator``.
 
     ``times`` (K,) must be increasing; ``observations`` is (K, size of the estimator's input).
-    The source holds each sample until the next one (zero-order hold), so the estimator sees
-    sample k at k dt.
+    The source holds each sample (zero-order hold) from half a period before its time stamp, so
+    the estimator's update at a sample time reads that sample, not its neighbour.
     """
     times = np.asarray(times, dtype=float)
     observations = np.asarray(observations, dtype=float)
@@ -137,7 +141,10 @@ def build_replay_diagram(
     if times.shape != (observations.shape[0],) or times.shape[0] < 2 or np.any(np.diff(times) <= 0):
         raise ValueError("times: expected at least 2 strictly increasing sample times, one per observation")
     builder = DiagramBuilder()
-    trajectory = PiecewisePolynomial.ZeroOrderHold(times, observations.T)
+    half_period = 0.5 * estimator.dt
+    # A zero-order hold holds its last segment past the end: repeat the last sample once.
+    breaks = np.append(times - half_period, times[-1] + half_period)
+    trajectory = PiecewisePolynomial.ZeroOrderHold(breaks, np.vstack([observations, observations[-1:]]).T)
     source = builder.AddNamedSystem("recording", TrajectorySource(trajectory))
     builder.AddNamedSystem("intention_estimator", estimator)
     builder.Connect(source.get_output_port(0), estimator.get_input_port(0))
@@ -147,7 +154,9 @@ def build_replay_diagram(
         logger.set_name(f"{name}_logger")
     diagram = builder.Build()
     diagram.set_name("replay")
-    return SimulationDiagram(diagram, estimator.model, None, source=source, estimator=estimator, loggers=loggers)
+    return SimulationDiagram(
+        diagram, estimator.model, None, source=source, estimator=estimator, loggers=loggers
+    )
 
 
 def run_to_end(handles: SimulationDiagram, steps: int, context=None):
@@ -177,8 +186,8 @@ def logged(handles: SimulationDiagram, context, name: str, steps: int) -> np.nda
     dt = handles.estimator.dt
     lag = 1 if name in _AFTER_UPDATE else 0
     out = np.full((steps, data.shape[1]), np.nan)
-    for time, row in zip(log.sample_times(), data):
-        k = int(math.floor(time / dt + 1e-6)) - lag
+    for time, row in zip(log.sample_times(), data, strict=True):
+        k = math.floor(time / dt + 1e-6) - lag
         if 0 <= k < steps:
             out[k] = row
     return out
@@ -241,10 +250,16 @@ def _plain(array) -> list:
     array = np.asarray(array, dtype=float)
     if array.ndim == 0:
         return None if not np.isfinite(array) else float(array)
-    return [_plain(row) for row in array] if array.ndim > 1 else [float(v) if np.isfinite(v) else None for v in array]
+    return (
+        [_plain(row) for row in array]
+        if array.ndim > 1
+        else [float(v) if np.isfinite(v) else None for v in array]
+    )
 
 
-def simulate(scenario: Scenario, seed: int | None = None, snapshot_steps: tuple[int, ...] = ()) -> SimulationResults:
+def simulate(
+    scenario: Scenario, seed: int | None = None, snapshot_steps: tuple[int, ...] = ()
+) -> SimulationResults:
     """Simulates ``scenario`` through its Drake diagram with the Simulator (headless).
 
     ``seed`` overrides the scenario's noise seed. The estimator's predicted trajectory is kept

@@ -26,7 +26,6 @@ RESIDUAL_CONVENTIONS = ("paper", "reference-code")
 #: Status strings reported by each update.
 STATUS_INITIAL = "initial"
 STATUS_UPDATED = "updated"
-STATUS_NOT_CONVERGED = "updated-not-converged"
 STATUS_SKIPPED_OBSERVATION = "skipped-non-finite-observation"
 STATUS_SKIPPED_SOLVER = "skipped-solver-failure"
 STATUS_SKIPPED_UPDATE = "skipped-invalid-update"
@@ -213,11 +212,21 @@ class ShiftingHorizonEstimator:
         timings = dict(ocp=0.0, pdp=0.0, filter=0.0, total=0.0)
 
         tic = time.perf_counter()
-        solution = self.solver.solve(
-            theta, start_state, self.horizon - window_start, initial_policy=self._warm_policy(state, window_start)
-        )
+        try:
+            solution = self.solver.solve(
+                theta,
+                start_state,
+                self.horizon - window_start,
+                initial_policy=self._warm_policy(state, window_start),
+            )
+        except np.linalg.LinAlgError:
+            return held(STATUS_SKIPPED_SOLVER)
         timings["ocp"] = time.perf_counter() - tic
-        if not (np.all(np.isfinite(solution.states)) and np.all(np.isfinite(solution.controls))):
+        # Rule: a prediction from a solve that did not converge is not trusted; the update is
+        # skipped and the estimate and covariance are held (the next step tries again).
+        if not solution.converged or not (
+            np.all(np.isfinite(solution.states)) and np.all(np.isfinite(solution.controls))
+        ):
             return held(STATUS_SKIPPED_SOLVER)
 
         tic = time.perf_counter()
@@ -254,8 +263,7 @@ class ShiftingHorizonEstimator:
             feedforward=sensitivity.feedforward,
             theta=theta,
         )
-        status = STATUS_UPDATED if solution.converged else STATUS_NOT_CONVERGED
-        report = self._report(step, status, new_state)
+        report = self._report(step, STATUS_UPDATED, new_state)
         report.window_start = window_start
         report.prediction_index = index
         report.predicted_states = solution.states
@@ -289,7 +297,9 @@ class ShiftingHorizonEstimator:
 
     def _report(self, step: int, status: str, state: EstimatorState) -> UpdateReport:
         goal = state.theta[self.model.parameter_layout.goal_slice].copy()
-        return UpdateReport(step=step, status=status, theta=state.theta.copy(), covariance=state.covariance.copy(), goal=goal)
+        return UpdateReport(
+            step=step, status=status, theta=state.theta.copy(), covariance=state.covariance.copy(), goal=goal
+        )
 
 
 def _finite_vector(value, size: int, name: str) -> np.ndarray:
@@ -317,7 +327,9 @@ def _psd_matrix(value, size: int, name: str, positive_definite: bool) -> np.ndar
     if positive_definite and smallest <= 0:
         raise ValueError(f"{name}: expected a positive definite matrix (smallest eigenvalue {smallest:g})")
     if smallest < -1e-12 * scale:
-        raise ValueError(f"{name}: expected a positive semi-definite matrix (smallest eigenvalue {smallest:g})")
+        raise ValueError(
+            f"{name}: expected a positive semi-definite matrix (smallest eigenvalue {smallest:g})"
+        )
     return matrix
 
 

@@ -163,11 +163,12 @@ class ControlModel(abc.ABC):
         return goal
 
     def __repr__(self) -> str:
-        return f"<{type(self).__name__} {self.name!r}: n={self.state_size}, m={self.input_size}, s={self.parameter_size}>"
+        sizes = f"n={self.state_size}, m={self.input_size}, s={self.parameter_size}"
+        return f"<{type(self).__name__} {self.name!r}: {sizes}>"
 
 
 def _dot(weights, features):
     total = weights[0] * features[0]
-    for w, c in zip(weights[1:], features[1:]):
+    for w, c in zip(weights[1:], features[1:], strict=True):
         total = total + w * c
     return total

@@ -37,7 +37,9 @@ class NewtonOptions:
     max_regularisation: float = 1e10
 
     def __post_init__(self) -> None:
-        _require(self.gradient_tolerance > 0, "gradient_tolerance", "a positive number", self.gradient_tolerance)
+        _require(
+            self.gradient_tolerance > 0, "gradient_tolerance", "a positive number", self.gradient_tolerance
+        )
         _require(
             isinstance(self.max_iterations, int) and self.max_iterations >= 1,
             "max_iterations", "an integer >= 1", self.max_iterations,
@@ -219,12 +221,23 @@ class NewtonOCPSolver:
             # The exact Newton step first; where the Lagrangian Hessian is indefinite (far from
             # the solution) or that step fails the line search, a Gauss-Newton step (the
             # Hessians of the costs alone, lambda = 0) with growing regularisation.
-            step = self._step(theta, states, controls, cost, first_order, gradient, exact, h_xx, regularisation, None)
+            step = self._step(
+                theta, states, controls, cost, first_order, gradient, exact, h_xx, regularisation, None
+            )
             if step is None:
                 zero_costates = np.zeros_like(costates[1:])
                 gauss_newton = derivatives.hessians(states[:-1], controls, zero_costates, theta)
                 step = self._step(
-                    theta, states, controls, cost, first_order, gradient, gauss_newton, h_xx, regularisation, None
+                    theta,
+                    states,
+                    controls,
+                    cost,
+                    first_order,
+                    gradient,
+                    gauss_newton,
+                    h_xx,
+                    regularisation,
+                    None,
                 )
             if step is None:
                 message = "no descent step found"
@@ -248,7 +261,9 @@ class NewtonOCPSolver:
             first_order=first_order,
         )
 
-    def _step(self, theta, states, controls, cost, first_order, gradient, hessians, h_xx, regularisation, attempts):
+    def _step(
+        self, theta, states, controls, cost, first_order, gradient, hessians, h_xx, regularisation, attempts
+    ):
         """One line-searched step; grows the regularisation up to ``attempts`` times (None: to the cap)."""
         options = self.options
         H_xx, H_xu, H_uu = hessians
@@ -264,7 +279,9 @@ class NewtonOCPSolver:
                 # (the gradient test, not the cost, decides convergence).
                 resolution = 1e-13 * max(1.0, abs(cost))
                 for step_size in options.step_sizes:
-                    new_states, new_controls = self._closed_loop(theta, states[0], policy, step_size, feedforward)
+                    new_states, new_controls = self._closed_loop(
+                        theta, states[0], policy, step_size, feedforward
+                    )
                     new_cost = self.total_cost(theta, new_states, new_controls)
                     expected = -(step_size * expected_linear + step_size**2 * expected_quadratic)
                     if np.isfinite(new_cost) and (
@@ -315,10 +332,12 @@ class NewtonOCPSolver:
             Qxx = H_xx[k] + Fk.T.dot(SF)
             regularised = Quu + regularisation * identity if regularisation else Quu
             try:
-                np.linalg.cholesky(regularised)
+                cholesky = np.linalg.cholesky(regularised)
+                solution = np.linalg.solve(cholesky.T, np.linalg.solve(cholesky, np.column_stack([Qu, Qux])))
             except np.linalg.LinAlgError:
                 return None
-            solution = np.linalg.solve(regularised, np.column_stack([Qu, Qux]))
+            if not np.all(np.isfinite(solution)):
+                return None
             kff = -solution[:, 0]
             K = -solution[:, 1:]
             feedforward[k] = kff

@@ -23,7 +23,7 @@ bounding box; each row of each dynamics defect x_{k+1} - F(x_k, u_k) = 0 is its 
 Drake classifies the linear rows (e.g. position integration) as linear equality constraints and the
 rest as (quadratic or general) expression constraints; costs are added as symbolic expressions
 (the quadrotor's thrust cost becomes a ``QuadraticCost``). Measured on the quadrotor (SNOPT,
-tolerance 1e-10): this took 0.12 s at N = 20 and 0.86 s at N = 50, against 0.36 s and 2.2 s for
+tolerance 1e-10): this took 0.13 s at N = 20 and 0.88 s at N = 50, against 0.36 s and 2.2 s for
 Python ``AddConstraint(func, ...)`` callbacks evaluating the model code with ``AutoDiffXd`` per
 stage, and 0.14 s and 1.26 s for one vector constraint per stage.
 """
@@ -95,10 +95,13 @@ class MathematicalProgramOCPSolver:
       vanish when constraints were added to the program.
     * ``feedback_gains``: zeros of shape (N, m, n); a general NLP solver yields no feedback policy.
       For a warm-startable policy, pass ``controls`` to ``NewtonOCPSolver.solve`` as
-      ``initial_controls`` (it then converges in one or two iterations and computes gains).
+      ``initial_controls`` (it then needs zero to two iterations and computes the gains).
     * ``iterations``: -1 (Drake reports no iteration count for SNOPT or IPOPT).
     * ``converged``: ``result.is_success()``; SNOPT's exit codes 1-3 ("optimal", "feasible point
-      found", "requested accuracy could not be achieved") count as success.
+      found", "requested accuracy could not be achieved") count as success. When SNOPT fails, the
+      solve is retried once with "Crash option" 0 (unless ``solver_options`` sets it): started
+      exactly at a solution of a program with only linear constraints, SNOPT otherwise stalls
+      (exit 41) and returns a worse point than its initial guess.
     """
 
     def __init__(
@@ -120,7 +123,9 @@ class MathematicalProgramOCPSolver:
         if solver_options is not None and not (
             isinstance(solver_options, Mapping) and all(isinstance(key, str) for key in solver_options)
         ):
-            raise ValueError(f"solver_options: expected a mapping from option names to values, got {solver_options!r}")
+            raise ValueError(
+                f"solver_options: expected a mapping from option names to values, got {solver_options!r}"
+            )
         self.model = model
         self.dt = float(dt)
         self.solver_name = solver.lower()
@@ -133,7 +138,11 @@ class MathematicalProgramOCPSolver:
             raise RuntimeError(f"solver: {label} is not available in this build of Drake")
         if not self._solver.enabled():
             raise RuntimeError(f"solver: {label} is available but not enabled (check its license settings)")
-        self._options = self._make_options(dict(solver_options or {}))
+        extra = dict(solver_options or {})
+        self._options = self._make_options(extra)
+        self._retry_options = None
+        if self.solver_name == "snopt" and "Crash option" not in extra:
+            self._retry_options = self._make_options({**extra, "Crash option": 0})
 
     # --- public -----------------------------------------------------------------------------
 
@@ -174,10 +183,13 @@ class MathematicalProgramOCPSolver:
             except (TypeError, ValueError):
                 raise ValueError(f"initial_controls: expected an array of shape {(horizon, m)}") from None
             if controls_guess.shape != (horizon, m):
-                raise ValueError(f"initial_controls: expected shape {(horizon, m)}, got {controls_guess.shape}")
+                raise ValueError(
+                    f"initial_controls: expected shape {(horizon, m)}, got {controls_guess.shape}"
+                )
             if not np.all(np.isfinite(controls_guess)):
                 raise ValueError("initial_controls: expected finite numbers")
-        states_guess = self._newton.rollout(theta, x0, controls_guess)
+        with np.errstate(over="ignore", invalid="ignore"):
+            states_guess = self._newton.rollout(theta, x0, controls_guess)
         if not np.all(np.isfinite(states_guess)):
             # A diverging rollout is no use as a guess; hold the start state instead.
             states_guess = np.tile(x0, (horizon + 1, 1))
@@ -188,18 +200,10 @@ class MathematicalProgramOCPSolver:
         prog.AddBoundingBoxConstraint(x0, x0, X[0])
         to_expression = np.vectorize(Expression, otypes=[object])
         Xe, Ue = to_expression(X), to_expression(U)
-        dt = self.dt
-        for k in range(horizon):
-            next_state = np.asarray(model.discrete_dynamics(Xe[k], Ue[k], theta, dt), dtype=object).reshape(-1)
-            if next_state.shape != (n,):
-                raise ValueError(
-                    f"model {model.name}: discrete_dynamics returned shape {next_state.shape}, expected ({n},)"
-                )
-            for i in range(n):
-                # One row per constraint: Drake recognises the linear rows as linear constraints.
-                prog.AddConstraint(Xe[k + 1, i] - next_state[i], 0.0, 0.0)
-            _add_cost(prog, model.running_cost(Xe[k], Ue[k], theta))
-        _add_cost(prog, model.final_cost(Xe[horizon], theta))
+        # numpy's object loops over Drake scalars raise spurious floating-point flags (seen under
+        # pytest); the model code computes nothing numeric here (theta was checked finite).
+        with np.errstate(invalid="ignore"):
+            self._add_stages(prog, Xe, Ue, theta)
         prog.SetInitialGuess(X, states_guess)
         prog.SetInitialGuess(U, controls_guess)
         return OCPProgram(prog=prog, states=X, controls=U, theta=theta, initial_state=x0)
@@ -207,9 +211,38 @@ class MathematicalProgramOCPSolver:
     def solve_program(self, program: OCPProgram) -> OCPSolution:
         """Solves a program from :meth:`build_program` (possibly with constraints added)."""
         result = self._solver.Solve(program.prog, None, self._options)
-        return self._solution(program, result)
+        retried = False
+        if not result.is_success() and self._retry_options is not None:
+            # SNOPT can stall (exit 41) when started exactly at a solution of a program whose
+            # constraints are all linear (seen on the point mass, warm-started from its own
+            # solution); an all-slack initial basis avoids that.
+            retry = self._solver.Solve(program.prog, None, self._retry_options)
+            if retry.is_success():
+                result, retried = retry, True
+        return self._solution(program, result, retried)
 
     # --- internals --------------------------------------------------------------------------
+
+    def _add_stages(self, prog, Xe, Ue, theta) -> None:
+        """Dynamics constraints and costs, from the model's equations on the decision variables."""
+        model = self.model
+        n = model.state_size
+        horizon = Ue.shape[0]
+        dt = self.dt
+        for k in range(horizon):
+            next_state = np.asarray(model.discrete_dynamics(Xe[k], Ue[k], theta, dt), dtype=object).reshape(
+                -1
+            )
+            if next_state.shape != (n,):
+                raise ValueError(
+                    f"model {model.name}: discrete_dynamics returned shape {next_state.shape}, "
+                    f"expected ({n},)"
+                )
+            for i in range(n):
+                # One row per constraint: Drake recognises the linear rows as linear constraints.
+                prog.AddConstraint(Xe[k + 1, i] - next_state[i], 0.0, 0.0)
+            _add_cost(prog, model.running_cost(Xe[k], Ue[k], theta))
+        _add_cost(prog, model.final_cost(Xe[horizon], theta))
 
     def _make_options(self, extra: dict) -> SolverOptions:
         options = SolverOptions()
@@ -226,13 +259,15 @@ class MathematicalProgramOCPSolver:
         settings.update(extra)
         for key, value in settings.items():
             if isinstance(value, bool) or not isinstance(value, (int, float, str, np.integer, np.floating)):
-                raise ValueError(f"solver_options: option {key!r} must be a number or a string, got {value!r}")
+                raise ValueError(
+                    f"solver_options: option {key!r} must be a number or a string, got {value!r}"
+                )
             if isinstance(value, (np.integer, np.floating)):
                 value = value.item()
             options.SetOption(solver_id, key, value)
         return options
 
-    def _solution(self, program: OCPProgram, result: MathematicalProgramResult) -> OCPSolution:
+    def _solution(self, program: OCPProgram, result: MathematicalProgramResult, retried: bool) -> OCPSolution:
         derivatives = self.derivatives
         theta = program.theta
         horizon = program.horizon
@@ -254,6 +289,8 @@ class MathematicalProgramOCPSolver:
         cost = self._newton.total_cost(theta, states, controls)
         if self.solver_name == "snopt":
             status = f"SNOPT info {result.get_solver_details().info}"
+            if retried:
+                status += ", on a retry with Crash option 0"
         else:
             status = f"IPOPT {result.get_solver_details().ConvertStatusToString()}"
         message = f"{result.get_solution_result().name} ({status}); max dynamics defect {defect:.3g}"

@@ -11,8 +11,8 @@ import pytest
 matplotlib.use("Agg")
 os.environ.setdefault("MPLBACKEND", "Agg")
 
-from oip_drake.agent import simulate_agent  # noqa: E402
-from oip_drake.models import get_model  # noqa: E402
+from oip_drake.agent import simulate_agent
+from oip_drake.models import get_model
 
 R2_SCHEDULE = [(0, (2, 10, 1)), (20, (10, 5, 1)), (60, (10, 10, 1))]
 R3_SCHEDULE = [(0, (2, 10, 1)), (50, (10, 8, 1)), (80, (0, 5, 1))]

@@ -22,7 +22,6 @@ STATUS_FIELDS = (
 STATUS_CODES = {
     core.STATUS_INITIAL: 0,
     core.STATUS_UPDATED: 1,
-    core.STATUS_NOT_CONVERGED: 2,
     core.STATUS_SKIPPED_OBSERVATION: 3,
     core.STATUS_SKIPPED_SOLVER: 4,
     core.STATUS_SKIPPED_UPDATE: 5,
@@ -46,9 +45,15 @@ def status_vector(report: UpdateReport | None) -> np.ndarray:
     timings = report.timings
     return np.array(
         [
-            STATUS_CODES[report.status], report.step, float(report.converged), report.solver_iterations,
-            timings["total"], timings["ocp"], timings["pdp"], timings["filter"],
-        ]  # fmt: skip
+            STATUS_CODES[report.status],
+            report.step,
+            float(report.converged),
+            report.solver_iterations,
+            timings["total"],
+            timings["ocp"],
+            timings["pdp"],
+            timings["filter"],
+        ]
     )
 
 
@@ -112,7 +117,7 @@ class IntentionEstimator(LeafSystem):
         )  # fmt: skip
         self.DeclareVectorOutputPort(
             "parameter_covariance", s * s,
-            lambda context, output: output.SetFromVector(self.get_memory(context).state.covariance.reshape(-1)),
+            lambda context, output: output.SetFromVector(self._covariance(context).reshape(-1)),
             prerequisites_of_calc=ticket,
         )  # fmt: skip
         self.DeclareAbstractOutputPort(
@@ -134,11 +139,16 @@ class IntentionEstimator(LeafSystem):
     def _theta(self, context) -> np.ndarray:
         return self.get_memory(context).state.theta
 
+    def _covariance(self, context) -> np.ndarray:
+        return self.get_memory(context).state.covariance
+
     def _update(self, context, state):
         memory = self.get_memory(context)
         observation = np.array(self.get_input_port(0).Eval(context))
         new_state, report = self.estimator.advance(memory.state, observation)
-        predicted = memory.predicted_trajectory if report.predicted_states is None else report.predicted_states
+        predicted = (
+            memory.predicted_trajectory if report.predicted_states is None else report.predicted_states
+        )
         state.get_mutable_abstract_state(self._memory_index).set_value(
             EstimatorMemory(new_state, status_vector(report), predicted)
         )

@@ -60,7 +60,7 @@ class ObservationNoise(LeafSystem):
         self.DeclareVectorOutputPort("observation", size, self._calc_observation)
 
     def sample_index(self, time: float) -> int:
-        return int(math.floor(time / self.dt + 1e-6))
+        return math.floor(time / self.dt + 1e-6)
 
     def get_seed(self, context) -> int:
         return int(context.get_numeric_parameter(self._seed_index).GetAtIndex(0))
@@ -71,7 +71,9 @@ class ObservationNoise(LeafSystem):
 
     def _calc_observation(self, context, output):
         state = self.get_input_port(0).Eval(context)
-        noise = noise_sample(self.kind, self.level, self.get_seed(context), self.sample_index(context.get_time()), self.size)
+        noise = noise_sample(
+            self.kind, self.level, self.get_seed(context), self.sample_index(context.get_time()), self.size
+        )
         output.SetFromVector(state + noise)
 
 

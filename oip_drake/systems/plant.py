@@ -59,15 +59,15 @@ def ModelPlant_(T):
             )
 
         def _step(self, context, discrete_state):
-            x = context.get_discrete_state(self._state_index).get_value()
+            x = context.get_discrete_state(self._state_index).CopyToVector()
             u = self.get_input_port(0).Eval(context)
-            p = context.get_numeric_parameter(self._parameter_index).get_value()
+            p = context.get_numeric_parameter(self._parameter_index).CopyToVector()
             x_next = self.model.euler_step(np.asarray(x), np.asarray(u), np.asarray(p), self.dt)
             discrete_state.get_mutable_vector(self._state_index).SetFromVector(x_next)
 
         def get_dynamics_parameters(self, context) -> np.ndarray:
             """The dynamics parameters p (the model's ``dynamics`` block) in ``context``."""
-            return np.array(context.get_numeric_parameter(self._parameter_index).get_value())
+            return context.get_numeric_parameter(self._parameter_index).CopyToVector()
 
         def set_dynamics_parameters(self, context, p) -> None:
             p = np.asarray(p)

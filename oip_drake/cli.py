@@ -1,0 +1,127 @@
+"""The ``oip-drake`` command: simulate scenarios, run the demo and the benchmark, draw diagrams."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+
+def _memory(value: str):
+    if value.lower() in ("none", "null", "ocil"):
+        return None
+    try:
+        memory = int(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"--memory: expected an integer >= 1 or 'none', got {value!r}"
+        ) from None
+    if memory < 1:
+        raise argparse.ArgumentTypeError(f"--memory: expected an integer >= 1 or 'none', got {value!r}")
+    return memory
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="oip-drake", description="Online intention prediction of optimal-control agents with Drake."
+    )
+    commands = parser.add_subparsers(dest="command", required=True)
+
+    simulate = commands.add_parser(
+        "simulate", help="simulate a scenario file or reference scenario (r2, r3, r4)"
+    )
+    simulate.add_argument("scenario", help="path of a scenario JSON file, or r2 / r3 / r4")
+    simulate.add_argument("--out", default=None, help="output folder (default: out/<scenario name>)")
+    simulate.add_argument("--no-plots", action="store_true", help="write results.json only")
+    simulate.add_argument("--memory", type=_memory, default=argparse.SUPPRESS, help="T_m, or 'none' for OCIL")
+    simulate.add_argument("--residual-convention", choices=("paper", "reference-code"), default=None)
+    simulate.add_argument("--seed", type=int, default=None, help="override the noise seed")
+
+    demo = commands.add_parser("demo", help="run scenario R2 and write its results and figures")
+    demo.add_argument("--out", default="out/demo", help="output folder (default: out/demo)")
+
+    bench = commands.add_parser("bench", help="time the estimator and the OCP solvers (single-threaded)")
+    bench.add_argument("--no-snopt", action="store_true", help="skip the Newton-vs-SNOPT comparison")
+
+    diagram = commands.add_parser("diagram", help="write the DOT (and SVG) of each canonical diagram")
+    diagram.add_argument("--out", default="diagrams", help="output folder (default: diagrams/)")
+    return parser
+
+
+def _simulate(scenario_name: str, out: str | None, plots: bool, overrides: dict, seed: int | None) -> Path:
+    from oip_drake.diagrams import simulate
+    from oip_drake.scenarios import load_scenario
+
+    scenario = load_scenario(scenario_name)
+    if overrides:
+        scenario = scenario.with_overrides(**overrides)
+    out_dir = Path(out) if out else Path("out") / scenario.name
+    print(f"simulating {scenario.name!r}: T = {scenario.horizon}, memory = {scenario.memory}, "
+          f"convention = {scenario.residual_convention}", file=sys.stderr)  # fmt: skip
+    results = simulate(scenario, seed=seed, snapshot_steps=_snapshot_steps(scenario))
+    path = results.write_json(out_dir / "results.json")
+    written = [path]
+    if plots:
+        from oip_drake.plotting import save_figures
+
+        written += save_figures(results.to_json_dict(), out_dir)
+    final = results.goal_error[-1]
+    seconds = results.update_seconds[1:]
+    print(f"final goal error (err13) {final:.4g}, err3 {results.goal_position_error[-1]:.4g}; "
+          f"median update {1e3 * float(_median(seconds)):.1f} ms", file=sys.stderr)  # fmt: skip
+    for item in written:
+        print(item)
+    return out_dir
+
+
+def _median(values):
+    import numpy as np
+
+    return np.median(values) if len(values) else float("nan")
+
+
+def _snapshot_steps(scenario) -> tuple[int, ...]:
+    """Steps at which the predicted trajectory is kept for the top view: before each switch, the end."""
+    model = scenario.model_instance()
+    switches = [step for step, _ in scenario.goal_schedule_full(model) if step > 0]
+    return tuple(sorted({*(step - 1 for step in switches), scenario.horizon - 1}))
+
+
+def _diagram(out: str) -> None:
+    from oip_drake.diagram_files import write_diagram_files
+
+    for path in write_diagram_files(Path(out)):
+        print(path)
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    arguments = _parser().parse_args(argv)
+    try:
+        if arguments.command == "bench":
+            os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+            from oip_drake import bench
+
+            return bench.main(["--no-snopt"] if arguments.no_snopt else [])
+        os.environ.setdefault("MPLBACKEND", "Agg")
+        if arguments.command == "simulate":
+            overrides = {}
+            if hasattr(arguments, "memory"):
+                overrides["memory"] = arguments.memory
+            if arguments.residual_convention:
+                overrides["residual_convention"] = arguments.residual_convention
+            _simulate(arguments.scenario, arguments.out, not arguments.no_plots, overrides, arguments.seed)
+        elif arguments.command == "demo":
+            out_dir = _simulate("r2", arguments.out, True, {}, None)
+            print(f"demo: results and figures of scenario R2 are in {out_dir.resolve()}/", file=sys.stderr)
+        elif arguments.command == "diagram":
+            _diagram(arguments.out)
+    except (ValueError, OSError) as error:
+        print(f"oip-drake {arguments.command}: error: {error}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

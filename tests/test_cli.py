@@ -1,0 +1,46 @@
+"""The command line: simulate, error messages, diagrams; everything headless."""
+
+import json
+from pathlib import Path
+
+import matplotlib
+import pytest
+
+from oip_drake.cli import main
+from oip_drake.diagram_files import canonical_diagrams, diagram_structure
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_simulate_r2_writes_results_and_figures(tmp_path, capsys):
+    assert main(["simulate", "r2", "--out", str(tmp_path), "--residual-convention", "reference-code"]) == 0
+    data = json.loads((tmp_path / "results.json").read_text())
+    assert len(data["goal_error"]) == 100 and data["scenario"]["residual_convention"] == "reference-code"
+    assert abs(data["goal_error"][99] - 0.101) / 0.101 < 0.01
+    for name in ("goal_error.png", "top_view.png"):
+        assert (tmp_path / name).stat().st_size > 10_000
+    assert matplotlib.get_backend().lower() == "agg"
+
+
+def test_bad_scenario_field_exits_nonzero_with_one_line(tmp_path, capsys):
+    scenario = json.loads(json.dumps({"name": "bad", "horizon": 20, "memory": 5, "dt": -0.1,
+                                      "goal_schedule": [{"step": 0, "goal": [1, 2, 1]}]}))  # fmt: skip
+    path = tmp_path / "bad.json"
+    path.write_text(json.dumps(scenario))
+    assert main(["simulate", str(path), "--out", str(tmp_path / "out"), "--no-plots"]) == 2
+    error = capsys.readouterr().err.strip().splitlines()
+    assert len(error) == 1 and "dt" in error[0] and "Traceback" not in error[0]
+    assert not (tmp_path / "out").exists()
+
+
+def test_bad_memory_flag_is_a_usage_error(capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        main(["simulate", "r2", "--memory", "0"])
+    assert exit_info.value.code == 2 and "--memory" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("name", ["simulation", "replay"])
+def test_committed_diagrams_match_the_builders(name):
+    committed = json.loads((ROOT / "diagrams" / f"{name}.structure.json").read_text())
+    assert diagram_structure(canonical_diagrams()[name]) == committed
+    assert (ROOT / "diagrams" / f"{name}.dot").read_text().startswith("digraph")

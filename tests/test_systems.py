@@ -1,0 +1,230 @@
+"""The Drake systems and diagrams: equivalence with the core, scalar conversion, contexts, seeds."""
+
+import json
+
+import numpy as np
+import pytest
+from pydrake.autodiffutils import ExtractGradient, InitializeAutoDiff
+from pydrake.systems.analysis import InitializeParams, Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import LogVectorOutput, TrajectorySource
+from pydrake.trajectories import PiecewisePolynomial
+
+from oip_drake.agent import simulate_agent
+from oip_drake.diagrams import build_intention_prediction_diagram, logged, run_to_end, simulate
+from oip_drake.estimator import FilterSettings, ShiftingHorizonEstimator
+from oip_drake.models import get_model
+from oip_drake.scenarios import reference_scenario
+from oip_drake.systems import GoalSwitchingAgent, IntentionEstimator, ModelPlant, QuadrotorPlant
+
+SHORT = reference_scenario("r2").with_overrides(
+    name="short", horizon=40, goal_schedule=[(0, (2.0, 10.0, 1.0)), (15, (10.0, 5.0, 1.0))], memory=10
+)
+
+
+@pytest.mark.parametrize("convention", ["paper", "reference-code"])
+def test_diagram_equals_estimator_driven_by_hand(convention):
+    scenario = reference_scenario("r2").with_overrides(residual_convention=convention)
+    results = simulate(scenario)
+    model = scenario.model_instance()
+    estimator = ShiftingHorizonEstimator(
+        model, scenario.dt, scenario.horizon, scenario.memory, scenario.initial_theta(model),
+        scenario.filter_settings(model), convention,
+    )  # fmt: skip
+    by_hand = np.array([estimator.update(y).theta for y in results.observation])
+    np.testing.assert_allclose(results.theta, by_hand, rtol=0, atol=1e-9)
+    # The plant and agent reproduce the framework-free agent.
+    states, _ = simulate_agent(
+        model, scenario.dt, 100, model.default_theta(), scenario.goal_schedule_full(model)
+    )
+    np.testing.assert_allclose(results.true_state, states[:100], atol=1e-9)
+    if convention == "reference-code":
+        assert abs(results.goal_error[99] - 0.101) / 0.101 < 0.01
+
+
+def test_plant_autodiff_jacobian_matches_finite_differences():
+    plant = QuadrotorPlant(0.15)
+    plant_ad = plant.ToAutoDiffXd()
+    assert plant.ToSymbolic() is not None
+    rng = np.random.default_rng(3)
+    x = plant.initial_state + 0.1 * rng.normal(size=13)
+    u = 2.5 + 0.3 * rng.normal(size=4)
+
+    def step(system, context, xv, uv):
+        system.set_state(context, xv)
+        system.get_input_port(0).FixValue(context, uv)
+        return system.EvalUniquePeriodicDiscreteUpdate(context).get_vector().CopyToVector()
+
+    context_ad = plant_ad.CreateDefaultContext()
+    z = InitializeAutoDiff(np.concatenate([x, u])).reshape(-1)
+    jacobian = ExtractGradient(np.asarray(step(plant_ad, context_ad, z[:13], z[13:])).reshape(-1))
+    context = plant.CreateDefaultContext()
+    h = 1e-6
+    fd = np.empty((13, 17))
+    for j in range(17):
+        e = np.zeros(17)
+        e[j] = h
+        plus = step(plant, context, x + e[:13], u + e[13:]).copy()
+        minus = step(plant, context, x - e[:13], u - e[13:]).copy()
+        fd[:, j] = (plus - minus) / (2 * h)
+    np.testing.assert_allclose(jacobian, fd, atol=1e-7)
+
+
+def test_mass_parameter_is_per_context():
+    handles = build_intention_prediction_diagram(SHORT)
+    heavy, light = handles.create_context(), handles.create_context()
+    handles.plant.set_mass(handles.plant.GetMyMutableContextFromRoot(heavy), 1.3)
+    assert handles.plant.get_mass(handles.plant.GetMyContextFromRoot(light)) == 1.0
+    steps = SHORT.horizon
+    heavy, light = run_to_end(handles, steps, heavy), run_to_end(handles, steps, light)
+    x_heavy = logged(handles, heavy, "true_state", steps)
+    x_light = logged(handles, light, "true_state", steps)
+    assert np.abs(x_heavy[-1] - x_light[-1]).max() > 1e-2
+    fresh = run_to_end(handles, steps)
+    np.testing.assert_array_equal(logged(handles, fresh, "true_state", steps), x_light)
+
+
+def test_contexts_and_clones_evolve_independently_and_identically():
+    handles = build_intention_prediction_diagram(SHORT)
+    first = handles.create_context()
+    simulator = Simulator(handles.diagram, first)
+    simulator.Initialize()
+    simulator.AdvanceTo(4 * SHORT.dt + 0.01)
+    clone = first.Clone()
+    second = handles.create_context()
+    estimator = handles.estimator
+    before = estimator.get_memory(estimator.GetMyContextFromRoot(first)).state.theta.copy()
+    run_to_end(handles, SHORT.horizon, second)
+    # Running another context did not touch the first one.
+    np.testing.assert_array_equal(
+        estimator.get_memory(estimator.GetMyContextFromRoot(first)).state.theta, before
+    )
+    simulator.AdvanceTo(SHORT.horizon * SHORT.dt)
+    simulator = Simulator(handles.diagram, clone)
+    simulator.Initialize(InitializeParams(suppress_initialization_events=True))
+    simulator.AdvanceTo(SHORT.horizon * SHORT.dt)
+    thetas = [
+        estimator.get_memory(estimator.GetMyContextFromRoot(c)).state.theta for c in (first, clone, second)
+    ]
+    np.testing.assert_array_equal(thetas[0], thetas[1])
+    np.testing.assert_array_equal(thetas[0], thetas[2])
+
+
+def test_same_seed_same_results_different_seed_different_noise():
+    noisy = SHORT.with_overrides(noise={"kind": "normal", "sigma": 0.01, "seed": 7})
+    a, b, c = simulate(noisy), simulate(noisy), simulate(noisy, seed=8)
+    np.testing.assert_array_equal(a.observation, b.observation)
+    np.testing.assert_array_equal(a.theta, b.theta)
+    np.testing.assert_array_equal(a.status, b.status)
+    assert np.abs(a.observation - c.observation).min() > 0
+    assert np.abs(a.observation - a.true_state).max() > 1e-3
+    uniform = SHORT.with_overrides(noise={"kind": "uniform", "sigma": 0.05, "seed": 1})
+    noise = simulate(uniform).observation - a.true_state
+    assert np.abs(noise).max() <= 0.05 and np.abs(noise).max() > 0.03
+
+
+def test_estimator_in_a_user_built_point_mass_diagram():
+    model = get_model("point-mass")
+    dt, horizon = 0.1, 30
+    true_theta = model.default_theta()
+    builder = DiagramBuilder()
+    plant = builder.AddSystem(ModelPlant(model, dt))
+    agent = builder.AddSystem(GoalSwitchingAgent(model, dt, horizon, true_theta, [(0, (3.0, -2.0))]))
+    guess = true_theta.copy()
+    guess[model.parameter_layout.goal_slice] = (0.0, 0.0, 0.0, 0.0)
+    settings = FilterSettings.from_scalars(model, P0=1e-6, P0_goal_position=10.0, R=1e-6)
+    estimator = builder.AddSystem(IntentionEstimator(model, dt, horizon, 8, settings, guess))
+    builder.Connect(agent.GetOutputPort("thrusts"), plant.get_input_port(0))
+    builder.Connect(plant.GetOutputPort("state"), agent.get_input_port(0))
+    builder.Connect(plant.GetOutputPort("state"), estimator.GetInputPort("observation"))
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    simulator.Initialize()
+    simulator.AdvanceTo(horizon * dt)
+    memory = estimator.get_memory(estimator.GetMyContextFromRoot(simulator.get_context()))
+    goal = memory.state.theta[model.parameter_layout.goal_slice]
+    assert np.linalg.norm(goal[:2] - (3.0, -2.0)) < 0.05 * np.hypot(3.0, 2.0)
+
+
+def test_estimator_fed_by_a_trajectory_source(quadrotor, r2_states):
+    scenario = reference_scenario("r2")
+    steps = 30
+    times = scenario.dt * np.arange(steps)
+    builder = DiagramBuilder()
+    source = builder.AddSystem(
+        # Each sample is held from half a period before its time, so the update at k dt reads it
+        # (the hold's last segment repeats the last sample).
+        TrajectorySource(
+            PiecewisePolynomial.ZeroOrderHold(
+                np.append(times, steps * scenario.dt) - scenario.dt / 2, r2_states[: steps + 1].T
+            )
+        )
+    )
+    estimator = builder.AddSystem(
+        IntentionEstimator(
+            quadrotor,
+            scenario.dt,
+            100,
+            10,
+            scenario.filter_settings(quadrotor),
+            scenario.initial_theta(quadrotor),
+        )
+    )
+    builder.Connect(source.get_output_port(0), estimator.get_input_port(0))
+    status_logger = LogVectorOutput(estimator.GetOutputPort("status"), builder, scenario.dt)
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    simulator.AdvanceTo(steps * scenario.dt)
+    context = estimator.GetMyContextFromRoot(simulator.get_context())
+    by_hand = ShiftingHorizonEstimator(
+        quadrotor,
+        scenario.dt,
+        100,
+        10,
+        scenario.initial_theta(quadrotor),
+        scenario.filter_settings(quadrotor),
+    )
+    for k in range(steps):
+        by_hand.update(r2_states[k])
+    np.testing.assert_allclose(estimator.get_memory(context).state.theta, by_hand.state.theta, atol=1e-9)
+    predicted = estimator.GetOutputPort("predicted_trajectory").Eval(context)
+    assert predicted.shape == (100 - (steps - 1 - 10) + 1, 13)
+    codes = status_logger.FindLog(simulator.get_context()).data()[0]
+    assert set(codes[2:]) == {1.0}
+
+
+def test_port_names_and_size_mismatch_caught_at_build_time(quadrotor):
+    scenario = reference_scenario("r2")
+    estimator = IntentionEstimator(
+        quadrotor, 0.15, 100, 10, scenario.filter_settings(quadrotor), scenario.initial_theta(quadrotor)
+    )
+    names = [estimator.get_output_port(i).get_name() for i in range(estimator.num_output_ports())]
+    assert names == [
+        "goal_estimate",
+        "parameter_estimate",
+        "parameter_covariance",
+        "predicted_trajectory",
+        "status",
+    ]
+    builder = DiagramBuilder()
+    builder.AddSystem(estimator)
+    plant = builder.AddSystem(ModelPlant(get_model("point-mass"), 0.15))
+    with pytest.raises(RuntimeError, match="size"):
+        builder.Connect(plant.GetOutputPort("state"), estimator.get_input_port(0))
+
+
+def test_results_json_satisfies_design_section_8(tmp_path):
+    results = simulate(SHORT)
+    path = results.write_json(tmp_path / "results.json")
+    data = json.loads(path.read_text())
+    steps = SHORT.horizon
+    for key in ("steps", "goal_estimate", "true_goal", "goal_error", "goal_position_error", "update_seconds",
+                "solver_iterations", "theta", "parameter_variance", "status"):  # fmt: skip
+        assert len(data[key]) == steps, key
+    assert data["scenario"]["name"] == "short" and data["steps"] == list(range(steps))
+    assert len(data["goal_estimate"][0]) == 13 and len(data["theta"][0]) == 24
+    assert data["status"][0] == "initial" and set(data["status"][1:]) == {"updated"}
+    goal = np.array(data["goal_estimate"])
+    true_goal = np.array(data["true_goal"])
+    np.testing.assert_allclose(data["goal_error"], np.sum((goal - true_goal) ** 2, axis=1), rtol=1e-12)
+    np.testing.assert_allclose(true_goal[15, :3], (10, 5, 1))
