@@ -50,9 +50,12 @@ def machine_description() -> str:
                     break
     except OSError:
         pass
-    import pydrake
+    from importlib.metadata import PackageNotFoundError, version
 
-    drake_version = getattr(pydrake, "__version__", "unknown")
+    try:
+        drake_version = version("drake")
+    except PackageNotFoundError:
+        drake_version = "unknown"
     return (
         f"{cpu}, {os.cpu_count()} logical cores, Python {platform.python_version()}, "
         f"drake {drake_version}, numpy {np.__version__}, OPENBLAS_NUM_THREADS="
@@ -129,10 +132,9 @@ def main(argv: list[str] | None = None) -> int:
     print("\nper-update time in ms (median p95 max); OCP / PDP / filter medians; Newton iterations")
     print(f"{'scenario':20s} {'total':>23s}   {'ocp':>6s} {'pdp':>6s} {'filter':>6s}  iters  final err13")
     for run in runs:
-        print(
-            f"{run.name:20s} {_ms(run.total)}   {1e3 * np.median(run.ocp):6.2f} "
-            f"{1e3 * np.median(run.pdp):6.2f} {1e3 * np.median(run.filter):6.2f}  {np.mean(run.iterations):5.2f}  {run.final_goal_error:.4g}"
-        )
+        split = " ".join(f"{1e3 * np.median(values):6.2f}" for values in (run.ocp, run.pdp, run.filter))
+        tail = f"{np.mean(run.iterations):5.2f}  {run.final_goal_error:.4g}"
+        print(f"{run.name:20s} {_ms(run.total)}   {split}  {tail}")
     if not arguments.no_snopt:
         print("\ncold OCP solve from hover to (2, 10, 1), median of 3 (s)")
         print(f"{'N':>4s} {'Newton':>9s} {'SNOPT':>9s} {'speed-up':>9s} {'max |du|':>10s}")
