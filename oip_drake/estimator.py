@@ -20,6 +20,7 @@ from oip_drake.ekf import apply_floor, kalman_update
 from oip_drake.model import ControlModel
 from oip_drake.ocp import NewtonOCPSolver, NewtonOptions, Policy
 from oip_drake.pdp import PDPError, solution_sensitivity
+from oip_drake.validation import finite_vector
 
 RESIDUAL_CONVENTIONS = ("paper", "reference-code")
 
@@ -153,7 +154,7 @@ class ShiftingHorizonEstimator:
         self.memory = None if memory is None else int(memory)
         self.residual_convention = residual_convention
         s, n = model.parameter_size, model.state_size
-        self.initial_theta = _finite_vector(initial_theta, s, "initial_theta")
+        self.initial_theta = finite_vector(initial_theta, s, "initial_theta")
         self.filter_settings = _validated_filter(filter_settings, s, n)
         self.solver = NewtonOCPSolver(model, self.dt, solver_options)
         self._non_goal = model.parameter_layout.non_goal_mask
@@ -300,18 +301,6 @@ class ShiftingHorizonEstimator:
         return UpdateReport(
             step=step, status=status, theta=state.theta.copy(), covariance=state.covariance.copy(), goal=goal
         )
-
-
-def _finite_vector(value, size: int, name: str) -> np.ndarray:
-    try:
-        array = np.array(value, dtype=float).reshape(-1)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name}: expected {size} numbers, got {value!r}") from None
-    if array.shape != (size,):
-        raise ValueError(f"{name}: expected {size} numbers, got {array.shape[0]}")
-    if not np.all(np.isfinite(array)):
-        raise ValueError(f"{name}: expected finite numbers")
-    return array
 
 
 def _psd_matrix(value, size: int, name: str, positive_definite: bool) -> np.ndarray:

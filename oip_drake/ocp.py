@@ -18,6 +18,7 @@ import numpy as np
 
 from oip_drake.derivatives import ModelDerivatives, StageFirstOrder, derivatives_for
 from oip_drake.model import ControlModel
+from oip_drake.validation import finite_vector
 
 
 @dataclass(frozen=True)
@@ -87,6 +88,17 @@ class OCPSolution:
         return Policy(self.controls, self.states[:-1], self.feedback_gains)
 
 
+def adjoint_costates(first_order: StageFirstOrder, final_gradient: np.ndarray) -> np.ndarray:
+    """lambda_N = h_x, lambda_k = l_x + F' lambda_{k+1}: the costates at times 0 .. N."""
+    horizon = first_order.F.shape[0]
+    costates = np.empty((horizon + 1, final_gradient.shape[0]))
+    costates[horizon] = final_gradient
+    F, l_x = first_order.F, first_order.l_x
+    for k in range(horizon - 1, -1, -1):
+        costates[k] = l_x[k] + costates[k + 1].dot(F[k])
+    return costates
+
+
 class NewtonOCPSolver:
     """Stage-wise Newton (exact-Hessian DDP) solver of the OCP for one model and dt."""
 
@@ -115,8 +127,8 @@ class NewtonOCPSolver:
         Returns the best iterate; ``converged`` says whether the gradient test was met.
         """
         model = self.model
-        theta = _vector(theta, model.parameter_size, "theta")
-        x0 = _vector(initial_state, model.state_size, "initial_state")
+        theta = finite_vector(theta, model.parameter_size, "theta")
+        x0 = finite_vector(initial_state, model.state_size, "initial_state")
         if not (isinstance(horizon, (int, np.integer)) and horizon >= 1):
             raise ValueError(f"horizon: expected an integer >= 1, got {horizon!r}")
         horizon = int(horizon)
@@ -180,15 +192,6 @@ class NewtonOCPSolver:
             states[k + 1] = step(states[k], controls[k], theta)
         return states, controls
 
-    def _costates(self, first_order: StageFirstOrder, final_gradient: np.ndarray) -> np.ndarray:
-        horizon = first_order.F.shape[0]
-        costates = np.empty((horizon + 1, final_gradient.shape[0]))
-        costates[horizon] = final_gradient
-        F, l_x = first_order.F, first_order.l_x
-        for k in range(horizon - 1, -1, -1):
-            costates[k] = l_x[k] + costates[k + 1].dot(F[k])
-        return costates
-
     def _newton(self, theta, states, controls) -> OCPSolution:
         options = self.options
         derivatives = self.derivatives
@@ -203,7 +206,7 @@ class NewtonOCPSolver:
         while True:
             first_order = derivatives.first_order(states[:-1], controls, theta)
             _, h_x, h_xx, _ = derivatives.final(states[-1], theta)
-            costates = self._costates(first_order, h_x)
+            costates = adjoint_costates(first_order, h_x)
             gradient = first_order.l_u + np.einsum("kij,ki->kj", first_order.G, costates[1:])
             gradient_norm = float(np.max(np.abs(gradient)))
             if not np.isfinite(gradient_norm):
@@ -354,15 +357,3 @@ class NewtonOCPSolver:
 def _require(condition: bool, name: str, expected: str, value) -> None:
     if not condition:
         raise ValueError(f"{name}: expected {expected}, got {value!r}")
-
-
-def _vector(value, size: int, name: str) -> np.ndarray:
-    try:
-        array = np.array(value, dtype=float).reshape(-1)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name}: expected {size} numbers, got {value!r}") from None
-    if array.shape != (size,):
-        raise ValueError(f"{name}: expected {size} numbers, got {array.shape[0]}")
-    if not np.all(np.isfinite(array)):
-        raise ValueError(f"{name}: expected finite numbers, got {array.tolist()}")
-    return array

@@ -45,7 +45,8 @@ from pydrake.solvers import (
 from pydrake.symbolic import Expression
 
 from oip_drake.model import ControlModel
-from oip_drake.ocp import NewtonOCPSolver, OCPSolution
+from oip_drake.ocp import NewtonOCPSolver, OCPSolution, adjoint_costates
+from oip_drake.validation import finite_vector
 
 SOLVERS = ("snopt", "ipopt")
 
@@ -170,8 +171,8 @@ class MathematicalProgramOCPSolver:
         """Builds the multiple-shooting program, with its initial guess set, without solving it."""
         model = self.model
         n, m = model.state_size, model.input_size
-        theta = _vector(theta, model.parameter_size, "theta")
-        x0 = _vector(initial_state, n, "initial_state")
+        theta = finite_vector(theta, model.parameter_size, "theta")
+        x0 = finite_vector(initial_state, n, "initial_state")
         if isinstance(horizon, bool) or not (isinstance(horizon, (int, np.integer)) and horizon >= 1):
             raise ValueError(f"horizon: expected an integer >= 1, got {horizon!r}")
         horizon = int(horizon)
@@ -276,10 +277,7 @@ class MathematicalProgramOCPSolver:
         controls = np.asarray(result.GetSolution(program.controls), dtype=float).reshape(horizon, m)
         first_order = derivatives.first_order(states[:-1], controls, theta)
         _, h_x, _, _ = derivatives.final(states[-1], theta)
-        costates = np.empty((horizon + 1, n))
-        costates[horizon] = h_x
-        for k in range(horizon - 1, -1, -1):
-            costates[k] = first_order.l_x[k] + first_order.F[k].T.dot(costates[k + 1])
+        costates = adjoint_costates(first_order, h_x)
         gradient = first_order.l_u + np.einsum("kij,ki->kj", first_order.G, costates[1:])
         gradient_norm = float(np.max(np.abs(gradient)))
         defect = max(
@@ -321,15 +319,3 @@ def _is_positive_number(value) -> bool:
     if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
         return False
     return math.isfinite(float(value)) and float(value) > 0
-
-
-def _vector(value, size: int, name: str) -> np.ndarray:
-    try:
-        array = np.array(value, dtype=float).reshape(-1)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name}: expected {size} numbers, got {value!r}") from None
-    if array.shape != (size,):
-        raise ValueError(f"{name}: expected {size} numbers, got {array.shape[0]}")
-    if not np.all(np.isfinite(array)):
-        raise ValueError(f"{name}: expected finite numbers, got {array.tolist()}")
-    return array
