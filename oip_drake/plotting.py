@@ -9,7 +9,8 @@ the module works headless, and every figure is closed after saving.
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -72,15 +73,22 @@ def _xy(indices: Sequence[int] | None) -> tuple[int, int]:
     return int(indices[0]), int(indices[1])
 
 
-def _save(fig: plt.Figure, path: str | Path) -> Path:
-    """Save ``fig`` as PNG at ``path`` (creating its folder) and close it."""
-    path = Path(path)
+@contextmanager
+def _png_figure(path: str | Path, size: tuple[float, float]) -> Iterator[tuple[plt.Figure, plt.Axes]]:
+    """Yields (fig, ax); then adds the legend, saves a PNG at ``path`` and closes the figure.
+
+    The figure is closed on error too, so no figure outlives the call.
+    """
+    fig, ax = plt.subplots(figsize=size, layout="constrained")
     try:
+        yield fig, ax
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(loc="best", fontsize="small")
+        path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         fig.savefig(path, dpi=DPI, format="png")
     finally:
         plt.close(fig)
-    return path
 
 
 def plot_goal_error(results: Mapping[str, Any], path: str | Path) -> Path:
@@ -90,8 +98,7 @@ def plot_goal_error(results: Mapping[str, Any], path: str | Path) -> Path:
     count = max(err_full.size, err_position.size)
     steps = _steps(results, count)
 
-    fig, ax = plt.subplots(figsize=GOAL_ERROR_SIZE, layout="constrained")
-    try:
+    with _png_figure(path, GOAL_ERROR_SIZE) as (_, ax):
         finite = []
         for values, label, style in (
             (err_full, "goal error (all entries)", "-"),
@@ -113,12 +120,7 @@ def plot_goal_error(results: Mapping[str, Any], path: str | Path) -> Path:
         ax.set_ylabel("squared error")
         ax.set_title(_title(results))
         ax.grid(True, which="major", alpha=0.3)
-        if ax.get_legend_handles_labels()[0]:
-            ax.legend(loc="best", fontsize="small")
-    except BaseException:
-        plt.close(fig)
-        raise
-    return _save(fig, path)
+    return Path(path)
 
 
 def _goal_segments(true_goal: np.ndarray, steps: np.ndarray) -> list[tuple[float, np.ndarray]]:
@@ -141,8 +143,7 @@ def plot_top_view(results: Mapping[str, Any], path: str | Path) -> Path:
     estimate = _float_array(results.get("goal_estimate"), 2)
     true_goal = _float_array(results.get("true_goal"), 2)
 
-    fig, ax = plt.subplots(figsize=TOP_VIEW_SIZE, layout="constrained")
-    try:
+    with _png_figure(path, TOP_VIEW_SIZE) as (fig, ax):
         if true_state.size:
             ax.plot(true_state[:, sx], true_state[:, sy], "-", color="k", linewidth=1.5, label="true path")
         if observation.size:
@@ -221,12 +222,7 @@ def plot_top_view(results: Mapping[str, Any], path: str | Path) -> Path:
         ax.set_ylabel("y")
         ax.set_title(f"{_title(results)}: top view")
         ax.grid(True, alpha=0.3)
-        if ax.get_legend_handles_labels()[0]:
-            ax.legend(loc="best", fontsize="small")
-    except BaseException:
-        plt.close(fig)
-        raise
-    return _save(fig, path)
+    return Path(path)
 
 
 def save_figures(results: Mapping[str, Any], out_dir: str | Path) -> list[Path]:
