@@ -46,7 +46,6 @@ _BINARY_FUNCTIONS = {
     ExpressionKind.Min: "min_",
     ExpressionKind.Max: "max_",
 }
-_FUNCTION_NAMES = (*_UNARY_FUNCTIONS.values(), *_BINARY_FUNCTIONS.values())
 
 _VECTOR_NAMESPACE = {
     **{

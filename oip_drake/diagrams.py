@@ -268,19 +268,14 @@ def simulate(
     handles = build_intention_prediction_diagram(scenario)
     steps = scenario.horizon
     context = handles.create_context(seed)
+    simulator = Simulator(handles.diagram, context)
+    simulator.Initialize()
+    estimator_context = handles.estimator.GetMyContextFromRoot(context)
     predicted = {}
-    if snapshot_steps:
-        simulator = Simulator(handles.diagram, context)
-        simulator.Initialize()
-        estimator_context = handles.estimator.GetMyContextFromRoot(context)
-        dt = scenario.dt
-        for k in sorted(set(snapshot_steps)):
-            if 0 <= k < steps:
-                simulator.AdvanceTo((k + 0.25) * dt)
-                predicted[k] = np.array(handles.estimator.get_memory(estimator_context).predicted_trajectory)
-        simulator.AdvanceTo(steps * dt)
-    else:
-        context = run_to_end(handles, steps, context)
+    for k in sorted(step for step in set(snapshot_steps) if 0 <= step < steps):
+        simulator.AdvanceTo((k + 0.25) * scenario.dt)
+        predicted[k] = np.array(handles.estimator.get_memory(estimator_context).predicted_trajectory)
+    simulator.AdvanceTo(steps * scenario.dt)
     return results_from_logs(handles, context, steps, predicted)
 
 

@@ -215,7 +215,7 @@ class NewtonOCPSolver:
             if gradient_norm <= options.gradient_tolerance:
                 converged = True
                 message = "converged"
-                if iterations == 0 or not gains.any():
+                if iterations == 0:
                     gains = self._gains(first_order, costates, states, controls, theta, h_xx)
                 break
             if iterations >= options.max_iterations:
