@@ -5,12 +5,16 @@ from __future__ import annotations
 from collections.abc import Callable
 
 from oip_drake.model import ControlModel
+from oip_drake.models.ground_robot import GroundRobot
 from oip_drake.models.point_mass import PlanarPointMass
 from oip_drake.models.quadrotor import Quadrotor
+from oip_drake.models.quadrotor_hardware import QuadrotorHardware
 
 _REGISTRY: dict[str, Callable[[], ControlModel]] = {
     "quadrotor": Quadrotor,
     "point-mass": PlanarPointMass,
+    "quadrotor-hardware": QuadrotorHardware,
+    "ground-robot": GroundRobot,
 }
 
 
@@ -32,4 +36,13 @@ def get_model(name: str) -> ControlModel:
     return factory()
 
 
-__all__ = ["ControlModel", "PlanarPointMass", "Quadrotor", "get_model", "model_names", "register_model"]
+__all__ = [
+    "ControlModel",
+    "GroundRobot",
+    "PlanarPointMass",
+    "Quadrotor",
+    "QuadrotorHardware",
+    "get_model",
+    "model_names",
+    "register_model",
+]
