@@ -123,16 +123,27 @@ def _log_estimator(builder, estimator: IntentionEstimator, dt: float) -> dict[st
 
 
 def build_replay_diagram(
-    times: np.ndarray,
-    observations: np.ndarray,
-    estimator: IntentionEstimator,
+    times,
+    observations,
+    estimator: IntentionEstimator | None = None,
 ) -> SimulationDiagram:
     """A ``TrajectorySource`` of recorded observations (one column per sample) feeding ``estimator``.
 
-    ``times`` (K,) must be increasing; ``observations`` is (K, size of the estimator's input).
-    The source holds each sample (zero-order hold) from half a period before its time stamp, so
-    the estimator's update at a sample time reads that sample, not its neighbour.
+    Called as ``build_replay_diagram(times, observations, estimator)`` with ``times`` (K,)
+    increasing and ``observations`` (K, size of the estimator's input), or as
+    ``build_replay_diagram(recording, estimator)`` with a
+    :class:`~oip_drake.recordings.SampledRecording` at the estimator's period, whose measured
+    entries it plays. The source holds each sample (zero-order hold) from half a period before its
+    time stamp, so the estimator's update at a sample time reads that sample, not its neighbour.
     """
+    if estimator is None:
+        recording, estimator = times, observations
+        if abs(recording.dt - estimator.dt) > 1e-12:
+            raise ValueError(
+                f"recording: resampled at {recording.dt:g} s, the estimator runs at {estimator.dt:g} s"
+            )
+        times = recording.times
+        observations = recording.observations(estimator.model, estimator.estimator.measurement)
     times = np.asarray(times, dtype=float)
     observations = np.asarray(observations, dtype=float)
     size = estimator.get_input_port(0).size()
@@ -211,6 +222,8 @@ class SimulationResults:
     true_state: np.ndarray
     observation: np.ndarray
     predicted_trajectories: dict[int, np.ndarray] = field(default_factory=dict)
+    #: Per-step seconds of the update's parts: "ocp_seconds", "pdp_seconds", "filter_seconds".
+    timings: dict[str, np.ndarray] = field(default_factory=dict)
 
     def to_json_dict(self) -> dict:
         """Plain JSON (non-finite numbers as null), with extra keys for plotting."""
@@ -236,6 +249,7 @@ class SimulationResults:
             "goal_position_indices": list(model.goal_position_indices),
             "parameter_labels": list(model.parameter_layout.labels),
             "predicted_trajectories": {str(k): _plain(v) for k, v in self.predicted_trajectories.items()},
+            **{name: _plain(values) for name, values in self.timings.items()},
         }
 
     def write_json(self, path: str | Path) -> Path:
@@ -306,4 +320,8 @@ def results_from_logs(handles: SimulationDiagram, context, steps: int, predicted
         true_state=logged(handles, context, "true_state", steps),
         observation=logged(handles, context, "observation", steps),
         predicted_trajectories=predicted or {},
+        timings={
+            name: status[:, STATUS_FIELDS.index(name)]
+            for name in ("ocp_seconds", "pdp_seconds", "filter_seconds")
+        },
     )

@@ -233,3 +233,190 @@ def save_figures(results: Mapping[str, Any], out_dir: str | Path) -> list[Path]:
         plot_goal_error(results, out_dir / "goal_error.png"),
         plot_top_view(results, out_dir / "top_view.png"),
     ]
+
+
+# --- replay of a recording ------------------------------------------------------------------------
+
+PREDICTIONS_SIZE = (13.0, 4.5)
+
+
+def _ellipse_points(centre: np.ndarray, covariance: np.ndarray, scale: float = 2.0) -> np.ndarray | None:
+    """Points (64, 2) of the ``scale``-sigma ellipse of a 2x2 covariance, or None if not finite."""
+    if not (np.all(np.isfinite(centre)) and np.all(np.isfinite(covariance))):
+        return None
+    values, vectors = np.linalg.eigh(0.5 * (covariance + covariance.T))
+    angles = np.linspace(0.0, 2.0 * np.pi, 64)
+    circle = np.stack([np.cos(angles), np.sin(angles)])
+    return (centre[:, None] + vectors @ (scale * np.sqrt(np.clip(values, 0.0, None)))[:, None] * circle).T
+
+
+def _replay_common(results: Mapping[str, Any]):
+    sx, sy = _xy(results.get("position_state_indices"))
+    gx, gy = _xy(results.get("goal_position_indices"))
+    positions = list(results.get("goal_position_indices") or [0, 1])
+    recorded = _float_array(results.get("recorded_path"), 2)
+    state = _float_array(results.get("recorded_state"), 2)
+    estimate = _float_array(results.get("goal_estimate"), 2)
+    covariance = np.array(_float_array(results.get("goal_position_covariance"), 2), dtype=float)
+    if covariance.size:
+        covariance = covariance.reshape(len(estimate), len(positions), len(positions))[:, :2, :2]
+    return sx, sy, gx, gy, recorded, state, estimate, covariance
+
+
+def _draw_goals(ax, results: Mapping[str, Any], sx: int, sy: int) -> None:
+    truth = results.get("true_goal")
+    if truth is not None:
+        ax.plot(
+            truth[0],
+            truth[1],
+            "*",
+            color="gold",
+            markersize=18,
+            markeredgecolor="k",
+            zorder=5,
+            label="true goal",
+        )
+    last = results.get("last_recorded_position")
+    if last is not None and None not in last[:2]:
+        ax.plot(last[0], last[1], "s", color="0.3", markersize=7, zorder=4, label="last recorded position")
+
+
+def plot_replay_top_view(results: Mapping[str, Any], path: str | Path, ellipses: int = 4) -> Path:
+    """Top view of a replay: recorded path, goal estimate track, 2-sigma ellipses at a few steps."""
+    sx, sy, gx, gy, recorded, state, estimate, covariance = _replay_common(results)
+    with _png_figure(path, TOP_VIEW_SIZE) as (fig, ax):
+        if recorded.size:
+            ax.plot(recorded[:, 0], recorded[:, 1], "-", color="0.6", linewidth=1.0, label="recorded path")
+        if state.size:
+            ax.plot(state[:, sx], state[:, sy], ".", color="k", markersize=3, label="resampled samples")
+        if estimate.size:
+            steps = _steps(results, estimate.shape[0])
+            ax.plot(estimate[:, gx], estimate[:, gy], "-", color="tab:blue", linewidth=0.7, alpha=0.5)
+            track = ax.scatter(
+                estimate[:, gx],
+                estimate[:, gy],
+                c=steps,
+                cmap="viridis",
+                s=12,
+                zorder=3,
+                label="goal estimate",
+            )
+            fig.colorbar(track, ax=ax, label="step k of the estimate", shrink=0.8)
+            if covariance.size:
+                chosen = np.unique(np.linspace(1, estimate.shape[0] - 1, ellipses).round().astype(int))
+                for i, k in enumerate(chosen):
+                    points = _ellipse_points(estimate[k, [gx, gy]], covariance[k])
+                    if points is not None:
+                        ax.plot(
+                            points[:, 0],
+                            points[:, 1],
+                            "-",
+                            color="tab:red",
+                            linewidth=0.9,
+                            label="2-sigma ellipse (k = " + ", ".join(map(str, chosen)) + ")"
+                            if i == 0
+                            else None,
+                        )
+        _draw_goals(ax, results, sx, sy)
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m)")
+        ax.set_title(f"replay of {Path(str(results.get('source', 'recording'))).name}: top view")
+        ax.grid(True, alpha=0.3)
+    return Path(path)
+
+
+def plot_replay_predictions(results: Mapping[str, Any], path: str | Path) -> Path:
+    """The predicted trajectory at (up to) three steps, each over the path recorded so far."""
+    sx, sy, gx, gy, recorded, state, estimate, covariance = _replay_common(results)
+    predictions = results.get("predicted_trajectories") or {}
+    keys = sorted(predictions, key=lambda key: int(float(key)))[:3]
+    fig, axes = plt.subplots(
+        1, max(len(keys), 1), figsize=PREDICTIONS_SIZE, layout="constrained", squeeze=False
+    )
+    try:
+        for ax, key in zip(axes[0], keys, strict=False):
+            k = int(float(key))
+            if recorded.size:
+                ax.plot(
+                    recorded[:, 0], recorded[:, 1], "-", color="0.8", linewidth=1.0, label="recorded path"
+                )
+            if state.size:
+                ax.plot(
+                    state[: k + 1, sx], state[: k + 1, sy], "-", color="k", linewidth=1.5, label="seen so far"
+                )
+            predicted = _float_array(predictions[key], 2)
+            if predicted.size:
+                ax.plot(
+                    predicted[:, sx],
+                    predicted[:, sy],
+                    "--",
+                    color="tab:green",
+                    linewidth=1.2,
+                    label="predicted trajectory",
+                )
+            if estimate.size and k < estimate.shape[0]:
+                ax.plot(
+                    estimate[k, gx],
+                    estimate[k, gy],
+                    "X",
+                    color="tab:red",
+                    markersize=10,
+                    markeredgecolor="k",
+                    label="goal estimate",
+                )
+                points = _ellipse_points(estimate[k, [gx, gy]], covariance[k]) if covariance.size else None
+                if points is not None:
+                    ax.plot(points[:, 0], points[:, 1], "-", color="tab:red", linewidth=0.9, label="2-sigma")
+            _draw_goals(ax, results, sx, sy)
+            dt = _dt(results)
+            ax.set_title(f"k = {k}" + ("" if dt is None else f" (t = {k * dt:.1f} s)"))
+            ax.set_aspect("equal", adjustable="datalim")
+            ax.set_xlabel("x (m)")
+            ax.set_ylabel("y (m)")
+            ax.grid(True, alpha=0.3)
+        axes[0][0].legend(loc="best", fontsize="small")
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(path, dpi=DPI, format="png")
+    finally:
+        plt.close(fig)
+    return Path(path)
+
+
+def plot_replay_distance(results: Mapping[str, Any], path: str | Path) -> Path:
+    """Distance of the goal estimate to the true goal (if known) and to the last recorded position."""
+    with _png_figure(path, GOAL_ERROR_SIZE) as (_, ax):
+        for key, label, style in (
+            ("goal_distance", "to the true goal", "-"),
+            ("planar_goal_distance", "to the true goal, planar", ":"),
+            ("distance_to_last_position", "to the last recorded position", "-."),
+        ):
+            values = _float_array(results.get(key), 1)
+            if values.size:
+                ax.plot(_steps(results, values.size), np.clip(values, LOG_FLOOR, None), style, label=label)
+        for i, item in enumerate(results.get("skipped_steps") or []):
+            ax.axvline(
+                item["step"],
+                color="tab:red",
+                alpha=0.3,
+                linewidth=0.8,
+                label="skipped update" if i == 0 else None,
+            )
+        ax.set_yscale("log")
+        dt = _dt(results)
+        ax.set_xlabel("step k" if dt is None else f"step k (dt = {dt:g} s)")
+        ax.set_ylabel("distance of the goal estimate (m)")
+        ax.grid(True, which="major", alpha=0.3)
+    return Path(path)
+
+
+def save_replay_figures(results: Mapping[str, Any], out_dir: str | Path) -> list[Path]:
+    """Write ``replay_top_view.png``, ``replay_predictions.png`` and ``replay_distance.png``."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    return [
+        plot_replay_top_view(results, out_dir / "replay_top_view.png"),
+        plot_replay_predictions(results, out_dir / "replay_predictions.png"),
+        plot_replay_distance(results, out_dir / "replay_distance.png"),
+    ]

@@ -49,7 +49,7 @@ class GroundRobot(ControlModel):
         return np.array([error.dot(error)])
 
     def default_theta(self) -> np.ndarray:
-        return np.array([0.002, 1.0, 2.0, 0.5, 10.0, 1.5, -5.0])
+        return np.array([0.002, 1.0, 2.0, 0.5, 50.0, 1.5, -5.0])
 
     def default_initial_state(self) -> np.ndarray:
         return np.zeros(3)

@@ -1,0 +1,527 @@
+"""Motion-capture recordings: read, check, crop, resample at the estimator's period, turn into states.
+
+The default file layout is the common 7-column export, one row per sample::
+
+    time, x, y, z, roll, pitch, yaw        # s, m, m, m, rad, rad, rad; the header row is optional
+
+Other layouts are read with a column map, e.g. ``{"time": 0, "x": 2, "y": 3, "yaw": 7}`` (0-based
+column numbers) or ``{"time": "t", "x": "px", ...}`` (header names). Channels left out of the map
+are not recorded (their state entries are NaN and cannot be measured).
+
+Euler angles are roll about x, pitch about y, yaw about z, composed as R = Rz(yaw) Ry(pitch)
+Rx(roll) (body to inertial, the usual motion-capture convention); they become the quadrotor
+model's Hamilton quaternion [w, x, y, z] with ``rotation_matrix(q) == R``, kept continuous in
+sign from one sample to the next.
+
+Every error is a ``ValueError`` naming the problem and the 1-based file line of the row.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from oip_drake.model import ControlModel
+
+#: The channels a recording can hold, in the order of the default 7-column layout.
+CHANNELS = ("time", "x", "y", "z", "roll", "pitch", "yaw")
+REQUIRED_CHANNELS = ("time", "x", "y")
+INTERPOLATIONS = ("nearest", "linear")
+#: Time stamps closer than this (s) are the same instant when resampling.
+TIME_TOLERANCE = 1e-9
+
+
+# --- rotations --------------------------------------------------------------------------------
+
+
+def quaternion_from_euler(roll, pitch, yaw) -> np.ndarray:
+    """Hamilton quaternions [w, x, y, z] (..., 4) of R = Rz(yaw) Ry(pitch) Rx(roll)."""
+    roll, pitch, yaw = (0.5 * np.asarray(a, dtype=float) for a in (roll, pitch, yaw))
+    cr, sr, cp, sp, cy, sy = (
+        np.cos(roll),
+        np.sin(roll),
+        np.cos(pitch),
+        np.sin(pitch),
+        np.cos(yaw),
+        np.sin(yaw),
+    )
+    return np.stack(
+        [
+            cr * cp * cy + sr * sp * sy,
+            sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy,
+        ],
+        axis=-1,
+    )
+
+
+def euler_from_quaternion(q) -> np.ndarray:
+    """(roll, pitch, yaw) (..., 3) of quaternions [w, x, y, z] (normalised first)."""
+    q = np.asarray(q, dtype=float)
+    w, x, y, z = np.moveaxis(q / np.linalg.norm(q, axis=-1, keepdims=True), -1, 0)
+    roll = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = np.arcsin(np.clip(2 * (w * y - z * x), -1.0, 1.0))
+    yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return np.stack([roll, pitch, yaw], axis=-1)
+
+
+def _continuous_sign(quaternions: np.ndarray) -> np.ndarray:
+    """Flips signs so that the first quaternion has w >= 0 and neighbours have a positive dot."""
+    out = quaternions.copy()
+    previous = np.array([1.0, 0.0, 0.0, 0.0])
+    for k, q in enumerate(out):
+        if not np.all(np.isfinite(q)):
+            continue
+        if q @ previous < 0:
+            out[k] = -q
+        previous = out[k]
+    return out
+
+
+def body_rates(quaternions: np.ndarray, dt: float) -> np.ndarray:
+    """Body angular rates w from q' = 1/2 q (x) [0, w] by central differences (one-sided at the ends)."""
+    q_dot = np.gradient(quaternions, dt, axis=0)
+    w, x, y, z = quaternions.T
+    dw, dx, dy, dz = q_dot.T
+    # 2 * vector part of conj(q) (x) q'.
+    return 2 * np.stack(
+        [
+            w * dx - x * dw - y * dz + z * dy,
+            w * dy + x * dz - y * dw - z * dx,
+            w * dz - x * dy + y * dx - z * dw,
+        ],
+        axis=-1,
+    )
+
+
+# --- timing -----------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Gap:
+    """An interval between consecutive samples longer than the period (times after the first sample)."""
+
+    start: float
+    end: float
+    line: int  # file line of the sample that ends the gap
+
+    @property
+    def duration(self) -> float:
+        return self.end - self.start
+
+
+@dataclass(frozen=True)
+class TimingReport:
+    """Sample-time statistics of a recording: nominal period, jitter, and gaps longer than ``period``."""
+
+    samples: int
+    duration: float
+    median_period: float
+    jitter_std: float  # standard deviation of the sample periods (s)
+    jitter_max: float  # largest |period - median period| (s)
+    period: float  # the threshold a gap exceeds (the resampling period)
+    gaps: tuple[Gap, ...] = ()
+
+    def to_dict(self) -> dict:
+        return {
+            "samples": self.samples,
+            "duration": self.duration,
+            "median_period": self.median_period,
+            "rate_hz": 1.0 / self.median_period if self.median_period > 0 else None,
+            "jitter_std": self.jitter_std,
+            "jitter_max": self.jitter_max,
+            "gap_threshold": self.period,
+            "gaps": [
+                {"start": g.start, "end": g.end, "duration": g.duration, "line": g.line} for g in self.gaps
+            ],
+        }
+
+    def summary(self) -> str:
+        rate = 1.0 / self.median_period if self.median_period > 0 else float("nan")
+        text = (
+            f"{self.samples} samples over {self.duration:.3f} s, {rate:.1f} Hz, "
+            f"jitter {1e3 * self.jitter_std:.2f} ms std / {1e3 * self.jitter_max:.2f} ms max"
+        )
+        if self.gaps:
+            text += f"; {len(self.gaps)} gap(s) longer than {self.period:g} s: " + ", ".join(
+                f"{g.start:.3f}-{g.end:.3f} s (line {g.line})" for g in self.gaps
+            )
+        return text
+
+
+# --- recordings -------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Recording:
+    """Raw samples of a recording: time stamps (s, as in the file), positions and Euler angles.
+
+    ``positions`` (K, 3) and ``angles`` (K, 3, roll pitch yaw) hold NaN in the columns of channels
+    that were not recorded (``channels`` lists those that were); ``lines`` the file line of each row.
+    """
+
+    times: np.ndarray
+    positions: np.ndarray
+    angles: np.ndarray
+    lines: np.ndarray
+    channels: tuple[str, ...] = CHANNELS
+    source: str = "recording"
+
+    @property
+    def duration(self) -> float:
+        return float(self.times[-1] - self.times[0])
+
+    @property
+    def relative_times(self) -> np.ndarray:
+        """Time stamps relative to the first sample."""
+        return self.times - self.times[0]
+
+    def crop(self, start: float = 0.0, end: float | None = None) -> Recording:
+        """The samples in [start, end] s after the first sample (end None: to the last sample)."""
+        duration = self.duration
+        end = duration if end is None else end
+        span = (
+            f"the recording spans 0 .. {duration:.6g} s after its first sample "
+            f"(lines {self.lines[0]} .. {self.lines[-1]} of {self.source})"
+        )
+        if not (math.isfinite(start) and math.isfinite(end)) or start >= end:
+            raise ValueError(f"window: expected start < end, got [{start:g}, {end:g}] s")
+        if start < -TIME_TOLERANCE or end > duration + TIME_TOLERANCE:
+            raise ValueError(f"window: [{start:g}, {end:g}] s is outside the data: {span}")
+        relative = self.relative_times
+        keep = (relative >= start - TIME_TOLERANCE) & (relative <= end + TIME_TOLERANCE)
+        if keep.sum() < 2:
+            raise ValueError(f"window: [{start:g}, {end:g}] s holds fewer than 2 samples: {span}")
+        return Recording(
+            self.times[keep],
+            self.positions[keep],
+            self.angles[keep],
+            self.lines[keep],
+            self.channels,
+            self.source,
+        )
+
+    def timing(self, period: float | None = None) -> TimingReport:
+        """Jitter and gaps; a gap is an interval longer than ``period`` (default 1.5 median periods)."""
+        periods = np.diff(self.times)
+        median = float(np.median(periods))
+        threshold = 1.5 * median if period is None else float(period)
+        relative = self.relative_times
+        gaps = tuple(
+            Gap(float(relative[i]), float(relative[i + 1]), int(self.lines[i + 1]))
+            for i in np.flatnonzero(periods > threshold + TIME_TOLERANCE)
+        )
+        return TimingReport(
+            samples=int(self.times.size),
+            duration=self.duration,
+            median_period=median,
+            jitter_std=float(np.std(periods)),
+            jitter_max=float(np.max(np.abs(periods - median))),
+            period=threshold,
+            gaps=gaps,
+        )
+
+    def resample(
+        self, dt: float, interpolation: str = "nearest", velocities: bool = False
+    ) -> SampledRecording:
+        """Samples at t_k = t_0 + k dt (t_0 the first sample), nearest sample or linear interpolation.
+
+        A step that falls inside a gap longer than ``dt`` (between two samples more than dt apart)
+        is NaN, so the estimator skips its update. ``velocities`` adds finite-difference linear
+        velocities and body rates.
+        """
+        if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt: expected a positive number, got {dt!r}")
+        if interpolation not in INTERPOLATIONS:
+            raise ValueError(f"interpolation: expected one of {INTERPOLATIONS}, got {interpolation!r}")
+        relative = self.relative_times
+        steps = math.floor(relative[-1] / dt + 1e-9) + 1
+        times = dt * np.arange(steps)
+        after = np.clip(np.searchsorted(relative, times - TIME_TOLERANCE), 1, relative.size - 1)
+        before = after - 1
+        t0, t1 = relative[before], relative[after]
+        exact_before = np.abs(times - t0) <= TIME_TOLERANCE
+        exact_after = np.abs(times - t1) <= TIME_TOLERANCE
+        in_gap = (t1 - t0 > dt + TIME_TOLERANCE) & ~exact_before & ~exact_after
+        angles = _unwrap(self.angles)
+        if interpolation == "nearest":
+            index = np.where(times - t0 <= t1 - times, before, after)
+            positions, angles = self.positions[index], angles[index]
+        else:
+            weight = np.clip((times - t0) / (t1 - t0), 0.0, 1.0)[:, None]
+            positions = (1 - weight) * self.positions[before] + weight * self.positions[after]
+            angles = (1 - weight) * angles[before] + weight * angles[after]
+        positions = positions.copy()
+        angles = angles.copy()
+        positions[in_gap] = np.nan
+        angles[in_gap] = np.nan
+        return SampledRecording(
+            dt=float(dt),
+            times=times,
+            positions=positions,
+            angles=angles,
+            missing=in_gap,
+            channels=self.channels,
+            interpolation=interpolation,
+            velocities=bool(velocities),
+            timing=self.timing(dt),
+            start_time=float(self.times[0]),
+            source=self.source,
+            recorded_times=relative,
+            recorded_positions=self.positions,
+        )
+
+
+def _unwrap(angles: np.ndarray) -> np.ndarray:
+    """Angles unwrapped along time (columns that are not recorded stay NaN)."""
+    out = angles.copy()
+    for column in range(angles.shape[1]):
+        finite = np.isfinite(angles[:, column])
+        if finite.any():
+            out[finite, column] = np.unwrap(angles[finite, column])
+    return out
+
+
+@dataclass(frozen=True)
+class SampledRecording:
+    """A recording resampled at the estimator's period: step k is at ``times[k]`` = k dt.
+
+    ``angles`` are unwrapped along time (yaw may leave (-pi, pi]); ``missing`` marks steps inside
+    a gap (all channels NaN there).
+    """
+
+    dt: float
+    times: np.ndarray
+    positions: np.ndarray
+    angles: np.ndarray
+    missing: np.ndarray
+    channels: tuple[str, ...]
+    interpolation: str
+    velocities: bool
+    timing: TimingReport
+    start_time: float = 0.0
+    source: str = "recording"
+    recorded_times: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    recorded_positions: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+
+    @property
+    def steps(self) -> int:
+        return int(self.times.size)
+
+    def head(self, steps: int) -> SampledRecording:
+        """The first ``steps`` steps (e.g. to stop at the estimator's horizon)."""
+        return replace(
+            self,
+            times=self.times[:steps],
+            positions=self.positions[:steps],
+            angles=self.angles[:steps],
+            missing=self.missing[:steps],
+        )
+
+    def quaternions(self) -> np.ndarray:
+        """(K, 4) Hamilton quaternions [w, x, y, z] of the Euler angles, continuous in sign."""
+        return _continuous_sign(quaternion_from_euler(*self.angles.T))
+
+    def channel_values(self) -> dict[str, np.ndarray]:
+        """State entries the recording provides, keyed by the state names models use."""
+        x, y, z = self.positions.T
+        roll, pitch, yaw = self.angles.T
+        values = {"x": x, "y": y, "z": z, "rx": x, "ry": y, "rz": z, "px": x, "py": y}
+        values.update(roll=roll, pitch=pitch, yaw=yaw, psi=yaw)
+        values.update(zip(("qw", "qx", "qy", "qz"), self.quaternions().T, strict=True))
+        if self.velocities:
+            velocity = np.gradient(self.positions, self.dt, axis=0)
+            values.update(zip(("vx", "vy", "vz"), velocity.T, strict=True))
+            values.update(zip(("wx", "wy", "wz"), body_rates(self.quaternions(), self.dt).T, strict=True))
+        recorded = set(self.channels)
+        needs = {
+            "x": {"x"}, "rx": {"x"}, "px": {"x"}, "y": {"y"}, "ry": {"y"}, "py": {"y"},
+            "z": {"z"}, "rz": {"z"}, "roll": {"roll"}, "pitch": {"pitch"}, "yaw": {"yaw"}, "psi": {"yaw"},
+            "vx": {"x"}, "vy": {"y"}, "vz": {"z"},
+        }  # fmt: skip
+        attitude = {"roll", "pitch", "yaw"}
+        for name in ("qw", "qx", "qy", "qz", "wx", "wy", "wz"):
+            needs[name] = attitude
+        return {name: value for name, value in values.items() if needs[name] <= recorded}
+
+    def states(self, model: ControlModel) -> np.ndarray:
+        """(K, n) states of ``model`` (NaN where the recording has no value for a state entry)."""
+        values = self.channel_values()
+        states = np.full((self.steps, model.state_size), np.nan)
+        for i, name in enumerate(model.state_names):
+            if name in values:
+                states[:, i] = values[name]
+        return states
+
+    def observations(self, model: ControlModel, indices: Sequence[int]) -> np.ndarray:
+        """(K, len(indices)): the measured entries of :meth:`states`; every one must be recorded."""
+        values = self.channel_values()
+        for i in indices:
+            name = model.state_names[i]
+            if name not in values:
+                hint = " (estimate velocities by finite differences)" if name[0] in "vw" else ""
+                raise ValueError(
+                    f"measurement: state entry {i} ({name!r}) of model {model.name!r} is not in the "
+                    f"recording{hint}; measure fewer entries"
+                )
+        return self.states(model)[:, list(indices)]
+
+
+# --- reading and writing ----------------------------------------------------------------------
+
+
+def read_recording(
+    path: str | os.PathLike,
+    columns: Mapping[str, int | str] | None = None,
+    delimiter: str | None = None,
+) -> Recording:
+    """Reads a motion-capture log (default layout :data:`CHANNELS`, header optional).
+
+    ``columns`` maps channel names to 0-based column numbers or header names; ``delimiter`` None
+    means a comma when the line has one, else whitespace. Lines starting with ``#`` are comments.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as error:
+        raise ValueError(f"{path}: cannot read the recording: {error}") from None
+    return parse_recording(text, columns, delimiter, source=str(path))
+
+
+def parse_recording(
+    text: str,
+    columns: Mapping[str, int | str] | None = None,
+    delimiter: str | None = None,
+    source: str = "recording",
+) -> Recording:
+    """The :class:`Recording` in ``text`` (see :func:`read_recording`)."""
+    rows = []
+    for number, line in enumerate(text.splitlines(), start=1):
+        stripped = line.strip()
+        if stripped and not stripped.startswith("#"):
+            rows.append((number, _split(stripped, delimiter)))
+    if not rows:
+        raise ValueError(f"{source}: empty recording: no data rows")
+    header = None
+    if not all(_is_number(item) for item in rows[0][1]):
+        header_line, header = rows.pop(0)
+    if not rows:
+        raise ValueError(f"{source}: empty recording: a header (line {header_line}) but no data rows")
+    column_of = _column_map(columns, header, source)
+    needed = max(column_of.values()) + 1
+    names = sorted(column_of, key=column_of.get)
+    data = np.full((len(rows), len(CHANNELS)), np.nan)
+    lines = np.empty(len(rows), dtype=int)
+    for r, (number, items) in enumerate(rows):
+        if len(items) < needed:
+            raise ValueError(
+                f"{source}: line {number}: missing columns: expected at least {needed} "
+                f"({', '.join(names)}), got {len(items)}"
+            )
+        for channel, column in column_of.items():
+            item = items[column]
+            try:
+                value = float(item)
+            except ValueError:
+                raise ValueError(
+                    f"{source}: line {number}: column {column + 1} ({channel}): "
+                    f"cannot read {item!r} as a number"
+                ) from None
+            if not math.isfinite(value):
+                raise ValueError(
+                    f"{source}: line {number}: NaN or infinite value in column {column + 1} ({channel})"
+                )
+            data[r, CHANNELS.index(channel)] = value
+        lines[r] = number
+    times = data[:, 0]
+    periods = np.diff(times)
+    for i in np.flatnonzero(periods <= 0):
+        kind = "duplicate time stamp" if periods[i] == 0 else "time stamps not increasing:"
+        raise ValueError(
+            f"{source}: line {lines[i + 1]}: {kind} {times[i + 1]:.9g} s "
+            f"after {times[i]:.9g} s (line {lines[i]})"
+        )
+    if times.size < 2:
+        raise ValueError(f"{source}: line {lines[0]}: a recording needs at least 2 samples, got 1")
+    return Recording(
+        times=times,
+        positions=data[:, 1:4],
+        angles=data[:, 4:7],
+        lines=lines,
+        channels=tuple(channel for channel in CHANNELS if channel in column_of),
+        source=source,
+    )
+
+
+def _split(line: str, delimiter: str | None) -> list[str]:
+    if delimiter is None:
+        delimiter = "," if "," in line else None
+    return [item.strip() for item in line.split(delimiter)]
+
+
+def _is_number(item: str) -> bool:
+    try:
+        float(item)
+    except ValueError:
+        return False
+    return True
+
+
+def _column_map(
+    columns: Mapping[str, int | str] | None, header: list[str] | None, source: str
+) -> dict[str, int]:
+    """Channel -> 0-based column; by header names where the header has them, else by position."""
+    if columns is None:
+        lowered = [name.lower() for name in header] if header else []
+        if header and all(channel in lowered for channel in CHANNELS):
+            return {channel: lowered.index(channel) for channel in CHANNELS}
+        if header is not None and len(header) < len(CHANNELS):
+            raise ValueError(
+                f"{source}: missing columns: the header has {len(header)} columns, the default layout "
+                f"needs {len(CHANNELS)} ({', '.join(CHANNELS)}); give a column map for other layouts"
+            )
+        return {channel: i for i, channel in enumerate(CHANNELS)}
+    result = {}
+    for channel, column in columns.items():
+        if channel not in CHANNELS:
+            raise ValueError(f"columns: unknown channel {channel!r} (known: {', '.join(CHANNELS)})")
+        if isinstance(column, str):
+            if header is None or column not in header:
+                raise ValueError(
+                    f"{source}: missing columns: no header column named {column!r} (for {channel})"
+                )
+            column = header.index(column)
+        if isinstance(column, bool) or not isinstance(column, (int, np.integer)) or column < 0:
+            raise ValueError(
+                f"columns: {channel}: expected a column number >= 0 or a header name, got {column!r}"
+            )
+        result[channel] = int(column)
+    missing = [channel for channel in REQUIRED_CHANNELS if channel not in result]
+    if missing:
+        raise ValueError(f"columns: missing columns: the map needs {', '.join(missing)}")
+    return result
+
+
+def write_recording(path: str | os.PathLike, times, positions, angles, header: bool = True) -> Path:
+    """Writes the default 7-column layout (time, x, y, z, roll, pitch, yaw), one row per sample."""
+    times = np.asarray(times, dtype=float).reshape(-1)
+    positions = np.asarray(positions, dtype=float)
+    angles = np.asarray(angles, dtype=float)
+    if positions.shape != (times.size, 3) or angles.shape != (times.size, 3):
+        raise ValueError(
+            f"positions and angles: expected shape ({times.size}, 3), "
+            f"got {positions.shape} and {angles.shape}"
+        )
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    rows = np.column_stack([times, positions, angles])
+    lines = [",".join(CHANNELS)] if header else []
+    lines += [",".join(f"{value:.9g}" for value in row) for row in rows]
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    return path

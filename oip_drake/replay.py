@@ -1,0 +1,306 @@
+"""Replay of a recorded run through the estimator: recording -> resample -> replay diagram -> results.
+
+The recording (see :mod:`oip_drake.recordings`) is cropped, resampled at the estimator's period,
+turned into the measured entries of the model's state and played by a Drake ``TrajectorySource``
+into an :class:`~oip_drake.systems.IntentionEstimator` (:func:`oip_drake.diagrams.build_replay_diagram`)
+under the Simulator. Steps inside a gap of the recording are NaN: the estimator skips them and
+says so in ``status``. The results hold the goal estimate with its covariance per step, the
+predicted trajectory at three times and, given the true goal, the goal error; without one, the
+distance of the goal estimate to the last recorded position.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from pydrake.systems.analysis import Simulator
+
+from oip_drake.diagrams import build_replay_diagram, logged
+from oip_drake.estimator import FilterSettings
+from oip_drake.measurement import measurement_indices
+from oip_drake.model import ControlModel
+from oip_drake.models import get_model
+from oip_drake.recordings import Recording, SampledRecording, read_recording
+from oip_drake.systems.estimator import STATUS_FIELDS, STATUS_NAMES, IntentionEstimator
+
+#: Defaults of a replay (the filter's are those the replay tests use for a 5 mm noisy recording).
+DEFAULT_DT = 0.1
+DEFAULT_MEMORY = 30
+DEFAULT_P0 = 1e-7
+DEFAULT_P0_GOAL_POSITION = 0.01
+DEFAULT_R = 1e-4
+
+
+@dataclass(frozen=True)
+class ReplaySettings:
+    """How a recording is replayed. ``None`` for ``dt`` / ``horizon`` means the model's default
+    (``default_dt`` / ``default_horizon`` where the model has them, else 0.1 s and the recording's
+    length); ``window`` is (start, end) in s after the first sample."""
+
+    dt: float | None = None
+    window: tuple[float, float | None] | None = None
+    measurement: str | Sequence[int] = "xy"
+    interpolation: str = "nearest"
+    velocities: bool = False
+    horizon: int | None = None
+    memory: int | None = DEFAULT_MEMORY
+    P0: float = DEFAULT_P0
+    P0_goal_position: float = DEFAULT_P0_GOAL_POSITION
+    R: float = DEFAULT_R
+    initial_goal: Sequence[float] | None = None
+    true_goal: Sequence[float] | None = None
+    residual_convention: str = "paper"
+
+
+@dataclass
+class ReplayResults:
+    """Per-step arrays of one replay (step k = 0 .. steps - 1, estimates after the update at k)."""
+
+    model: ControlModel
+    settings: ReplaySettings
+    sampled: SampledRecording
+    measurement: tuple[int, ...]
+    horizon: int
+    goal_estimate: np.ndarray
+    theta: np.ndarray
+    covariance: np.ndarray  # (steps, s, s)
+    status: list[str]
+    update_seconds: np.ndarray
+    solver_iterations: np.ndarray
+    observation: np.ndarray
+    recorded_state: np.ndarray
+    predicted_trajectories: dict[int, np.ndarray] = field(default_factory=dict)
+
+    @property
+    def steps(self) -> int:
+        return int(self.goal_estimate.shape[0])
+
+    @property
+    def goal_position_estimate(self) -> np.ndarray:
+        return self.goal_estimate[:, list(self.model.goal_position_indices)]
+
+    @property
+    def true_goal_position(self) -> np.ndarray | None:
+        goal = self.settings.true_goal
+        return None if goal is None else _goal_position(self.model, goal, "true_goal")
+
+    @property
+    def last_position(self) -> np.ndarray:
+        """The last recorded position (the model's position entries) of the replayed steps."""
+        positions = self.recorded_state[:, list(self.model.position_state_indices)]
+        finite = np.flatnonzero(np.all(np.isfinite(positions), axis=1))
+        return positions[finite[-1]] if finite.size else np.full(positions.shape[1], np.nan)
+
+    def goal_distance(self) -> np.ndarray:
+        """||goal position estimate - true goal position|| per step (m); NaN without a true goal."""
+        truth = self.true_goal_position
+        if truth is None:
+            return np.full(self.steps, np.nan)
+        return np.linalg.norm(self.goal_position_estimate - truth, axis=1)
+
+    def planar_goal_distance(self) -> np.ndarray:
+        truth = self.true_goal_position
+        if truth is None:
+            return np.full(self.steps, np.nan)
+        return np.linalg.norm(self.goal_position_estimate[:, :2] - truth[:2], axis=1)
+
+    def distance_to_last_position(self) -> np.ndarray:
+        return np.linalg.norm(self.goal_position_estimate - self.last_position, axis=1)
+
+    def goal_position_covariance(self) -> np.ndarray:
+        """(steps, p, p): the covariance of the goal's position entries."""
+        start = self.model.parameter_layout.goal_slice.start
+        rows = [start + i for i in self.model.goal_position_indices]
+        return self.covariance[:, rows][:, :, rows]
+
+    def to_json_dict(self) -> dict:
+        """Plain JSON (non-finite numbers as null)."""
+        model, settings, sampled = self.model, self.settings, self.sampled
+        s = model.parameter_size
+        truth = self.true_goal_position
+        skipped = [
+            {"step": k, "status": status}
+            for k, status in enumerate(self.status)
+            if status.startswith("skipped") and status != "skipped-horizon-ended"
+        ]
+        names = model.state_names
+        result = {
+            "model": model.name,
+            "source": sampled.source,
+            "dt": sampled.dt,
+            "horizon": self.horizon,
+            "memory": settings.memory,
+            "measurement": list(self.measurement),
+            "measurement_names": [names[i] for i in self.measurement],
+            "interpolation": sampled.interpolation,
+            "velocities": sampled.velocities,
+            "window": None if settings.window is None else list(settings.window),
+            "filter": {"P0": settings.P0, "P0_goal_position": settings.P0_goal_position, "R": settings.R},
+            "residual_convention": settings.residual_convention,
+            "timing": sampled.timing.to_dict(),
+            "steps": list(range(self.steps)),
+            "times": _plain(sampled.times[: self.steps]),
+            "goal_estimate": _plain(self.goal_estimate),
+            "goal_position_covariance": _plain(self.goal_position_covariance()),
+            "theta": _plain(self.theta),
+            "parameter_variance": _plain(self.covariance.reshape(self.steps, s * s)[:, :: s + 1]),
+            "parameter_labels": list(model.parameter_layout.labels),
+            "status": list(self.status),
+            "skipped_steps": skipped,
+            "update_seconds": _plain(self.update_seconds),
+            "solver_iterations": [int(i) for i in self.solver_iterations],
+            "observation": _plain(self.observation),
+            "recorded_state": _plain(self.recorded_state),
+            "recorded_path": _plain(sampled.recorded_positions),
+            "state_names": list(names),
+            "position_state_indices": list(model.position_state_indices),
+            "goal_position_indices": list(model.goal_position_indices),
+            "last_recorded_position": _plain(self.last_position),
+            "distance_to_last_position": _plain(self.distance_to_last_position()),
+            "predicted_trajectories": {str(k): _plain(v) for k, v in self.predicted_trajectories.items()},
+            "true_goal": None if truth is None else _plain(truth),
+            "goal_distance": None if truth is None else _plain(self.goal_distance()),
+            "planar_goal_distance": None if truth is None else _plain(self.planar_goal_distance()),
+            "goal_position_error": None if truth is None else _plain(self.goal_distance() ** 2),
+        }
+        result["final"] = {
+            "step": self.steps - 1,
+            "goal_position_estimate": _plain(self.goal_position_estimate[-1]),
+            "distance_to_last_position": _plain(self.distance_to_last_position()[-1]),
+            "goal_distance": None if truth is None else _plain(self.goal_distance()[-1]),
+            "planar_goal_distance": None if truth is None else _plain(self.planar_goal_distance()[-1]),
+        }
+        return result
+
+    def write(self, out_dir: str | os.PathLike, plots: bool = True) -> list[Path]:
+        """Writes ``results.json`` and (``plots``) the replay figures into ``out_dir``."""
+        out_dir = Path(out_dir)
+        out_dir.mkdir(parents=True, exist_ok=True)
+        data = self.to_json_dict()
+        path = out_dir / "results.json"
+        path.write_text(json.dumps(data, allow_nan=False))
+        written = [path]
+        if plots:
+            from oip_drake.plotting import save_replay_figures
+
+            written += save_replay_figures(data, out_dir)
+        return written
+
+
+def replay(
+    recording: Recording | SampledRecording | str | os.PathLike,
+    model: ControlModel | str,
+    settings: ReplaySettings | None = None,
+) -> ReplayResults:
+    """Replays ``recording`` (a file, a raw or a resampled recording) through the estimator."""
+    settings = ReplaySettings() if settings is None else settings
+    model = get_model(model) if isinstance(model, str) else model
+    if not isinstance(model, ControlModel):
+        raise TypeError(f"model: expected a ControlModel or a model name, got {type(model).__name__}")
+    if isinstance(recording, (str, os.PathLike)):
+        recording = read_recording(recording)
+    dt = settings.dt if settings.dt is not None else getattr(model, "default_dt", DEFAULT_DT)
+    if isinstance(recording, SampledRecording):
+        if settings.window is not None:
+            raise ValueError("window: crop the raw recording, not a resampled one")
+        if abs(recording.dt - dt) > 1e-12:
+            raise ValueError(
+                f"dt: the recording is resampled at {recording.dt:g} s, the estimator runs at {dt:g} s"
+            )
+        sampled = recording
+    else:
+        if settings.window is not None:
+            recording = recording.crop(*settings.window)
+        sampled = recording.resample(dt, settings.interpolation, settings.velocities)
+    indices = measurement_indices(model, settings.measurement)
+    horizon = settings.horizon or getattr(model, "default_horizon", None) or sampled.steps
+    steps = min(sampled.steps, horizon)
+    if steps < 2:
+        raise ValueError(f"recording: a replay needs at least 2 samples at dt = {dt:g} s, got {steps}")
+    sampled = sampled.head(steps)
+    sampled.observations(model, indices)  # raises for measured entries the recording does not have
+
+    theta = np.array(model.default_theta(), dtype=float)
+    goal = model.default_goal_guess() if settings.initial_goal is None else settings.initial_goal
+    theta[model.parameter_layout.goal_slice] = _full_goal(model, goal, "initial_goal")
+    filter_settings = FilterSettings.from_scalars(
+        model, P0=settings.P0, P0_goal_position=settings.P0_goal_position, R=settings.R,
+        measurement_size=len(indices),
+    )  # fmt: skip
+    estimator = IntentionEstimator(
+        model, dt, horizon, settings.memory, filter_settings, theta, settings.residual_convention,
+        measurement=indices,
+    )  # fmt: skip
+    handles = build_replay_diagram(sampled, estimator)
+    context = handles.diagram.CreateDefaultContext()
+    simulator = Simulator(handles.diagram, context)
+    simulator.Initialize()
+    estimator_context = estimator.GetMyContextFromRoot(context)
+    predicted = {}
+    for k in snapshot_steps(steps):
+        simulator.AdvanceTo((k + 0.25) * dt)
+        predicted[k] = np.array(estimator.get_memory(estimator_context).predicted_trajectory)
+    simulator.AdvanceTo(steps * dt)
+
+    status = logged(handles, context, "status", steps)
+    s = model.parameter_size
+    return ReplayResults(
+        model=model,
+        settings=settings,
+        sampled=sampled,
+        measurement=indices,
+        horizon=horizon,
+        goal_estimate=logged(handles, context, "goal_estimate", steps),
+        theta=logged(handles, context, "parameter_estimate", steps),
+        covariance=logged(handles, context, "parameter_covariance", steps).reshape(steps, s, s),
+        status=[STATUS_NAMES.get(int(c), "unknown") for c in status[:, STATUS_FIELDS.index("code")]],
+        update_seconds=status[:, STATUS_FIELDS.index("update_seconds")],
+        solver_iterations=status[:, STATUS_FIELDS.index("solver_iterations")].astype(int),
+        observation=logged(handles, context, "observation", steps),
+        recorded_state=sampled.states(model),
+        predicted_trajectories=predicted,
+    )
+
+
+def snapshot_steps(steps: int) -> tuple[int, ...]:
+    """Three steps at which the predicted trajectory is kept: a third, two thirds and the end."""
+    return tuple(sorted({max(1, round(steps * fraction) - 1) for fraction in (1 / 3, 2 / 3, 1.0)}))
+
+
+def _goal_position(model: ControlModel, goal: Sequence[float], name: str) -> np.ndarray:
+    return _full_goal(model, goal, name)[list(model.goal_position_indices)]
+
+
+def _full_goal(model: ControlModel, goal: Sequence[float], name: str) -> np.ndarray:
+    """The full goal vector of ``goal`` given by its position entries or in full."""
+    goal = np.array(goal, dtype=float).reshape(-1)
+    positions = len(model.goal_position_indices)
+    if goal.shape[0] == model.goal_size:
+        full = goal
+    elif goal.shape[0] == positions:
+        full = np.array(model.default_goal_guess(), dtype=float)
+        full[list(model.goal_position_indices)] = goal
+    else:
+        sizes = sorted({positions, model.goal_size})
+        raise ValueError(f"{name}: expected {' or '.join(map(str, sizes))} numbers, got {goal.shape[0]}")
+    if not np.all(np.isfinite(full)):
+        raise ValueError(f"{name}: expected finite numbers")
+    return full
+
+
+def _plain(array: Any) -> Any:
+    """A nested list with non-finite numbers replaced by None (a float or None for a scalar)."""
+    array = np.asarray(array, dtype=float)
+    if array.ndim == 0:
+        return float(array) if np.isfinite(array) else None
+    return (
+        [_plain(row) for row in array]
+        if array.ndim > 1
+        else [float(v) if np.isfinite(v) else None for v in array]
+    )
