@@ -44,6 +44,8 @@ def _parser() -> argparse.ArgumentParser:
     bench = commands.add_parser("bench", help="time the estimator and the OCP solvers (single-threaded)")
     bench.add_argument("--no-snopt", action="store_true", help="skip the Newton-vs-SNOPT comparison")
 
+    _add_replay_parser(commands)
+
     diagram = commands.add_parser("diagram", help="write the DOT (and SVG) of each canonical diagram")
     diagram.add_argument("--out", default="diagrams", help="output folder (default: diagrams/)")
     return parser
@@ -88,6 +90,101 @@ def _snapshot_steps(scenario) -> tuple[int, ...]:
     return tuple(sorted({*(step - 1 for step in switches), scenario.horizon - 1}))
 
 
+def _numbers(value: str) -> list[float]:
+    try:
+        return [float(item) for item in value.replace(",", " ").split()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected numbers separated by commas, got {value!r}") from None
+
+
+def _add_replay_parser(commands) -> None:
+    replay = commands.add_parser(
+        "replay", help="replay a recorded motion-capture CSV through the estimator (headless)"
+    )
+    replay.add_argument("csv", help="recording: time,x,y,z,roll,pitch,yaw per row (header optional)")
+    replay.add_argument(
+        "--model", required=True, help="registered model, e.g. quadrotor-hardware, ground-robot"
+    )
+    replay.add_argument(
+        "--window",
+        nargs=2,
+        type=float,
+        metavar=("T0", "T1"),
+        default=None,
+        help="crop to [T0, T1] s after the first sample",
+    )
+    replay.add_argument("--dt", type=float, default=None, help="estimator period (default: the model's)")
+    replay.add_argument("--measure", default="xy", help="full | position | xy | i,j,.. (default: xy)")
+    replay.add_argument("--true-goal", type=_numbers, default=None, help="known goal, e.g. 2,0,0.6")
+    replay.add_argument("--initial-goal", type=_numbers, default=None, help="initial goal guess")
+    replay.add_argument("--out", default=None, help="output folder (default: out/replay-<csv name>)")
+    replay.add_argument("--horizon", type=int, default=None, help="T in steps (default: the model's)")
+    replay.add_argument("--memory", type=_memory, default=30, help="T_m, or 'none' for OCIL (default 30)")
+    replay.add_argument("--interpolation", choices=("nearest", "linear"), default="nearest")
+    replay.add_argument("--velocities", action="store_true", help="finite-difference velocities and rates")
+    replay.add_argument(
+        "--columns",
+        default=None,
+        help="column map for other layouts, e.g. time=0,x=2,y=3,yaw=7 (header names work too)",
+    )
+    replay.add_argument("--P0", type=float, default=None, help="P0 on the non-goal entries")
+    replay.add_argument("--P0-goal", type=float, default=None, help="P0 on the goal's position entries")
+    replay.add_argument("--R", type=float, default=None, help="measurement variance (R = R I)")
+    replay.add_argument("--no-plots", action="store_true", help="write results.json only")
+
+
+def _column_map(text: str | None) -> dict | None:
+    if text is None:
+        return None
+    columns = {}
+    for item in text.split(","):
+        channel, _, column = item.partition("=")
+        if not column:
+            raise ValueError(f"--columns: expected channel=column items, got {item!r}")
+        columns[channel.strip()] = int(column) if column.strip().isdigit() else column.strip()
+    return columns
+
+
+def _replay(arguments) -> Path:
+    from oip_drake import replay
+    from oip_drake.recordings import read_recording
+
+    recording = read_recording(arguments.csv, _column_map(arguments.columns))
+    filter_values = {
+        key: value
+        for key, value in (("P0", arguments.P0), ("P0_goal_position", arguments.P0_goal), ("R", arguments.R))
+        if value is not None
+    }
+    settings = replay.ReplaySettings(
+        dt=arguments.dt,
+        window=None if arguments.window is None else tuple(arguments.window),
+        measurement=arguments.measure,
+        interpolation=arguments.interpolation,
+        velocities=arguments.velocities,
+        horizon=arguments.horizon,
+        memory=arguments.memory,
+        initial_goal=arguments.initial_goal,
+        true_goal=arguments.true_goal,
+        **filter_values,
+    )
+    print(f"replaying {arguments.csv}: {recording.timing().summary()}", file=sys.stderr)
+    results = replay.replay(recording, arguments.model, settings)
+    out_dir = Path(arguments.out) if arguments.out else Path("out") / f"replay-{Path(arguments.csv).stem}"
+    written = results.write(out_dir, plots=not arguments.no_plots)
+    final = results.to_json_dict()["final"]
+    skipped = sum(status.startswith("skipped") for status in results.status)
+    summary = f"final goal estimate {final['goal_position_estimate']}"
+    if final["goal_distance"] is not None:
+        summary += f", {final['goal_distance']:.4g} m from the true goal"
+    summary += (
+        f", {final['distance_to_last_position']:.4g} m from the last recorded position; {skipped} skipped"
+    )
+    print(summary, file=sys.stderr)
+    for item in written:
+        print(item)
+    return out_dir
+
+
 def _diagram(out: str) -> None:
     from oip_drake.diagram_files import write_diagram_files
 
@@ -117,6 +214,8 @@ def main(argv: list[str] | None = None) -> int:
             print(f"demo: results and figures of scenario R2 are in {out_dir.resolve()}/", file=sys.stderr)
         elif arguments.command == "diagram":
             _diagram(arguments.out)
+        elif arguments.command == "replay":
+            _replay(arguments)
     except (ValueError, OSError) as error:
         print(f"oip-drake {arguments.command}: error: {error}", file=sys.stderr)
         return 2
