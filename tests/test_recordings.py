@@ -1,0 +1,199 @@
+"""Recordings: the CSV reader and its errors, cropping, resampling, timing report, rotations."""
+
+import numpy as np
+import pytest
+
+from oip_drake.models import get_model
+from oip_drake.models.quadrotor import quaternion_rate, rotation_matrix
+from oip_drake.recordings import (
+    body_rates,
+    euler_from_quaternion,
+    parse_recording,
+    quaternion_from_euler,
+    read_recording,
+    write_recording,
+)
+
+HEADER = "time,x,y,z,roll,pitch,yaw"
+
+
+def _rows(times):
+    return "\n".join(f"{t},{t},{2 * t},1,0,0,{0.1 * t}" for t in times)
+
+
+def _axis_rotation(angle, axis):
+    """The right-handed rotation by ``angle`` about coordinate axis 0, 1 or 2."""
+    c, s = np.cos(angle), np.sin(angle)
+    return [
+        np.array([[1, 0, 0], [0, c, -s], [0, s, c]]),
+        np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]]),
+        np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]),
+    ][axis]
+
+
+def test_euler_to_quaternion_matches_the_quadrotor_rotation_convention():
+    rng = np.random.default_rng(0)
+    angles = rng.uniform([-3, -1.5, -3], [3, 1.5, 3], size=(40, 3))
+    quaternions = quaternion_from_euler(*angles.T)
+    np.testing.assert_allclose(np.linalg.norm(quaternions, axis=1), 1.0)
+    for q, (roll, pitch, yaw) in zip(quaternions, angles, strict=True):
+        expected = _axis_rotation(yaw, 2) @ _axis_rotation(pitch, 1) @ _axis_rotation(roll, 0)
+        np.testing.assert_allclose(rotation_matrix(q), expected, atol=1e-14)
+    np.testing.assert_allclose(euler_from_quaternion(quaternions), angles, atol=1e-12)
+    # A pure yaw is a rotation about the inertial z axis; body x then points along (cos, sin, 0).
+    q = quaternion_from_euler(0.0, 0.0, np.pi / 2)
+    np.testing.assert_allclose(q, [np.cos(np.pi / 4), 0, 0, np.sin(np.pi / 4)], atol=1e-15)
+
+
+def test_body_rates_invert_the_model_quaternion_kinematics():
+    w = np.array([0.3, -0.2, 0.5])
+    dt = 1e-3
+    quaternions = [quaternion_from_euler(0.1, 0.2, 0.3)]
+    for _ in range(10):
+        quaternions.append(quaternions[-1] + dt * quaternion_rate(quaternions[-1], w))
+    np.testing.assert_allclose(body_rates(np.array(quaternions), dt)[5], w, rtol=1e-5)
+
+
+def test_default_layout_with_and_without_header_and_column_map(tmp_path):
+    times = np.array([0.0, 0.01, 0.02, 0.03])
+    with_header = parse_recording(f"{HEADER}\n{_rows(times)}\n")
+    without = parse_recording(_rows(times))
+    np.testing.assert_array_equal(with_header.times, without.times)
+    np.testing.assert_array_equal(with_header.positions[:, 1], 2 * times)
+    np.testing.assert_array_equal(with_header.lines, [2, 3, 4, 5])
+    assert with_header.channels == ("time", "x", "y", "z", "roll", "pitch", "yaw")
+    # Another layout: extra columns, different order, by header names or by column numbers.
+    text = "frame;t;heading;px;py\n" + "\n".join(f"{i};{t};{0.5 * t};{t};{-t}" for i, t in enumerate(times))
+    by_name = parse_recording(text, {"time": "t", "x": "px", "y": "py", "yaw": "heading"}, delimiter=";")
+    by_number = parse_recording(text, {"time": 1, "x": 3, "y": 4, "yaw": 2}, delimiter=";")
+    for recording in (by_name, by_number):
+        np.testing.assert_array_equal(recording.positions[:, 1], -times)
+        np.testing.assert_array_equal(recording.angles[:, 2], 0.5 * times)
+        assert np.all(np.isnan(recording.positions[:, 2])) and recording.channels == ("time", "x", "y", "yaw")
+    # The writer's format reads back exactly (to 9 significant digits).
+    path = write_recording(tmp_path / "r.csv", times, np.ones((4, 3)), np.full((4, 3), 0.25))
+    back = read_recording(path)
+    np.testing.assert_array_equal(back.times, times)
+    np.testing.assert_array_equal(back.angles, 0.25)
+
+
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ("", "empty recording: no data rows"),
+        (f"{HEADER}\n", r"empty recording: a header \(line 1\) but no data rows"),
+        (f"{HEADER}\n0,0,0,0,0,0,0\n0.01,0,0,0,0\n", r"line 3: missing columns: expected at least 7"),
+        ("t,x,y\n0,0,0\n0.01,1,1\n", "missing columns: the header has 3 columns"),
+        (
+            f"{HEADER}\n0,0,0,0,0,0,0\n0.02,0,0,0,0,0,0\n0.01,0,0,0,0,0,0\n",
+            r"line 4: time stamps not increasing",
+        ),
+        (
+            f"{HEADER}\n0,0,0,0,0,0,0\n0.01,0,0,0,0,0,0\n0.01,1,0,0,0,0,0\n",
+            r"line 4: duplicate time stamp 0.01",
+        ),
+        (
+            f"{HEADER}\n0,0,0,0,0,0,0\n0.01,0,nan,0,0,0,0\n",
+            r"line 3: NaN or infinite value in column 3 \(y\)",
+        ),
+        (f"{HEADER}\n0,0,0,0,0,0,0\n0.01,0,,0,0,0,0\n", r"line 3: column 3 \(y\): cannot read ''"),
+        (f"# comment\n{HEADER}\n\n0,0,0,0,0,0,0\n", r"line 4: a recording needs at least 2 samples"),
+    ],
+)
+def test_bad_recordings_name_the_problem_and_the_row(text, message):
+    with pytest.raises(ValueError, match=message):
+        parse_recording(text, source="bad.csv")
+
+
+def test_bad_column_maps():
+    with pytest.raises(ValueError, match="unknown channel 'speed'"):
+        parse_recording(_rows([0, 0.01]), {"time": 0, "x": 1, "y": 2, "speed": 3})
+    with pytest.raises(ValueError, match="missing columns: the map needs y"):
+        parse_recording(_rows([0, 0.01]), {"time": 0, "x": 1})
+    with pytest.raises(ValueError, match="no header column named 'px'"):
+        parse_recording(f"{HEADER}\n{_rows([0, 0.01])}", {"time": "time", "x": "px", "y": "y"})
+
+
+def test_crop_window_relative_to_the_first_sample_and_outside_the_data():
+    times = 5.0 + 0.01 * np.arange(301)
+    recording = parse_recording(_rows(times), source="flight.csv")
+    cropped = recording.crop(1.0, 2.0)
+    assert cropped.times[0] == pytest.approx(6.0) and cropped.times[-1] == pytest.approx(7.0)
+    assert cropped.lines[0] == 101
+    with pytest.raises(
+        ValueError, match=r"window: \[2, 4\] s is outside the data.*0 \.\. 3 s.*lines 1 \.\. 301"
+    ):
+        recording.crop(2.0, 4.0)
+    with pytest.raises(ValueError, match="outside the data"):
+        recording.crop(-1.0, 1.0)
+    with pytest.raises(ValueError, match="start < end"):
+        recording.crop(2.0, 1.0)
+
+
+def test_resample_nearest_and_linear_with_jitter():
+    rng = np.random.default_rng(1)
+    times = 0.01 * np.arange(201) + rng.uniform(-0.002, 0.002, 201)
+    times[0] = 0.0
+    text = "\n".join(f"{t},{3 * t},{-t},1,0,0,{0.2 * t}" for t in times)
+    recording = parse_recording(text)
+    timing = recording.timing(0.1)
+    assert timing.samples == 201 and abs(timing.median_period - 0.01) < 1e-3
+    assert 0 < timing.jitter_max < 0.0041 and timing.gaps == ()
+    nearest = recording.resample(0.1)
+    linear = recording.resample(0.1, "linear")
+    assert nearest.steps == linear.steps == int(times[-1] / 0.1 + 1e-9) + 1
+    # Nearest: off by at most the jitter plus half a sample period; linear: exact for a linear path.
+    assert np.abs(nearest.positions[:, 0] - 3 * nearest.times).max() <= 3 * 0.0071
+    np.testing.assert_allclose(linear.positions[:, 0], 3 * linear.times, atol=1e-12)
+    np.testing.assert_allclose(linear.angles[:, 2], 0.2 * linear.times, atol=1e-12)
+
+
+def test_gaps_longer_than_a_period_become_nan_steps_and_are_reported():
+    times = np.concatenate([0.01 * np.arange(0, 41), 0.01 * np.arange(66, 121)])  # 0.40 .. 0.66 s missing
+    recording = parse_recording(_rows(times), source="gappy.csv")
+    timing = recording.timing(0.1)
+    assert len(timing.gaps) == 1
+    gap = timing.gaps[0]
+    assert gap.start == pytest.approx(0.40) and gap.end == pytest.approx(0.66) and gap.line == 42
+    assert "1 gap(s) longer than 0.1 s" in timing.summary()
+    for interpolation in ("nearest", "linear"):
+        sampled = recording.resample(0.1, interpolation)
+        assert list(np.flatnonzero(sampled.missing)) == [5, 6]
+        assert np.all(np.isnan(sampled.positions[[5, 6]])) and np.all(np.isfinite(sampled.positions[[4, 7]]))
+    # A gap shorter than the period is no gap at 0.1 s.
+    assert recording.timing(0.5).gaps == ()
+
+
+def test_states_of_each_model_and_unrecorded_measurements():
+    times = 0.01 * np.arange(101)
+    text = "\n".join(f"{t},{t},{2 * t},0.6,0.01,-0.02,{0.5 * t}" for t in times)
+    sampled = parse_recording(text).resample(0.1, velocities=True)
+    quadrotor = get_model("quadrotor-hardware")
+    states = sampled.states(quadrotor)
+    np.testing.assert_allclose(
+        states[:, 0:3], np.column_stack([sampled.times, 2 * sampled.times, np.full(11, 0.6)])
+    )
+    np.testing.assert_allclose(states[:, 3:6], np.tile([1.0, 2.0, 0.0], (11, 1)), atol=1e-9)
+    np.testing.assert_allclose(states[:, 6:10], quaternion_from_euler(0.01, -0.02, 0.5 * sampled.times))
+    np.testing.assert_allclose(states[:, 12], 0.5 * np.cos(0.01) * np.cos(0.02), rtol=1e-3)  # body yaw rate
+    robot = get_model("ground-robot")
+    np.testing.assert_allclose(
+        sampled.states(robot), np.column_stack([sampled.times, 2 * sampled.times, 0.5 * sampled.times])
+    )
+    planar = parse_recording("\n".join(f"{t},{t},{2 * t}" for t in times), {"time": 0, "x": 1, "y": 2})
+    sampled = planar.resample(0.1)
+    assert sampled.observations(robot, (0, 1)).shape == (11, 2)
+    with pytest.raises(ValueError, match=r"measurement: state entry 2 \('psi'\) .* not in the recording"):
+        sampled.observations(robot, (0, 1, 2))
+    with pytest.raises(ValueError, match=r"'vx'.*finite differences"):
+        parse_recording(text).resample(0.1).observations(quadrotor, range(13))
+
+
+def test_yaw_is_unwrapped_and_quaternions_stay_continuous():
+    times = 0.01 * np.arange(401)
+    yaw = np.angle(np.exp(1j * 2.0 * times))  # wraps at pi
+    text = "\n".join(f"{t},0,0,0,0,0,{a}" for t, a in zip(times, yaw, strict=True))
+    sampled = parse_recording(text).resample(0.1, "linear")
+    np.testing.assert_allclose(sampled.angles[:, 2], 2.0 * sampled.times, atol=1e-9)
+    quaternions = sampled.quaternions()
+    assert np.all(np.sum(quaternions[1:] * quaternions[:-1], axis=1) > 0.9)
