@@ -4,6 +4,12 @@ At each step t >= 1 the estimator re-solves the agent's OCP with theta_{t-1} fro
 observed at the window start, differentiates the predicted state at t with PDP and corrects theta
 with one EKF update. ``memory=None`` keeps the window start at 0: the OCIL full-horizon baseline.
 
+The estimator may observe only part of the state (``measurement``: the measured state indices);
+the filter then uses C = S dx/dtheta. The OCP's start state is the observation at the window
+start; entries that are not measured there (or not finite) are filled, in this order, from the
+latest prediction of that state, from the first later observation in the window that has them,
+and from the model's default initial state.
+
 The estimator object holds only configuration. Everything that changes from step to step lives in
 an :class:`EstimatorState`, so that a Drake system can keep it in its Context; :meth:`advance`
 is a pure function of (state, observation). :meth:`update` is a convenience for scripts.
@@ -12,11 +18,13 @@ is a pure function of (state, observation). :meth:`update` is a convenience for 
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from oip_drake.ekf import apply_floor, kalman_update
+from oip_drake.measurement import measurement_indices
 from oip_drake.model import ControlModel
 from oip_drake.ocp import NewtonOCPSolver, NewtonOptions, Policy
 from oip_drake.pdp import PDPError, solution_sensitivity
@@ -24,12 +32,18 @@ from oip_drake.validation import finite_vector
 
 RESIDUAL_CONVENTIONS = ("paper", "reference-code")
 
+#: The estimator's Newton settings: warm-started solves of the reference scenarios converge in
+#: at most 13 iterations (cold ones at N = 120 in about 16), so a solve still unconverged after
+#: 30 is counted as failed (the update is skipped) instead of spending 100 iterations on it.
+ESTIMATOR_SOLVER_OPTIONS = NewtonOptions(max_iterations=30)
+
 #: Status strings reported by each update.
 STATUS_INITIAL = "initial"
 STATUS_UPDATED = "updated"
 STATUS_SKIPPED_OBSERVATION = "skipped-non-finite-observation"
 STATUS_SKIPPED_SOLVER = "skipped-solver-failure"
 STATUS_SKIPPED_UPDATE = "skipped-invalid-update"
+STATUS_SKIPPED_GATE = "skipped-innovation-gate"
 STATUS_HORIZON_ENDED = "skipped-horizon-ended"
 
 
@@ -38,7 +52,7 @@ class FilterSettings:
     """Covariances and the floor of the parameter filter (full matrices)."""
 
     initial_covariance: np.ndarray  # P0 (s x s)
-    measurement_covariance: np.ndarray  # R (n x n)
+    measurement_covariance: np.ndarray  # R (size of the measurement, square)
     process_covariance: np.ndarray | None = None  # Q (s x s); None means 0
     floor: float = 1e-8
 
@@ -51,9 +65,14 @@ class FilterSettings:
         R: float = 1e-7,
         Q: float = 0.0,
         floor: float = 1e-8,
+        measurement_size: int | None = None,
     ) -> FilterSettings:
-        """P0 = P0 I with ``P0_goal_position`` on the goal's position entries, R = R I, Q = Q I."""
-        s, n = model.parameter_size, model.state_size
+        """P0 = P0 I with ``P0_goal_position`` on the goal's position entries, R = R I, Q = Q I.
+
+        R has ``measurement_size`` rows (default: the state size, a full-state measurement).
+        """
+        s = model.parameter_size
+        n = model.state_size if measurement_size is None else int(measurement_size)
         diagonal = np.full(s, float(P0))
         if P0_goal_position is not None:
             goal_start = model.parameter_layout.goal_slice.start
@@ -83,7 +102,7 @@ class EstimatorState:
     step: int  # index of the last observation received; -1 before the first
     theta: np.ndarray
     covariance: np.ndarray
-    observations: np.ndarray  # (T + 1, n), rows 0..step filled
+    observations: np.ndarray  # (T + 1, measurement size), rows 0..step filled
     warm_start: WarmStart | None = None
 
 
@@ -100,6 +119,8 @@ class UpdateReport:
     prediction_index: int = 0
     predicted_states: np.ndarray | None = None  # (N + 1, n), absolute times window_start .. T
     innovation: np.ndarray | None = None
+    #: e' S^-1 e of this update's innovation (what the chi-square gate compares), when computed.
+    normalised_innovation: float = float("nan")
     solver_iterations: int = 0
     converged: bool = True
     timings: dict[str, float] = field(default_factory=lambda: dict(ocp=0.0, pdp=0.0, filter=0.0, total=0.0))
@@ -120,7 +141,18 @@ class ShiftingHorizonEstimator:
         initial_theta: the initial guess of theta.
         filter_settings: covariances and floor.
         residual_convention: "paper" (default) or "reference-code" (DESIGN section 2).
-        solver_options: settings of the Newton OCP solver.
+        solver_options: settings of the Newton OCP solver (default
+            :data:`ESTIMATOR_SOLVER_OPTIONS`).
+        measurement: the measured state entries: None or "full" (default), "position", "xy",
+            or a sequence of state indices (see :func:`oip_drake.measurement.measurement_indices`).
+            Observations and R have that size.
+        innovation_gate: a chi-square gate, off by default (None). An update whose normalised
+            innovation e' S^-1 e exceeds this threshold is skipped (status
+            ``skipped-innovation-gate``), the estimate and covariance are held and the
+            observation is not used as a start state later. With exact models and R the
+            statistic is chi-square with as many degrees of freedom as measured entries; in
+            practice the noise of the window's start state inflates it, so calibrate the
+            threshold on data (e.g. a multiple of the largest value of a clean run).
     """
 
     def __init__(
@@ -133,6 +165,8 @@ class ShiftingHorizonEstimator:
         filter_settings: FilterSettings,
         residual_convention: str = "paper",
         solver_options: NewtonOptions | None = None,
+        measurement: str | Sequence[int] | None = None,
+        innovation_gate: float | None = None,
     ):
         if not isinstance(model, ControlModel):
             raise TypeError(f"model: expected a ControlModel, got {type(model).__name__}")
@@ -153,12 +187,26 @@ class ShiftingHorizonEstimator:
         self.horizon = int(horizon)
         self.memory = None if memory is None else int(memory)
         self.residual_convention = residual_convention
-        s, n = model.parameter_size, model.state_size
+        self.measurement = measurement_indices(model, measurement)
+        if innovation_gate is not None and not (
+            isinstance(innovation_gate, (int, float, np.floating))
+            and not isinstance(innovation_gate, bool)
+            and np.isfinite(innovation_gate)
+            and innovation_gate > 0
+        ):
+            raise ValueError(f"innovation_gate: expected a positive number or None, got {innovation_gate!r}")
+        self.innovation_gate = None if innovation_gate is None else float(innovation_gate)
+        s = model.parameter_size
         self.initial_theta = finite_vector(initial_theta, s, "initial_theta")
-        self.filter_settings = _validated_filter(filter_settings, s, n)
-        self.solver = NewtonOCPSolver(model, self.dt, solver_options)
+        self.filter_settings = _validated_filter(filter_settings, s, self.measurement_size)
+        self.solver = NewtonOCPSolver(model, self.dt, solver_options or ESTIMATOR_SOLVER_OPTIONS)
         self._non_goal = model.parameter_layout.non_goal_mask
         self.state = self.initial_state()
+
+    @property
+    def measurement_size(self) -> int:
+        """The number of entries of each observation."""
+        return len(self.measurement)
 
     # --- the functional core ----------------------------------------------------------------
 
@@ -168,7 +216,7 @@ class ShiftingHorizonEstimator:
             step=-1,
             theta=apply_floor(self.initial_theta, self._non_goal, self.filter_settings.floor),
             covariance=self.filter_settings.initial_covariance.copy(),
-            observations=np.full((self.horizon + 1, self.model.state_size), np.nan),
+            observations=np.full((self.horizon + 1, self.measurement_size), np.nan),
         )
 
     def window(self, step: int) -> tuple[int, int]:
@@ -185,32 +233,34 @@ class ShiftingHorizonEstimator:
         """Takes the observation of the next step; returns the new state and a report."""
         started = time.perf_counter()
         observation = np.array(observation, dtype=float).reshape(-1)
-        n = self.model.state_size
-        if observation.shape != (n,):
-            raise ValueError(f"observation: expected {n} numbers, got {observation.shape[0]}")
+        size = self.measurement_size
+        if observation.shape != (size,):
+            raise ValueError(f"observation: expected {size} numbers, got {observation.shape[0]}")
         step = state.step + 1
         observations = state.observations.copy() if step <= self.horizon else state.observations
         if step <= self.horizon:
             observations[step] = observation
         new_state = replace(state, step=step, observations=observations)
 
-        def held(status: str) -> tuple[EstimatorState, UpdateReport]:
+        timings = dict(ocp=0.0, pdp=0.0, filter=0.0, total=0.0)
+
+        def finish(status: str, **details) -> tuple[EstimatorState, UpdateReport]:
+            """Reports ``new_state`` (theta and P held unless updated); ``details`` are report fields."""
             report = self._report(step, status, new_state)
-            report.timings["total"] = time.perf_counter() - started
+            for name, value in details.items():
+                setattr(report, name, value)
+            report.timings = {**timings, "total": time.perf_counter() - started}
             return new_state, report
 
         if not np.all(np.isfinite(observation)):
-            return held(STATUS_SKIPPED_OBSERVATION)
+            return finish(STATUS_SKIPPED_OBSERVATION)
         if step == 0:
-            return held(STATUS_INITIAL)
+            return finish(STATUS_INITIAL)
         if step >= self.horizon:
-            return held(STATUS_HORIZON_ENDED)
+            return finish(STATUS_HORIZON_ENDED)
         window_start, index = self.window(step)
-        start_state = observations[window_start]
-        if not np.all(np.isfinite(start_state)):
-            return held(STATUS_SKIPPED_OBSERVATION)
+        start_state = self.start_state(state, observations, window_start, step)
         theta = state.theta
-        timings = dict(ocp=0.0, pdp=0.0, filter=0.0, total=0.0)
 
         tic = time.perf_counter()
         try:
@@ -221,40 +271,52 @@ class ShiftingHorizonEstimator:
                 initial_policy=self._warm_policy(state, window_start),
             )
         except np.linalg.LinAlgError:
-            return held(STATUS_SKIPPED_SOLVER)
+            return finish(STATUS_SKIPPED_SOLVER, converged=False)
         timings["ocp"] = time.perf_counter() - tic
+        solved = dict(
+            window_start=window_start,
+            prediction_index=index,
+            converged=solution.converged,
+            solver_iterations=solution.iterations,
+        )
         # Rule: a prediction from a solve that did not converge is not trusted; the update is
         # skipped and the estimate and covariance are held (the next step tries again).
         if not solution.converged or not (
             np.all(np.isfinite(solution.states)) and np.all(np.isfinite(solution.controls))
         ):
-            return held(STATUS_SKIPPED_SOLVER)
+            return finish(STATUS_SKIPPED_SOLVER, **solved)
 
         tic = time.perf_counter()
         try:
             sensitivity = solution_sensitivity(self.solver.derivatives, solution, theta, stop_index=index)
         except PDPError:
-            return held(STATUS_SKIPPED_SOLVER)
+            return finish(STATUS_SKIPPED_SOLVER, **solved)
         timings["pdp"] = time.perf_counter() - tic
 
         tic = time.perf_counter()
-        innovation = observation - solution.states[index]
+        measured = list(self.measurement)
+        innovation = observation - solution.states[index][measured]
         settings = self.filter_settings
         try:
             update = kalman_update(
                 theta,
                 state.covariance,
-                sensitivity.state[index],
+                sensitivity.state[index][measured],
                 innovation,
                 settings.measurement_covariance,
                 settings.process_covariance,
             )
         except np.linalg.LinAlgError:
-            return held(STATUS_SKIPPED_UPDATE)
+            return finish(STATUS_SKIPPED_UPDATE, **solved)
         new_theta = apply_floor(update.theta, self._non_goal, settings.floor)
         timings["filter"] = time.perf_counter() - tic
-        if not (np.all(np.isfinite(new_theta)) and np.all(np.isfinite(update.covariance))):
-            return held(STATUS_SKIPPED_UPDATE)
+        solved["normalised_innovation"] = update.normalised_innovation
+        if self.innovation_gate is not None and not update.normalised_innovation <= self.innovation_gate:
+            # A rejected observation is also no start state for later windows.
+            new_state.observations[step] = np.nan
+            return finish(STATUS_SKIPPED_GATE, **solved)
+        if not (_is_finite(new_theta) and _is_finite(update.covariance) and _is_psd(update.covariance)):
+            return finish(STATUS_SKIPPED_UPDATE, **solved)
 
         new_state.theta = new_theta
         new_state.covariance = update.covariance
@@ -264,16 +326,7 @@ class ShiftingHorizonEstimator:
             feedforward=sensitivity.feedforward,
             theta=theta,
         )
-        report = self._report(step, STATUS_UPDATED, new_state)
-        report.window_start = window_start
-        report.prediction_index = index
-        report.predicted_states = solution.states
-        report.innovation = innovation
-        report.solver_iterations = solution.iterations
-        report.converged = solution.converged
-        timings["total"] = time.perf_counter() - started
-        report.timings = timings
-        return new_state, report
+        return finish(STATUS_UPDATED, predicted_states=solution.states, innovation=innovation, **solved)
 
     # --- the stateful convenience -----------------------------------------------------------
 
@@ -284,6 +337,35 @@ class ShiftingHorizonEstimator:
         """Feeds one observation to the estimator's own state (see :meth:`advance`)."""
         self.state, report = self.advance(self.state, observation)
         return report
+
+    def start_state(self, state: EstimatorState, observations: np.ndarray, window_start: int, step: int):
+        """The OCP's start state for the window starting at ``window_start`` (see the module doc).
+
+        Measured, finite entries come from the observation at the window start; the others from
+        the latest prediction of that state, then from the first later observation in the
+        window (up to ``step``) that has them, then from the model's default initial state.
+        """
+        n = self.model.state_size
+        measured = list(self.measurement)
+        start = np.full(n, np.nan)
+        start[measured] = observations[window_start]
+        if np.all(np.isfinite(start)):
+            return start
+        warm = state.warm_start
+        if warm is not None and 0 <= window_start - warm.window_start < warm.policy.states.shape[0]:
+            predicted = warm.policy.states[window_start - warm.window_start]
+            missing = ~np.isfinite(start)
+            start[missing] = predicted[missing]
+        for row in observations[window_start + 1 : step + 1]:
+            missing = ~np.isfinite(start)
+            if not missing.any():
+                break
+            later = np.full(n, np.nan)
+            later[measured] = row
+            start[missing] = later[missing]
+        missing = ~np.isfinite(start)
+        start[missing] = self.model.default_initial_state()[missing]
+        return start
 
     # --- internals --------------------------------------------------------------------------
 
@@ -301,6 +383,16 @@ class ShiftingHorizonEstimator:
         return UpdateReport(
             step=step, status=status, theta=state.theta.copy(), covariance=state.covariance.copy(), goal=goal
         )
+
+
+def _is_finite(array: np.ndarray) -> bool:
+    return bool(np.all(np.isfinite(array)))
+
+
+def _is_psd(matrix: np.ndarray) -> bool:
+    """Symmetric positive semi-definite up to round-off."""
+    scale = max(1.0, float(np.abs(matrix).max()))
+    return bool(np.linalg.eigvalsh(matrix).min() >= -1e-12 * scale)
 
 
 def _psd_matrix(value, size: int, name: str, positive_definite: bool) -> np.ndarray:
@@ -322,7 +414,7 @@ def _psd_matrix(value, size: int, name: str, positive_definite: bool) -> np.ndar
     return matrix
 
 
-def _validated_filter(settings: FilterSettings, s: int, n: int) -> FilterSettings:
+def _validated_filter(settings: FilterSettings, s: int, measurement_size: int) -> FilterSettings:
     if not isinstance(settings, FilterSettings):
         raise TypeError(f"filter_settings: expected FilterSettings, got {type(settings).__name__}")
     floor = settings.floor
@@ -331,7 +423,9 @@ def _validated_filter(settings: FilterSettings, s: int, n: int) -> FilterSetting
     Q = settings.process_covariance
     return FilterSettings(
         initial_covariance=_psd_matrix(settings.initial_covariance, s, "P0", positive_definite=False),
-        measurement_covariance=_psd_matrix(settings.measurement_covariance, n, "R", positive_definite=True),
+        measurement_covariance=_psd_matrix(
+            settings.measurement_covariance, measurement_size, "R", positive_definite=True
+        ),
         process_covariance=None if Q is None else _psd_matrix(Q, s, "Q", positive_definite=False),
         floor=float(floor),
     )

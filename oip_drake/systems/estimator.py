@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -16,7 +17,7 @@ from oip_drake.ocp import NewtonOptions
 #: Entries of the ``status`` output, in order.
 STATUS_FIELDS = (
     "code", "step", "converged", "solver_iterations",
-    "update_seconds", "ocp_seconds", "pdp_seconds", "filter_seconds",
+    "update_seconds", "ocp_seconds", "pdp_seconds", "filter_seconds", "normalised_innovation",
 )  # fmt: skip
 #: The ``code`` entry of ``status``: -1 before the first observation, then one of these.
 STATUS_CODES = {
@@ -26,6 +27,7 @@ STATUS_CODES = {
     core.STATUS_SKIPPED_SOLVER: 4,
     core.STATUS_SKIPPED_UPDATE: 5,
     core.STATUS_HORIZON_ENDED: 6,
+    core.STATUS_SKIPPED_GATE: 7,
 }
 STATUS_NAMES = {code: name for name, code in STATUS_CODES.items()}
 
@@ -41,7 +43,7 @@ class EstimatorMemory:
 
 def status_vector(report: UpdateReport | None) -> np.ndarray:
     if report is None:
-        return np.array([-1.0, -1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+        return np.array([-1.0, -1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
     timings = report.timings
     return np.array(
         [
@@ -53,6 +55,7 @@ def status_vector(report: UpdateReport | None) -> np.ndarray:
             timings["ocp"],
             timings["pdp"],
             timings["filter"],
+            report.normalised_innovation if np.isfinite(report.normalised_innovation) else 0.0,
         ]
     )
 
@@ -61,9 +64,10 @@ class IntentionEstimator(LeafSystem):
     """Estimates the goal (and theta) of an observed agent online, once per period dt.
 
     Wraps :class:`~oip_drake.estimator.ShiftingHorizonEstimator`: at each sample time k dt it
-    takes ``observation`` as the state observed at step k and makes one update. All run-time
-    state (theta, covariance, observation memory, warm start, last status) is abstract state in
-    the Context, so two contexts never share anything.
+    takes ``observation`` as the state observed at step k (its measured entries, see
+    ``measurement``) and makes one update. All run-time state (theta, covariance, observation
+    memory, warm start, last status) is abstract state in the Context, so two contexts never
+    share anything.
 
     .. pydrake_system::
 
@@ -92,17 +96,20 @@ class IntentionEstimator(LeafSystem):
         initial_theta: np.ndarray,
         residual_convention: str = "paper",
         solver_options: NewtonOptions | None = None,
+        measurement: str | Sequence[int] | None = None,
+        innovation_gate: float | None = None,
     ):
         LeafSystem.__init__(self)
         self.estimator = ShiftingHorizonEstimator(
-            model, dt, horizon, memory, initial_theta, filter_settings, residual_convention, solver_options
-        )
+            model, dt, horizon, memory, initial_theta, filter_settings, residual_convention, solver_options,
+            measurement, innovation_gate,
+        )  # fmt: skip
         self.model = model
         self.dt = self.estimator.dt
         n, s = model.state_size, model.parameter_size
         initial = EstimatorMemory(self.estimator.initial_state(), status_vector(None), np.zeros((0, n)))
         self._memory_index = self.DeclareAbstractState(AbstractValue.Make(initial))
-        self.DeclareVectorInputPort("observation", n)
+        self.DeclareVectorInputPort("observation", self.estimator.measurement_size)
         ticket = {self.abstract_state_ticket(self._memory_index)}
         goal_slice = model.parameter_layout.goal_slice
         self.DeclareVectorOutputPort(

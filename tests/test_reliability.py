@@ -1,0 +1,228 @@
+"""Reliability: bad observations, the chi-square gate, partial measurements, stress and memory."""
+
+import numpy as np
+import pytest
+from conftest import R2_SCHEDULE, R3_SCHEDULE, default_guess, goal_errors
+
+from oip_drake.estimator import (
+    STATUS_SKIPPED_GATE,
+    STATUS_SKIPPED_OBSERVATION,
+    FilterSettings,
+    ShiftingHorizonEstimator,
+)
+from oip_drake.measurement import measurement_indices, selection_matrix
+
+
+def make(model, horizon=100, memory=10, theta0=None, settings=None, **kwargs):
+    if settings is None:
+        size = len(measurement_indices(model, kwargs.get("measurement")))
+        settings = FilterSettings.from_scalars(model, measurement_size=size)
+    return ShiftingHorizonEstimator(
+        model, 0.15, horizon, memory,
+        default_guess(model) if theta0 is None else theta0,
+        settings, **kwargs,
+    )  # fmt: skip
+
+
+def feed(estimator, observations):
+    return [estimator.update(y) for y in observations]
+
+
+def all_finite(reports):
+    return all(np.isfinite(r.theta).all() and np.isfinite(r.covariance).all() for r in reports)
+
+
+# --- bad observations --------------------------------------------------------------------------
+
+
+def test_nan_and_inf_observations_are_skipped_and_the_run_recovers(quadrotor, r2_states):
+    clean = feed(make(quadrotor), r2_states[:100])
+    rng = np.random.default_rng(5)
+    bad_steps = sorted(rng.choice(np.arange(1, 100), size=10, replace=False).tolist())
+    observations = r2_states[:100].copy()
+    for i, step in enumerate(bad_steps):
+        entry = rng.integers(13)
+        observations[step, entry] = (np.nan, np.inf, -np.inf)[i % 3]
+    reports = feed(make(quadrotor), observations)
+    skipped = [r.step for r in reports if r.status == STATUS_SKIPPED_OBSERVATION]
+    assert skipped == bad_steps
+    for step in bad_steps:  # the estimate and covariance are held over a skipped step
+        np.testing.assert_array_equal(reports[step].theta, reports[step - 1].theta)
+        np.testing.assert_array_equal(reports[step].covariance, reports[step - 1].covariance)
+    assert all_finite(reports)
+    err13_clean, err3_clean = goal_errors(quadrotor, clean, R2_SCHEDULE)
+    err13, err3 = goal_errors(quadrotor, reports, R2_SCHEDULE)
+    assert err13[-1] <= 2 * err13_clean[-1], (err13[-1], err13_clean[-1])
+    assert err3[-1] <= 2 * err3_clean[-1], (err3[-1], err3_clean[-1])
+
+
+def test_non_finite_first_observation_uses_the_next_one_as_start_state(quadrotor, r2_states):
+    observations = r2_states[:30].copy()
+    observations[0] = np.nan
+    estimator = make(quadrotor)
+    reports = feed(estimator, observations)
+    assert reports[0].status == STATUS_SKIPPED_OBSERVATION
+    assert all(r.status == "updated" for r in reports[1:]), [r.status for r in reports]
+    assert all_finite(reports)
+    # Update 1's window starts at 0; its start state falls back to the observation at 1.
+    start = estimator.start_state(estimator.state, estimator.state.observations, 0, 1)
+    np.testing.assert_array_equal(start, r2_states[1])
+
+
+def test_start_state_fills_unmeasured_entries_from_prediction_then_later_rows_then_default(quadrotor):
+    estimator = make(quadrotor, measurement="position")
+    n = quadrotor.state_size
+    state = estimator.initial_state()
+    observations = np.full((101, 3), np.nan)
+    observations[2] = (1.0, 2.0, 3.0)
+    observations[3] = (4.0, 5.0, 6.0)
+    start = estimator.start_state(state, observations, 2, 3)
+    expected = quadrotor.default_initial_state().copy()
+    expected[:3] = (1.0, 2.0, 3.0)
+    np.testing.assert_array_equal(start, expected)
+    # Non-finite at the window start: the first later row with the entry.
+    observations[2, 1] = np.nan
+    start = estimator.start_state(state, observations, 2, 3)
+    np.testing.assert_array_equal(start[:3], (1.0, 5.0, 3.0))
+    # A prediction of the start state wins over later rows and the default.
+    state, _ = estimator.advance(state, np.zeros(3))
+    state, report = estimator.advance(state, np.zeros(3))
+    assert report.status == "updated"
+    predicted = state.warm_start.policy.states[0]
+    start = estimator.start_state(state, observations, 0, 3)
+    np.testing.assert_array_equal(start[3:], predicted[3:])
+    assert start.shape == (n,)
+
+
+# --- the chi-square gate ------------------------------------------------------------------------
+
+
+def test_gate_rejects_outliers_and_holds_the_estimate(quadrotor, r2_states):
+    clean = feed(make(quadrotor), r2_states[:60])
+    assert all(r.status != STATUS_SKIPPED_GATE for r in clean)  # off by default
+    largest = max(r.normalised_innovation for r in clean[1:])
+    observations = r2_states[:60].copy()
+    outliers = [25, 40]
+    observations[outliers, :3] += 1.0  # 1 m jumps
+    gated = feed(make(quadrotor, innovation_gate=10 * largest), observations)
+    assert [r.step for r in gated if r.status == STATUS_SKIPPED_GATE] == outliers
+    for step in outliers:
+        np.testing.assert_array_equal(gated[step].theta, gated[step - 1].theta)
+        assert gated[step].normalised_innovation > 10 * largest
+    # A rejected observation is no later start state: the gated run stays close to the clean one.
+    _, err3_clean = goal_errors(quadrotor, clean, R2_SCHEDULE)
+    _, err3_gated = goal_errors(quadrotor, gated, R2_SCHEDULE)
+    assert err3_gated[-1] <= 2 * err3_clean[-1], (err3_gated[-1], err3_clean[-1])
+    ungated = feed(make(quadrotor), observations)
+    _, err3_ungated = goal_errors(quadrotor, ungated, R2_SCHEDULE)
+    assert err3_ungated[-1] > 1.5 * err3_clean[-1]  # measured: 6.77 ungated, 3.79 clean, 3.43 gated
+
+
+def test_a_gate_that_never_triggers_changes_nothing(quadrotor, r2_states):
+    plain = feed(make(quadrotor), r2_states[:25])
+    gated = feed(make(quadrotor, innovation_gate=1e300), r2_states[:25])
+    for a, b in zip(plain, gated, strict=True):
+        np.testing.assert_array_equal(a.theta, b.theta)
+
+
+# --- partial measurements -----------------------------------------------------------------------
+
+
+def test_identity_selection_equals_the_full_state_filter(quadrotor, r2_states):
+    full = feed(make(quadrotor), r2_states[:30])
+    order = list(range(13))
+    same = feed(make(quadrotor, measurement=order), r2_states[:30])
+    # A permuted full selection with R permuted alike is the same filter up to round-off.
+    permutation = np.random.default_rng(1).permutation(13)
+    permuted = feed(make(quadrotor, measurement=permutation.tolist()), r2_states[:30, permutation])
+    for a, b, c in zip(full, same, permuted, strict=True):
+        np.testing.assert_array_equal(a.theta, b.theta)
+        np.testing.assert_allclose(c.theta, a.theta, rtol=1e-9, atol=1e-12)
+
+
+def test_position_measurement_uses_the_selected_rows_of_the_sensitivity(quadrotor, r2_states):
+    """One update measured by position equals the EKF with C = S dx/dtheta computed here."""
+    from oip_drake.ekf import kalman_update
+    from oip_drake.pdp import solution_sensitivity
+
+    indices = measurement_indices(quadrotor, "position")
+    estimator = make(quadrotor, measurement="position")
+    state = estimator.initial_state()
+    state, _ = estimator.advance(state, r2_states[0, :3])
+    new_state, report = estimator.advance(state, r2_states[1, :3])
+    start = estimator.start_state(state, new_state.observations, 0, 1)
+    solution = estimator.solver.solve(state.theta, start, 100)
+    sensitivity = solution_sensitivity(estimator.solver.derivatives, solution, state.theta, stop_index=1)
+    S = selection_matrix(indices, 13)
+    settings = estimator.filter_settings
+    expected = kalman_update(
+        state.theta, state.covariance, S @ sensitivity.state[1],
+        r2_states[1, :3] - S @ solution.states[1], settings.measurement_covariance,
+    )  # fmt: skip
+    np.testing.assert_allclose(report.theta, expected.theta, rtol=1e-8, atol=1e-12)
+    assert settings.measurement_covariance.shape == (3, 3)
+
+
+def test_position_only_estimator_finds_the_first_goal(quadrotor, r2_states):
+    settings = FilterSettings.from_scalars(quadrotor, measurement_size=3)
+    reports = feed(
+        make(quadrotor, horizon=100, measurement="position", settings=settings), r2_states[:20, :3]
+    )
+    _, err3 = goal_errors(quadrotor, reports, R2_SCHEDULE)
+    assert all_finite(reports)
+    assert err3[19] < 0.5 * err3[1], (err3[1], err3[19])
+
+
+@pytest.mark.parametrize(
+    "spec, message",
+    [
+        ([], "at least one"),
+        ([0, 0], "distinct"),
+        ([13], "outside"),
+        ([-1], "outside"),
+        ([1.5], "integer"),
+        ("speed", "expected one of"),
+        (7, "sequence"),
+    ],
+)
+def test_bad_measurement_specs(quadrotor, spec, message):
+    with pytest.raises(ValueError, match=f"measurement: .*{message}"):
+        measurement_indices(quadrotor, spec)
+
+
+def test_named_measurements(quadrotor, point_mass):
+    assert measurement_indices(quadrotor, "position") == (0, 1, 2)
+    assert measurement_indices(quadrotor, "xy") == (0, 1)
+    assert measurement_indices(quadrotor, "0,1,5") == (0, 1, 5)
+    assert measurement_indices(point_mass, None) == (0, 1, 2, 3)
+
+
+# --- stress: random +-25 % initial guesses ------------------------------------------------------
+
+
+def spread_guess(model, seed, spread=0.25):
+    rng = np.random.default_rng(seed)
+    theta = default_guess(model)
+    mask = model.parameter_layout.non_goal_mask
+    theta[mask] = model.default_theta()[mask] * (1 + spread * 2 * (rng.uniform(size=mask.sum()) - 0.5))
+    return theta
+
+
+@pytest.mark.parametrize("memory", [None, 10], ids=["r3-ocil", "r4-shifting"])
+def test_stress_random_guesses_never_produce_nan(quadrotor, r3_states, memory):
+    """20 seeds of R3 / R4 with +-25 % non-goal guesses: no NaN anywhere (the reference code's
+    OCIL diverged to NaN on one of five seeds). The count of err13 > 10 at the end is printed."""
+    final_errors, skipped = [], []
+    for seed in range(20):
+        reports = feed(
+            make(quadrotor, horizon=120, memory=memory, theta0=spread_guess(quadrotor, seed)), r3_states[:120]
+        )
+        assert all_finite(reports), seed
+        assert all(np.isfinite(r.goal).all() for r in reports)
+        err13, _ = goal_errors(quadrotor, reports, R3_SCHEDULE)
+        final_errors.append(err13[-1])
+        skipped.append(sum(r.status.startswith("skipped") for r in reports))
+    final_errors = np.array(final_errors)
+    print(f"memory={memory}: err13 > 10 at the end in {(final_errors > 10).sum()} of 20 seeds; "
+          f"median final err13 {np.median(final_errors):.3g}; skipped updates per run {skipped}")  # fmt: skip
+    assert np.isfinite(final_errors).all()
