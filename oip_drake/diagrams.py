@@ -23,10 +23,12 @@ from pathlib import Path
 import numpy as np
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import Diagram, DiagramBuilder
-from pydrake.systems.primitives import LogVectorOutput, TrajectorySource, VectorLogSink
+from pydrake.systems.primitives import LogVectorOutput, MatrixGain, TrajectorySource, VectorLogSink
 from pydrake.trajectories import PiecewisePolynomial
 
+from oip_drake.measurement import selection_matrix
 from oip_drake.model import ControlModel
+from oip_drake.ocp import NewtonOptions
 from oip_drake.scenarios import Scenario
 from oip_drake.systems.agent import GoalSwitchingAgent
 from oip_drake.systems.estimator import STATUS_FIELDS, STATUS_NAMES, IntentionEstimator
@@ -65,11 +67,14 @@ def _plant_for(model: ControlModel, dt: float, initial_state: np.ndarray):
     return ModelPlant(model, dt, initial_state, "input")
 
 
-def build_intention_prediction_diagram(scenario: Scenario, plant=None) -> SimulationDiagram:
+def build_intention_prediction_diagram(
+    scenario: Scenario, plant=None, solver_options: NewtonOptions | None = None
+) -> SimulationDiagram:
     """The simulation diagram of ``scenario``: agent, plant, observation noise, estimator, loggers.
 
     ``plant`` replaces the default plant built from the scenario's model (it needs one input
-    port for the agent's input and a ``state`` output port).
+    port for the agent's input and a ``state`` output port). ``solver_options`` configure the
+    estimator's Newton OCP solver (default: :class:`~oip_drake.ocp.NewtonOptions`).
     """
     if not isinstance(scenario, Scenario):
         raise TypeError(f"scenario: expected a Scenario, got {type(scenario).__name__}")
@@ -85,22 +90,29 @@ def build_intention_prediction_diagram(scenario: Scenario, plant=None) -> Simula
             model, dt, scenario.horizon, scenario.true_theta_array(model), scenario.goal_schedule_full(model)
         ),
     )
+    measured = scenario.measurement_indices(model)
     noise = builder.AddNamedSystem(
         "observation_noise",
-        ObservationNoise(
-            model.state_size, dt, scenario.noise.kind, scenario.noise.sigma, scenario.noise.seed
-        ),
+        ObservationNoise(len(measured), dt, scenario.noise.kind, scenario.noise.sigma, scenario.noise.seed),
     )
     estimator = builder.AddNamedSystem(
         "intention_estimator",
         IntentionEstimator(
             model, dt, scenario.horizon, scenario.memory, scenario.filter_settings(model),
-            scenario.initial_theta(model), scenario.residual_convention,
+            scenario.initial_theta(model), scenario.residual_convention, solver_options, measurement=measured,
         ),
     )  # fmt: skip
     builder.Connect(agent.get_output_port(0), plant.get_input_port(0))
     builder.Connect(plant.GetOutputPort("state"), agent.get_input_port(0))
-    builder.Connect(plant.GetOutputPort("state"), noise.get_input_port(0))
+    if scenario.measurement == "full":
+        builder.Connect(plant.GetOutputPort("state"), noise.get_input_port(0))
+    else:
+        # y = S x: the measured entries of the plant's state, before the noise.
+        selector = builder.AddNamedSystem(
+            "measurement", MatrixGain(selection_matrix(measured, model.state_size))
+        )
+        builder.Connect(plant.GetOutputPort("state"), selector.get_input_port(0))
+        builder.Connect(selector.get_output_port(0), noise.get_input_port(0))
     builder.Connect(noise.GetOutputPort("observation"), estimator.get_input_port(0))
     loggers = {
         "true_state": LogVectorOutput(plant.GetOutputPort("state"), builder, dt),
@@ -272,14 +284,17 @@ def _plain(array) -> list:
 
 
 def simulate(
-    scenario: Scenario, seed: int | None = None, snapshot_steps: tuple[int, ...] = ()
+    scenario: Scenario,
+    seed: int | None = None,
+    snapshot_steps: tuple[int, ...] = (),
+    solver_options: NewtonOptions | None = None,
 ) -> SimulationResults:
     """Simulates ``scenario`` through its Drake diagram with the Simulator (headless).
 
     ``seed`` overrides the scenario's noise seed. The estimator's predicted trajectory is kept
-    at each step of ``snapshot_steps``.
+    at each step of ``snapshot_steps``. ``solver_options`` configure the estimator's OCP solver.
     """
-    handles = build_intention_prediction_diagram(scenario)
+    handles = build_intention_prediction_diagram(scenario, solver_options=solver_options)
     steps = scenario.horizon
     context = handles.create_context(seed)
     simulator = Simulator(handles.diagram, context)
@@ -291,6 +306,14 @@ def simulate(
         predicted[k] = np.array(handles.estimator.get_memory(estimator_context).predicted_trajectory)
     simulator.AdvanceTo(steps * scenario.dt)
     return results_from_logs(handles, context, steps, predicted)
+
+
+def _full_size(observation: np.ndarray, handles: SimulationDiagram) -> np.ndarray:
+    """Observations of a partial measurement as full states, NaN in the entries not measured."""
+    measured = list(handles.estimator.estimator.measurement)
+    full = np.full((observation.shape[0], handles.model.state_size), np.nan)
+    full[:, measured] = observation
+    return full
 
 
 def results_from_logs(handles: SimulationDiagram, context, steps: int, predicted=None) -> SimulationResults:
@@ -318,7 +341,7 @@ def results_from_logs(handles: SimulationDiagram, context, steps: int, predicted
         parameter_variance=variance,
         status=[STATUS_NAMES.get(int(c), "unknown") for c in status[:, code]],
         true_state=logged(handles, context, "true_state", steps),
-        observation=logged(handles, context, "observation", steps),
+        observation=_full_size(logged(handles, context, "observation", steps), handles),
         predicted_trajectories=predicted or {},
         timings={
             name: status[:, STATUS_FIELDS.index(name)]

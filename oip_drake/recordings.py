@@ -230,7 +230,8 @@ class Recording:
     def resample(
         self, dt: float, interpolation: str = "nearest", velocities: bool = False
     ) -> SampledRecording:
-        """Samples at t_k = t_0 + k dt (t_0 the first sample), nearest sample or linear interpolation.
+        """Samples at t_k = t_0 + k dt (t_0 the first sample) up to the last sample (within half a
+        recorded period), by the nearest sample or linear interpolation.
 
         A step that falls inside a gap longer than ``dt`` (between two samples more than dt apart)
         is NaN, so the estimator skips its update. ``velocities`` adds finite-difference linear
@@ -241,7 +242,9 @@ class Recording:
         if interpolation not in INTERPOLATIONS:
             raise ValueError(f"interpolation: expected one of {INTERPOLATIONS}, got {interpolation!r}")
         relative = self.relative_times
-        steps = math.floor(relative[-1] / dt + 1e-9) + 1
+        # The last step may lie up to half a recorded period after the last sample (timing jitter).
+        end = relative[-1] + 0.5 * float(np.median(np.diff(relative)))
+        steps = math.floor(end / dt + 1e-9) + 1
         times = dt * np.arange(steps)
         after = np.clip(np.searchsorted(relative, times - TIME_TOLERANCE), 1, relative.size - 1)
         before = after - 1

@@ -30,6 +30,7 @@ import numpy as np
 
 from oip_drake.agent import normalise_goal_schedule
 from oip_drake.estimator import RESIDUAL_CONVENTIONS, FilterSettings
+from oip_drake.measurement import MEASUREMENT_NAMES, measurement_indices
 from oip_drake.model import ControlModel
 from oip_drake.models import get_model
 
@@ -331,6 +332,7 @@ _SCENARIO_KEYS = (
     "initial_guess",
     "filter",
     "residual_convention",
+    "measurement",
 )
 _REQUIRED_KEYS = ("horizon", "memory", "goal_schedule")
 
@@ -361,6 +363,7 @@ class Scenario:
     initial_guess: InitialGuessSpec = field(default_factory=InitialGuessSpec)
     filter: FilterSpec = field(default_factory=FilterSpec)
     residual_convention: str = "paper"
+    measurement: str | tuple[int, ...] = "full"
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str):
@@ -392,8 +395,13 @@ class Scenario:
         spec = _part(self.filter, FilterSpec, "filter")
         if isinstance(spec.P0, tuple) and len(spec.P0) != s:
             raise _fail("filter.P0", f"expected a number or {s} numbers, got {len(spec.P0)}")
-        if isinstance(spec.R, tuple) and len(spec.R) != n:
-            raise _fail("filter.R", f"expected a number or {n} numbers, got {len(spec.R)}")
+        _set(self, "measurement", _measurement(self.measurement, model))
+        measured = len(measurement_indices(model, self.measurement))
+        if isinstance(spec.R, tuple) and len(spec.R) != measured:
+            raise _fail(
+                "filter.R",
+                f"expected a number or {measured} numbers (the measurement's size), got {len(spec.R)}",
+            )
         _set(self, "filter", spec)
         _set(
             self,
@@ -471,6 +479,10 @@ class Scenario:
         result["initial_guess"] = self.initial_guess.to_dict()
         result["filter"] = self.filter.to_dict()
         result["residual_convention"] = self.residual_convention
+        if self.measurement != "full":
+            result["measurement"] = (
+                self.measurement if isinstance(self.measurement, str) else list(self.measurement)
+            )
         return result
 
     def to_json(self) -> str:
@@ -524,6 +536,10 @@ class Scenario:
         theta[layout.goal_slice] = expand_goal_guess(model, guess.goal)
         return theta
 
+    def measurement_indices(self, model: ControlModel | None = None) -> tuple[int, ...]:
+        """The measured state indices (``measurement``: "full", "position", "xy" or indices)."""
+        return measurement_indices(self._model(model), self.measurement)
+
     def filter_settings(self, model: ControlModel | None = None) -> FilterSettings:
         """The estimator's :class:`~oip_drake.estimator.FilterSettings` (full matrices)."""
         model = self._model(model)
@@ -535,12 +551,32 @@ class Scenario:
             R=spec.R if not isinstance(spec.R, tuple) else 1.0,
             Q=spec.Q,
             floor=spec.floor,
+            measurement_size=len(self.measurement_indices(model)),
         )
         if isinstance(spec.P0, tuple):
             settings = dataclasses.replace(settings, initial_covariance=np.diag(np.array(spec.P0)))
         if isinstance(spec.R, tuple):
             settings = dataclasses.replace(settings, measurement_covariance=np.diag(np.array(spec.R)))
         return settings
+
+
+def _measurement(value: Any, model: ControlModel) -> str | tuple[int, ...]:
+    """A measurement name of MEASUREMENT_NAMES or a tuple of distinct state indices."""
+    if isinstance(value, str):
+        _choice(value, "measurement", MEASUREMENT_NAMES)
+        return value
+    entries = _sequence(
+        value, "measurement", f"one of {', '.join(MEASUREMENT_NAMES)} or a list of state indices"
+    )
+    indices = tuple(_integer(entry, f"measurement[{i}]", 0) for i, entry in enumerate(entries))
+    try:
+        measurement_indices(model, indices)
+    except ValueError as error:
+        message = str(error)
+        raise ScenarioError(
+            message if message.startswith("measurement") else f"measurement: {message}"
+        ) from None
+    return indices
 
 
 def _goal_sizes(model: ControlModel) -> tuple[int, ...]:

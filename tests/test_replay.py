@@ -1,0 +1,164 @@
+"""Replay of recordings made by our own simulator, partial measurements in scenarios, the CLI."""
+
+import json
+
+import numpy as np
+import pytest
+
+from oip_drake import cli
+from oip_drake.agent import simulate_agent
+from oip_drake.diagrams import build_intention_prediction_diagram, simulate
+from oip_drake.models import get_model
+from oip_drake.recordings import euler_from_quaternion, read_recording, write_recording
+from oip_drake.replay import ReplaySettings, replay, snapshot_steps
+from oip_drake.scenarios import Scenario, ScenarioError, reference_scenario
+
+DT = 0.1
+STEPS = 100
+RATE = 100.0
+JITTER = 0.002  # s, uniform
+NOISE = 0.005  # m and rad, normal
+QUADROTOR_GOAL = (2.5, 1.5, 0.6)
+ROBOT_GOAL = (1.0, -4.0)
+
+
+def make_recording(path, name, goal, seed=0, gap=None):
+    """The agent's optimal run to ``goal`` at dt = 0.1, sampled at 100 Hz with timing jitter and
+    noise, written in the 7-column format; ``gap`` (t0, t1) drops the samples in between."""
+    model = get_model(name)
+    states, _ = simulate_agent(model, DT, STEPS, model.default_theta(), [(0, goal)])
+    step_times = DT * np.arange(STEPS + 1)
+    rng = np.random.default_rng(seed)
+    times = np.arange(0.0, STEPS * DT + 1e-9, 1 / RATE) + rng.uniform(
+        -JITTER, JITTER, int(STEPS * DT * RATE) + 1
+    )
+    times[0] = 0.0
+    if name == "ground-robot":
+        zeros = np.zeros(STEPS + 1)
+        positions = np.column_stack([states[:, 0], states[:, 1], zeros])
+        angles = np.column_stack([zeros, zeros, states[:, 2]])
+    else:
+        positions = states[:, 0:3]
+        angles = np.unwrap(euler_from_quaternion(states[:, 6:10]), axis=0)
+
+    def sampled(columns):
+        values = np.column_stack([np.interp(times, step_times, column) for column in columns.T])
+        return values + NOISE * rng.normal(size=values.shape)
+
+    positions, angles = sampled(positions), sampled(angles)
+    keep = np.ones(times.size, dtype=bool) if gap is None else ~((times > gap[0]) & (times < gap[1]))
+    return write_recording(path, times[keep], positions[keep], angles[keep])
+
+
+@pytest.mark.parametrize(
+    ("name", "goal"), [("quadrotor-hardware", QUADROTOR_GOAL), ("ground-robot", ROBOT_GOAL)]
+)
+def test_simulated_recording_replays_to_the_known_goal_measuring_planar_position(tmp_path, name, goal):
+    path = make_recording(tmp_path / "run.csv", name, goal)
+    recording = read_recording(path)
+    timing = recording.timing(DT)
+    assert timing.gaps == () and 0.001 < timing.jitter_std < 0.003
+    results = replay(recording, name, ReplaySettings(measurement="xy", true_goal=goal))
+    assert results.measurement == (0, 1) and results.steps == STEPS
+    assert set(results.status[1:]) == {"updated"}
+    distance = results.goal_distance()
+    print(f"{name}: goal distance at k = 19, 49, 79, 99: {np.round(distance[[19, 49, 79, 99]], 4)}")
+    assert distance[-1] < 0.1
+    assert results.planar_goal_distance()[-1] < 0.1
+
+
+def test_gap_steps_are_skipped_and_reported(tmp_path):
+    path = make_recording(tmp_path / "gappy.csv", "ground-robot", ROBOT_GOAL, gap=(3.02, 3.38))
+    results = replay(path, "ground-robot", ReplaySettings(true_goal=ROBOT_GOAL))
+    (gap,) = results.sampled.timing.gaps
+    lines = path.read_text().splitlines()
+    assert float(lines[gap.line - 2].split(",")[0]) <= 3.02 < 3.38 <= float(lines[gap.line - 1].split(",")[0])
+    skipped = [k for k, status in enumerate(results.status) if status == "skipped-non-finite-observation"]
+    assert skipped == [31, 32, 33]
+    data = results.to_json_dict()
+    assert [item["step"] for item in data["skipped_steps"]] == [31, 32, 33]
+    assert data["observation"][32] == [None, None]
+    assert results.goal_distance()[-1] < 0.1
+
+
+def test_replay_command_runs_headless_end_to_end(tmp_path, capsys):
+    path = make_recording(tmp_path / "walk.csv", "ground-robot", ROBOT_GOAL)
+    out = tmp_path / "out"
+    assert cli.main(["replay", str(path), "--model", "ground-robot", "--true-goal", "1,-4", "--out", str(out),
+                     "--window", "0", "8", "--measure", "xy", "--interpolation", "linear"]) == 0  # fmt: skip
+    data = json.loads((out / "results.json").read_text())
+    assert data["model"] == "ground-robot" and data["measurement_names"] == ["x", "y"]
+    steps = len(data["goal_estimate"])
+    assert steps in (80, 81) and data["true_goal"] == [1.0, -4.0]  # t = 8 s or the sample just before it
+    assert data["timing"]["samples"] in (800, 801) and data["final"]["goal_distance"] < 0.1
+    assert sorted(map(int, data["predicted_trajectories"])) == list(snapshot_steps(steps))
+    for figure in ("replay_top_view.png", "replay_predictions.png", "replay_distance.png"):
+        assert (out / figure).stat().st_size > 1000
+    # Without a true goal: the distance to the last recorded position.
+    assert cli.main(["replay", str(path), "--model", "ground-robot", "--out", str(out), "--no-plots"]) == 0
+    data = json.loads((out / "results.json").read_text())
+    assert data["true_goal"] is None and data["goal_distance"] is None
+    last = np.array(data["last_recorded_position"])
+    final = np.array(data["final"]["goal_position_estimate"])
+    assert data["final"]["distance_to_last_position"] == pytest.approx(np.linalg.norm(final - last))
+    # Errors are one line naming the problem, exit status 2.
+    assert cli.main(["replay", str(path), "--model", "ground-robot", "--window", "5", "20"]) == 2
+    assert "window: [5, 20] s is outside the data" in capsys.readouterr().err
+    assert cli.main(["replay", str(path), "--model", "ground-robot", "--measure", "full", "--no-plots",
+                     "--out", str(out)]) == 0  # fmt: skip
+    assert cli.main(["replay", str(path), "--model", "quadrotor-hardware", "--measure", "full"]) == 2
+    assert "'vx'" in capsys.readouterr().err
+
+
+SHORT = reference_scenario("r2").with_overrides(
+    name="short", horizon=30, goal_schedule=[(0, (2.0, 10.0, 1.0)), (15, (10.0, 5.0, 1.0))], memory=10
+)
+
+
+def test_identity_selection_in_the_diagram_equals_the_full_state_filter():
+    identity = SHORT.with_overrides(measurement=list(range(13)))
+    handles = build_intention_prediction_diagram(identity)
+    assert handles.diagram.HasSubsystemNamed("measurement")
+    full, selected = simulate(SHORT), simulate(identity)
+    np.testing.assert_allclose(selected.theta, full.theta, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(selected.status, full.status)
+
+
+def test_position_measurement_in_the_simulation_diagram():
+    scenario = SHORT.with_overrides(horizon=12, goal_schedule=[(0, (2.0, 10.0, 1.0))], measurement="position")
+    handles = build_intention_prediction_diagram(scenario)
+    assert handles.estimator.GetInputPort("observation").size() == 3 and handles.noise.size == 3
+    assert scenario.filter_settings().measurement_covariance.shape == (3, 3)
+    results = simulate(scenario)
+    assert np.all(np.isnan(results.observation[:, 3:])) and np.all(np.isfinite(results.observation[:, :3]))
+    np.testing.assert_allclose(results.observation[:, :3], results.true_state[:, :3])
+    assert results.status[0] == "initial" and "updated" in results.status[1:]
+
+
+def test_scenario_measurement_field_round_trip_and_errors():
+    scenario = SHORT.with_overrides(measurement="xy", filter={"R": [1e-6, 2e-6]})
+    assert scenario.measurement_indices() == (0, 1)
+    assert Scenario.from_dict(scenario.to_dict()) == scenario
+    assert "measurement" not in SHORT.to_dict()
+    listed = SHORT.with_overrides(measurement=[0, 1, 2])
+    assert listed.measurement == (0, 1, 2) and Scenario.from_dict(listed.to_dict()) == listed
+    with pytest.raises(ScenarioError, match=r"^measurement: expected one of 'full', 'position', 'xy'"):
+        SHORT.with_overrides(measurement="velocity")
+    with pytest.raises(ScenarioError, match=r"^measurement: state index 13 is outside 0\.\.12"):
+        SHORT.with_overrides(measurement=[0, 13])
+    with pytest.raises(
+        ScenarioError, match=r"^filter.R: expected a number or 2 numbers \(the measurement's size\)"
+    ):
+        SHORT.with_overrides(measurement="xy", filter={"R": [1e-6] * 13})
+
+
+@pytest.mark.parametrize(
+    ("name", "goal"), [("quadrotor-hardware", (2.0, 1.0, 0.6)), ("ground-robot", (1.0, -4.0))]
+)
+def test_scenarios_with_the_hardware_models(name, goal):
+    scenario = Scenario(name=name, model=name, dt=0.1, horizon=40, memory=30, goal_schedule=[(0, goal)],
+                        measurement="xy", filter={"P0_goal_position": 0.01, "R": 1e-4})  # fmt: skip
+    results = simulate(scenario)
+    assert results.goal_estimate.shape == (40, len(goal))
+    assert np.isfinite(results.goal_position_error[-1])
+    assert results.goal_position_error[-1] < results.goal_position_error[1]
