@@ -162,3 +162,18 @@ def test_scenarios_with_the_hardware_models(name, goal):
     assert results.goal_estimate.shape == (40, len(goal))
     assert np.isfinite(results.goal_position_error[-1])
     assert results.goal_position_error[-1] < results.goal_position_error[1]
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason=(
+        "the estimator fills the unmeasured start-state entries (velocity, attitude, rates) open loop "
+        "from its previous prediction; R2 measured by position only then diverges (err3 163 at k = 99). "
+        "A prototype filling the velocity by central differences of the measured positions converges "
+        "(err3 42 / 2.3 / 1e-4 at k = 19 / 59 / 99)."
+    ),
+)
+def test_r2_measured_by_position_only_converges_on_each_goal():
+    results = simulate(reference_scenario("r2").with_overrides(measurement="position"))
+    err3 = results.goal_position_error
+    assert err3[19] < 50 and err3[59] < 5 and err3[99] < 0.01
