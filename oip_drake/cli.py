@@ -45,6 +45,7 @@ def _parser() -> argparse.ArgumentParser:
     bench.add_argument("--no-snopt", action="store_true", help="skip the Newton-vs-SNOPT comparison")
 
     _add_replay_parser(commands)
+    _add_experiment_parser(commands)
 
     diagram = commands.add_parser("diagram", help="write the DOT (and SVG) of each canonical diagram")
     diagram.add_argument("--out", default="diagrams", help="output folder (default: diagrams/)")
@@ -95,6 +96,39 @@ def _numbers(value: str) -> list[float]:
         return [float(item) for item in value.replace(",", " ").split()]
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected numbers separated by commas, got {value!r}") from None
+
+
+def _add_experiment_parser(commands) -> None:
+    experiment = commands.add_parser(
+        "experiment", help="run a Monte-Carlo study of the paper (noise, two-switches, ..., timing)"
+    )
+    experiment.add_argument(
+        "name", help="noise | two-switches | three-switches | switch-interval | memory | timing"
+    )
+    experiment.add_argument("--trials", type=int, default=100, help="random cases per setting (default 100)")
+    experiment.add_argument("--out", default=None, help="output folder (default: out/experiments/NAME)")
+    experiment.add_argument("--workers", type=int, default=None, help="worker processes (default: all cores)")
+    experiment.add_argument("--resume", action="store_true", help="keep finished trials, run the rest")
+    experiment.add_argument("--seed", type=int, default=0, help="base seed of the trials (default 0)")
+    experiment.add_argument("--quick", action="store_true", help=argparse.SUPPRESS)
+
+
+def _experiment(arguments) -> Path:
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    from oip_drake.experiments import get_experiment, run_study
+
+    get_experiment(arguments.name)
+    out_dir = Path(arguments.out) if arguments.out else Path("out") / "experiments" / arguments.name
+    result = run_study(
+        arguments.name, arguments.trials, out_dir, workers=arguments.workers, resume=arguments.resume,
+        base_seed=arguments.seed, quick=arguments.quick,
+    )  # fmt: skip
+    print(f"experiment {arguments.name}: {result.computed} trials computed, {result.resumed} resumed, "
+          f"wall time {result.wall_seconds:.0f} s", file=sys.stderr)  # fmt: skip
+    for path in [out_dir / "summary.md", out_dir / "summary.json", *result.summary.figures]:
+        print(path)
+    return out_dir
 
 
 def _add_replay_parser(commands) -> None:
@@ -216,6 +250,8 @@ def main(argv: list[str] | None = None) -> int:
             _diagram(arguments.out)
         elif arguments.command == "replay":
             _replay(arguments)
+        elif arguments.command == "experiment":
+            _experiment(arguments)
     except (ValueError, OSError) as error:
         print(f"oip-drake {arguments.command}: error: {error}", file=sys.stderr)
         return 2

@@ -420,3 +420,181 @@ def save_replay_figures(results: Mapping[str, Any], out_dir: str | Path) -> list
         plot_replay_predictions(results, out_dir / "replay_predictions.png"),
         plot_replay_distance(results, out_dir / "replay_distance.png"),
     ]
+
+
+# --- Monte-Carlo study figures (oip_drake.experiments) --------------------------------------------
+
+STUDY_DPI = 90
+
+
+@contextmanager
+def _png_panels(
+    path: str | Path, count: int, ncols: int, panel_size: tuple[float, float]
+) -> Iterator[tuple[plt.Figure, list[plt.Axes]]]:
+    """Yields (fig, axes) for ``count`` panels in ``ncols`` columns; saves a small PNG and closes."""
+    ncols = max(1, min(ncols, count))
+    nrows = -(-count // ncols)
+    fig, grid = plt.subplots(
+        nrows,
+        ncols,
+        figsize=(panel_size[0] * ncols, panel_size[1] * nrows),
+        layout="constrained",
+        squeeze=False,
+    )
+    axes = list(grid.ravel())
+    try:
+        for ax in axes[count:]:
+            ax.set_visible(False)
+        yield fig, axes[:count]
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(path, dpi=STUDY_DPI, format="png")
+    finally:
+        plt.close(fig)
+
+
+def plot_band_panels(
+    panels: Sequence[Mapping[str, Any]],
+    path: str | Path,
+    ylabel: str,
+    ncols: int = 2,
+    suptitle: str | None = None,
+) -> Path:
+    """Log-scale panels of per-step statistics with bands.
+
+    Each panel is ``{"title", "series": [{"label", "steps", "center", "low", "high"}...],
+    "vlines": [steps]}``; the band is drawn between ``low`` and ``high`` (clipped to the log floor).
+    """
+    colours = plt.get_cmap("tab10")
+    with _png_panels(path, len(panels), ncols, (5.0, 3.2)) as (fig, axes):
+        for ax, panel in zip(axes, panels, strict=True):
+            for i, series in enumerate(panel["series"]):
+                steps = np.asarray(series["steps"], dtype=float)
+                centre = np.clip(np.asarray(series["center"], dtype=float), LOG_FLOOR, None)
+                ax.plot(steps, centre, color=colours(i), linewidth=1.4, label=series["label"])
+                if series.get("low") is not None and series.get("high") is not None:
+                    low = np.clip(np.asarray(series["low"], dtype=float), LOG_FLOOR, None)
+                    high = np.clip(np.asarray(series["high"], dtype=float), LOG_FLOOR, None)
+                    ax.fill_between(steps, low, high, color=colours(i), alpha=0.18, linewidth=0)
+            for j, step in enumerate(panel.get("vlines") or []):
+                ax.axvline(
+                    step, color="0.4", linestyle="--", linewidth=0.9, label="goal switch" if j == 0 else None
+                )
+            ax.set_yscale("log")
+            ax.set_ylim(*_band_limits(panel["series"]))
+            ax.set_title(panel.get("title", ""), fontsize="medium")
+            ax.set_xlabel("step k")
+            ax.set_ylabel(ylabel)
+            ax.grid(True, which="major", alpha=0.3)
+            ax.legend(loc="best", fontsize="x-small")
+        if suptitle:
+            fig.suptitle(suptitle)
+    return Path(path)
+
+
+def _band_limits(series: Sequence[Mapping[str, Any]]) -> tuple[float, float]:
+    """Log-axis limits from the centre lines (bands below them are cut at 1/100 of their minimum)."""
+    centres = [np.asarray(s["center"], dtype=float) for s in series]
+    highs = [np.asarray(s.get("high", s["center"]), dtype=float) for s in series]
+    positive = np.concatenate([c[np.isfinite(c) & (c > 0)] for c in centres] + [np.empty(0)])
+    top = np.concatenate([h[np.isfinite(h)] for h in highs] + [positive, np.empty(0)])
+    if positive.size == 0:
+        return LOG_FLOOR, 1.0
+    return max(float(positive.min()) / 100, LOG_FLOOR), max(float(top.max()) * 2, float(positive.min()) * 10)
+
+
+def plot_top_view_panels(panels: Sequence[Mapping[str, Any]], path: str | Path) -> Path:
+    """Top views (x-y), one per panel: ``{"title", "path" (K, 2+), "observations" (K, 2+),
+    "path_until": k, "goal": (2+,), "predictions": [(label, (N, 2+))], "estimates":
+    [(label, goal estimate (2+,), estimate track (k + 1, 2+))]}``."""
+    colours = {0: "tab:blue", 1: "tab:red", 2: "tab:green", 3: "tab:purple"}
+    with _png_panels(path, len(panels), 3, (4.3, 4.0)) as (_, axes):
+        for ax, panel in zip(axes, panels, strict=True):
+            until = int(panel.get("path_until", len(panel["path"]) - 1))
+            route = np.asarray(panel["path"], dtype=float)
+            ax.plot(route[:, 0], route[:, 1], "-", color="0.6", linewidth=0.8, label="true path (all)")
+            ax.plot(route[: until + 1, 0], route[: until + 1, 1], "-", color="k", linewidth=1.4,
+                    label=f"true path to k = {until}")  # fmt: skip
+            observations = np.asarray(panel.get("observations", np.empty((0, 2))), dtype=float)
+            if observations.size:
+                ax.plot(observations[: until + 1, 0], observations[: until + 1, 1], ".", color="0.45",
+                        markersize=2.5, label="observations")  # fmt: skip
+            for i, (label, predicted) in enumerate(panel.get("predictions", [])):
+                predicted = np.asarray(predicted, dtype=float)
+                ax.plot(predicted[:, 0], predicted[:, 1], "--", color=colours.get(i, "tab:orange"),
+                        linewidth=1.2, label=f"{label}: prediction")  # fmt: skip
+            for i, (label, estimate, track) in enumerate(panel.get("estimates", [])):
+                track = np.asarray(track, dtype=float)
+                colour = colours.get(i, "tab:orange")
+                ax.plot(track[:, 0], track[:, 1], ":", color=colour, linewidth=0.8, alpha=0.7)
+                ax.plot(estimate[0], estimate[1], "X", color=colour, markersize=10, markeredgecolor="k",
+                        zorder=5, label=f"{label}: goal estimate")  # fmt: skip
+            goal = panel.get("goal")
+            if goal is not None:
+                ax.plot(goal[0], goal[1], "*", color="gold", markersize=16, markeredgecolor="k", zorder=4,
+                        label="true goal")  # fmt: skip
+            ax.set_aspect("equal", adjustable="datalim")
+            ax.set_title(panel.get("title", ""), fontsize="medium")
+            ax.set_xlabel("x")
+            ax.set_ylabel("y")
+            ax.grid(True, alpha=0.3)
+        axes[0].legend(loc="best", fontsize="x-small")
+    return Path(path)
+
+
+def plot_xy_lines(
+    x: Sequence[float],
+    series: Mapping[str, Sequence[float]],
+    path: str | Path,
+    xlabel: str,
+    ylabel: str,
+    title: str = "",
+    log: bool = True,
+) -> Path:
+    """One line with markers per entry of ``series`` against ``x``."""
+    with _png_panels(path, 1, 1, (5.5, 3.6)) as (_, axes):
+        ax = axes[0]
+        for label, values in series.items():
+            ax.plot(x, np.clip(np.asarray(values, dtype=float), LOG_FLOOR, None), "o-", label=label)
+        if log:
+            ax.set_yscale("log")
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel(ylabel)
+        ax.set_title(title, fontsize="medium")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(loc="best", fontsize="small")
+    return Path(path)
+
+
+def plot_timing(
+    samples: Mapping[str, np.ndarray],
+    per_step: Mapping[str, tuple[np.ndarray, np.ndarray]],
+    period: float,
+    path: str | Path,
+) -> Path:
+    """Histogram of per-update seconds per method (log x) and the median per step, with the period."""
+    colours = plt.get_cmap("tab10")
+    with _png_panels(path, 2, 2, (5.0, 3.4)) as (_, axes):
+        finite = [np.asarray(v, dtype=float) for v in samples.values() if len(v)]
+        low = max(min((v[v > 0].min() for v in finite if np.any(v > 0)), default=1e-3), 1e-5)
+        high = max(max((v.max() for v in finite), default=1.0), period) * 1.2
+        bins = np.geomspace(low, high, 60)
+        for i, (label, values) in enumerate(samples.items()):
+            axes[0].hist(np.clip(values, low, None), bins=bins, alpha=0.55, color=colours(i), label=label)
+        axes[0].set_xscale("log")
+        axes[0].set_xlabel("seconds per update")
+        axes[0].set_ylabel("updates")
+        axes[0].set_title("per-update time, all updates", fontsize="medium")
+        for i, (label, (steps, median)) in enumerate(per_step.items()):
+            axes[1].plot(steps, median, color=colours(i), label=label)
+        axes[1].set_yscale("log")
+        axes[1].set_xlabel("step k")
+        axes[1].set_ylabel("median seconds per update")
+        axes[1].set_title("median over trials per step", fontsize="medium")
+        for ax in axes:
+            ax.axvline(period, color="k", linestyle="--", linewidth=1.0) if ax is axes[0] else ax.axhline(
+                period, color="k", linestyle="--", linewidth=1.0, label=f"sample period {period:g} s"
+            )
+            ax.grid(True, which="major", alpha=0.3)
+            ax.legend(loc="best", fontsize="x-small")
+    return Path(path)

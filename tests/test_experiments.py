@@ -1,0 +1,160 @@
+"""The Monte-Carlo runner and the experiments (CI-sized: the hidden ``--quick`` size)."""
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from oip_drake.agent import simulate_agent
+from oip_drake.cli import main
+from oip_drake.experiments import (
+    EXPERIMENT_NAMES,
+    SerialExecutor,
+    TrialSpec,
+    case_seeds,
+    deterministic_part,
+    get_experiment,
+    run_study,
+)
+from oip_drake.models import get_model
+
+
+def _trial_files(out: Path) -> dict[str, Path]:
+    return {str(path.relative_to(out)): path for path in sorted((out / "trials").rglob("*.json"))}
+
+
+def _deterministic(path: Path) -> str:
+    return json.dumps(deterministic_part(json.loads(path.read_text())), sort_keys=True)
+
+
+class CountingExecutor(SerialExecutor):
+    """Runs tasks in-process; counts them and simulates an interruption after ``stop_after``."""
+
+    def __init__(self, stop_after=None):
+        self.submitted = []
+        self.stop_after = stop_after
+
+    def submit(self, fn, /, *args, **kwargs):
+        if self.stop_after is not None and len(self.submitted) >= self.stop_after:
+            raise KeyboardInterrupt
+        self.submitted.append(args[0])
+        return super().submit(fn, *args, **kwargs)
+
+
+def test_serial_and_parallel_runs_give_identical_trials(tmp_path):
+    serial = run_study("two-switches", 2, tmp_path / "serial", workers=1, quick=True, progress=False)
+    parallel = run_study("two-switches", 2, tmp_path / "parallel", workers=2, quick=True, progress=False)
+    assert serial.computed == parallel.computed == 4
+    serial_files, parallel_files = _trial_files(tmp_path / "serial"), _trial_files(tmp_path / "parallel")
+    assert list(serial_files) == list(parallel_files) and len(serial_files) == 4
+    for name, path in serial_files.items():
+        assert _deterministic(path) == _deterministic(parallel_files[name]), name
+    # The two methods see the same initial guess; different trials see different ones.
+    record = json.loads(serial_files["trials/ocil/0000.json"].read_text())
+    twin = json.loads(serial_files["trials/shifting/0000.json"].read_text())
+    other = json.loads(serial_files["trials/shifting/0001.json"].read_text())
+    assert record["scenario"]["initial_guess"] == twin["scenario"]["initial_guess"]
+    assert record["scenario"]["initial_guess"] != other["scenario"]["initial_guess"]
+    assert record["scenario"]["memory"] is None and twin["scenario"]["memory"] == 10
+    assert (tmp_path / "serial" / "summary.md").read_text().split("wall time")[0] == (
+        tmp_path / "parallel" / "summary.md"
+    ).read_text().split("wall time")[0]
+
+
+def test_resume_after_an_interruption_computes_only_the_missing_trials(tmp_path):
+    out = tmp_path / "study"
+    with pytest.raises(KeyboardInterrupt):
+        run_study(
+            "three-switches", 2, out, executor=CountingExecutor(stop_after=2), quick=True, progress=False
+        )
+    finished = _trial_files(out)
+    assert len(finished) == 2 and not (out / "summary.json").exists()
+    stamps = {name: path.stat().st_mtime_ns for name, path in finished.items()}
+    contents = {name: path.read_text() for name, path in finished.items()}
+    deterministic = {name: _deterministic(path) for name, path in finished.items()}
+
+    with pytest.raises(ValueError, match="--resume"):
+        run_study("three-switches", 2, out, quick=True, progress=False)
+    with pytest.raises(ValueError, match="different study"):
+        run_study("three-switches", 2, out, resume=True, base_seed=1, quick=True, progress=False)
+
+    executor = CountingExecutor()
+    result = run_study("three-switches", 2, out, executor=executor, resume=True, quick=True, progress=False)
+    assert (result.computed, result.resumed) == (2, 2) and len(executor.submitted) == 2
+    assert {spec.relative_path for spec in executor.submitted}.isdisjoint(finished)
+    for name, path in finished.items():
+        assert path.stat().st_mtime_ns == stamps[name] and path.read_text() == contents[name]
+    assert len(_trial_files(out)) == 4 and (out / "summary.json").exists()
+
+    # A corrupt trial file is recomputed; nothing else is.
+    victim = next(iter(finished.values()))
+    victim.write_text("{ not json")
+    executor = CountingExecutor()
+    run_study("three-switches", 2, out, executor=executor, resume=True, quick=True, progress=False)
+    assert [spec.relative_path for spec in executor.submitted] == [str(victim.relative_to(out))]
+    assert _deterministic(victim) == deterministic[str(victim.relative_to(out))]
+
+
+@pytest.mark.parametrize("name", EXPERIMENT_NAMES)
+def test_each_experiment_runs_end_to_end_and_writes_figures_and_tables(name, tmp_path, capsys):
+    out = tmp_path / name
+    assert main(["experiment", name, "--trials", "2", "--out", str(out), "--workers", "1", "--quick"]) == 0
+    captured = capsys.readouterr()
+    assert f"{name}:" in captured.err and "trials/s" in captured.err and "ETA" in captured.err
+    summary = json.loads((out / "summary.json").read_text())
+    experiment = get_experiment(name)
+    settings = experiment.settings(True)
+    assert len(_trial_files(out)) == 2 * len(settings)
+    assert summary["trials_per_setting"] == 2 and summary["tables"] and summary["figures"]
+    for table in summary["tables"]:
+        assert table["rows"] and all(len(row) == len(table["headers"]) for row in table["rows"])
+    markdown = (out / "summary.md").read_text()
+    assert markdown.startswith(f"## {name}") and "|---|" in markdown
+    for figure in summary["figures"]:
+        path = out / figure
+        assert path.suffix == ".png" and 5_000 < path.stat().st_size < 300_000, figure
+        assert figure in markdown and str(path) in captured.out
+    # Every stored scenario is rebuilt exactly from (experiment, setting, index, base seed, size).
+    for path in _trial_files(out).values():
+        record = json.loads(path.read_text())
+        spec = TrialSpec(name, record["setting"], record["index"], record["base_seed"], record["quick"])
+        assert experiment.scenario(spec).to_dict() == record["scenario"]
+        assert len(record["goal_error"]) == record["scenario"]["horizon"]
+        assert all(v is None or math.isfinite(v) for v in record["goal_error"])
+
+
+def test_switch_interval_goals_are_five_metres_from_the_agent_at_each_switch():
+    experiment = get_experiment("switch-interval")
+    scenario = experiment.scenario(TrialSpec("switch-interval", "delta-4-shifting", 3, 0, True))
+    schedule = [(step, np.array(goal)) for step, goal in scenario.goal_schedule]
+    assert [step for step, _ in schedule] == [0, 4, 8, 12]
+    model = get_model("quadrotor")
+    states, _ = simulate_agent(model, scenario.dt, scenario.horizon, model.default_theta(), schedule)
+    for step, goal in schedule:
+        assert goal[2] == 1.0
+        assert np.hypot(*(goal[:2] - states[step][:2])) == pytest.approx(5.0, abs=1e-6)
+    ocil = experiment.scenario(TrialSpec("switch-interval", "delta-4-ocil", 3, 0, True))
+    assert ocil.goal_schedule == scenario.goal_schedule and ocil.memory is None
+
+
+def test_case_seeds_are_deterministic_and_distinct():
+    assert case_seeds(0, 1)[:2] == case_seeds(0, 1)[:2]
+    assert case_seeds(0, 1)[2].uniform() == case_seeds(0, 1)[2].uniform()
+    assert len({case_seeds(0, i)[0] for i in range(50)} | {case_seeds(1, i)[0] for i in range(50)}) == 100
+
+
+def test_bad_arguments_are_clear_errors(tmp_path, capsys):
+    assert main(["experiment", "nosie", "--trials", "2", "--out", str(tmp_path / "x")]) == 2
+    error = capsys.readouterr().err.strip().splitlines()
+    assert len(error) == 1 and "unknown experiment 'nosie'" in error[0] and "switch-interval" in error[0]
+    assert not (tmp_path / "x").exists()
+    with pytest.raises(ValueError, match="trials"):
+        run_study("noise", 0, tmp_path / "y")
+    with pytest.raises(ValueError, match="workers"):
+        run_study("noise", 2, tmp_path / "y", workers=0)
+    with pytest.raises(ValueError, match="seed"):
+        run_study("noise", 2, tmp_path / "y", base_seed=-1)
+    assert main(["experiment", "noise", "--trials", "0", "--out", str(tmp_path / "z")]) == 2
+    assert "trials" in capsys.readouterr().err
