@@ -30,11 +30,14 @@ import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
 from oip_drake.scenarios import Scenario
+
+if TYPE_CHECKING:
+    from oip_drake.diagrams import SimulationResults
 
 #: The experiments, in the order of the README.
 EXPERIMENT_NAMES = ("noise", "two-switches", "three-switches", "switch-interval", "memory", "timing")
@@ -109,8 +112,9 @@ RELATIVE_SPREAD = 0.25
 
 
 def _switching_scenario(
-    spec: TrialSpec, name: str, horizon: int, memory: int | None, schedule: Sequence, guess_seed: int
+    name: str, horizon: int, memory: int | None, schedule: Sequence, guess_seed: int
 ) -> Scenario:
+    """A switching-study scenario: noise 0, the switching-run filter, +-25 % non-goal guesses."""
     return Scenario(
         name=name,
         horizon=horizon,
@@ -143,7 +147,7 @@ def _plain(array: Any) -> Any:
     return [_plain(row) for row in array]
 
 
-def compact_record(spec: TrialSpec, results, trajectory: bool) -> dict:
+def compact_record(spec: TrialSpec, results: SimulationResults, trajectory: bool) -> dict:
     """What the summaries need of one simulation (not the whole ``results.json``)."""
     model = results.scenario.model_instance()
     positions = list(model.position_state_indices)
@@ -326,7 +330,7 @@ class NoiseExperiment(Experiment):
         T = scenario.horizon
         return (T // 4, T // 2, T - 1)
 
-    def summarize(self, records, out_dir, quick):
+    def summarize(self, records: dict[str, list[dict]], out_dir: Path, quick: bool) -> Summary:
         from oip_drake import plotting
 
         summary = Summary()
@@ -422,7 +426,7 @@ class SwitchingExperiment(Experiment):
     def scenario(self, spec: TrialSpec) -> Scenario:
         _, guess_seed, _ = case_seeds(spec.base_seed, spec.index)
         return _switching_scenario(
-            spec, f"{self.name}-{spec.setting}", self._horizon(spec.quick), _method_memory(spec.setting),
+            f"{self.name}-{spec.setting}", self._horizon(spec.quick), _method_memory(spec.setting),
             self._schedule(spec.quick), guess_seed,
         )  # fmt: skip
 
@@ -432,7 +436,7 @@ class SwitchingExperiment(Experiment):
         after = min(switches[0] + (switches[1] - switches[0]) * 2 // 3 if len(switches) > 1 else T - 1, T - 1)
         return tuple(sorted({switches[0] - 1, after, T - 1}))
 
-    def summarize(self, records, out_dir, quick):
+    def summarize(self, records: dict[str, list[dict]], out_dir: Path, quick: bool) -> Summary:
         from oip_drake import plotting
 
         summary = Summary()
@@ -577,8 +581,7 @@ def _switch_interval_schedule(
     # Each Delta draws its own goal directions (the generator is forked by Delta, not by method).
     rng = np.random.default_rng([int(rng.integers(2**32)), delta])
     horizon, first = _switch_interval_size(quick)
-    spec = TrialSpec("switch-interval", "probe", index, base_seed, quick)
-    probe = _switching_scenario(spec, "probe", horizon, None, [(0, (0.0, 0.0, 1.0))], guess_seed)
+    probe = _switching_scenario("probe", horizon, None, [(0, (0.0, 0.0, 1.0))], guess_seed)
     return tuple(relative_goal_schedule(probe, switch_steps(delta, horizon, first), rng))
 
 
@@ -617,10 +620,10 @@ class SwitchIntervalExperiment(Experiment):
         horizon, _ = _switch_interval_size(spec.quick)
         schedule = _switch_interval_schedule(spec.base_seed, spec.index, delta, spec.quick)
         return _switching_scenario(
-            spec, f"switch-interval-{delta}-{method}", horizon, _method_memory(method), schedule, guess_seed
+            f"switch-interval-{delta}-{method}", horizon, _method_memory(method), schedule, guess_seed
         )
 
-    def summarize(self, records, out_dir, quick):
+    def summarize(self, records: dict[str, list[dict]], out_dir: Path, quick: bool) -> Summary:
         from oip_drake import plotting
 
         summary = Summary()
@@ -711,9 +714,9 @@ class MemoryExperiment(Experiment):
             angle = rng.uniform(-math.pi, math.pi)
             step = DRIFT_PER_STEP * np.array([math.cos(angle), math.sin(angle)])
             schedule = [(k, (2.0 + k * step[0], 10.0 + k * step[1], 1.0)) for k in range(horizon)]
-        return _switching_scenario(spec, f"memory-{spec.setting}", horizon, int(memory), schedule, guess_seed)
+        return _switching_scenario(f"memory-{spec.setting}", horizon, int(memory), schedule, guess_seed)
 
-    def summarize(self, records, out_dir, quick):
+    def summarize(self, records: dict[str, list[dict]], out_dir: Path, quick: bool) -> Summary:
         from oip_drake import plotting
 
         summary = Summary()
@@ -772,7 +775,7 @@ class TimingExperiment(SwitchingExperiment):
     horizon = 100
     trajectory_trials = 0
 
-    def summarize(self, records, out_dir, quick):
+    def summarize(self, records: dict[str, list[dict]], out_dir: Path, quick: bool) -> Summary:
         from oip_drake import plotting
 
         summary = Summary()
@@ -869,8 +872,8 @@ def write_json_atomic(path: Path, data: Any) -> Path:
     return path
 
 
-def _load_trial(path: Path, spec: TrialSpec, expected: dict | None = None) -> dict | None:
-    """The stored record of ``spec`` if ``path`` holds it (and its scenario is ``expected``)."""
+def _load_trial(path: Path, spec: TrialSpec) -> dict | None:
+    """The stored record of ``spec`` if ``path`` holds a readable one, else None."""
     try:
         record = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, ValueError):
@@ -879,8 +882,6 @@ def _load_trial(path: Path, spec: TrialSpec, expected: dict | None = None) -> di
         return None
     keys = ("experiment", "setting", "index", "base_seed", "quick")
     if any(record.get(key) != getattr(spec, key) for key in keys):
-        return None
-    if expected is not None and record.get("scenario") != expected:
         return None
     return record
 
