@@ -119,9 +119,55 @@ def solver_comparison(horizons=(20, 50), repeats: int = 3) -> list[tuple[int, fl
     return rows
 
 
+def resident_megabytes() -> float:
+    """This process's resident set size now (Linux), else its peak so far, in MB."""
+    try:
+        with open("/proc/self/statm") as statm:
+            return int(statm.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+    except (OSError, ValueError, IndexError):
+        import resource
+
+        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def memory_soak(scenarios) -> list[float]:
+    """Simulates each scenario in turn (Drake diagram and Simulator, one process); returns the
+    resident size in MB after each, to show that consecutive runs do not accumulate memory."""
+    import gc
+
+    from oip_drake.diagrams import simulate
+
+    sizes = []
+    for scenario in scenarios:
+        simulate(scenario)
+        gc.collect()
+        sizes.append(resident_megabytes())
+    return sizes
+
+
+def _soak_report(runs: int) -> None:
+    from oip_drake.scenarios import reference_scenario
+
+    names = ("r2", "r4")
+    scenarios = [reference_scenario(names[i % 2]).with_overrides(name=f"soak-{i}") for i in range(runs)]
+    tic = time.perf_counter()
+    sizes = memory_soak(scenarios)
+    print(f"\nmemory soak: {runs} scenarios (R2 and R4 alternating) in one process, "
+          f"{time.perf_counter() - tic:.0f} s")  # fmt: skip
+    print("resident MB after each: " + " ".join(f"{size:.0f}" for size in sizes))
+    print(f"growth from the first to the last: {sizes[-1] - sizes[0]:+.1f} MB")
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="oip-drake bench", description=__doc__.splitlines()[0])
     parser.add_argument("--no-snopt", action="store_true", help="skip the Newton-vs-SNOPT comparison")
+    parser.add_argument(
+        "--memory-soak",
+        type=int,
+        default=0,
+        metavar="N",
+        help="also run N scenarios in a row and report memory",
+    )
     arguments = parser.parse_args(argv)
     print(f"machine: {machine_description()}")
     runs = [
@@ -143,6 +189,8 @@ def main(argv: list[str] | None = None) -> int:
                 f"{horizon:4d} {newton_time:9.4f} {snopt_time:9.4f} {snopt_time / newton_time:8.1f}x "
                 f"{difference:10.2e}"
             )
+    if arguments.memory_soak > 0:
+        _soak_report(arguments.memory_soak)
     return 0
 
 

@@ -43,6 +43,13 @@ def _parser() -> argparse.ArgumentParser:
 
     bench = commands.add_parser("bench", help="time the estimator and the OCP solvers (single-threaded)")
     bench.add_argument("--no-snopt", action="store_true", help="skip the Newton-vs-SNOPT comparison")
+    bench.add_argument(
+        "--memory-soak",
+        type=int,
+        default=0,
+        metavar="N",
+        help="also run N scenarios in a row and report memory",
+    )
 
     _add_replay_parser(commands)
     _add_experiment_parser(commands)
@@ -234,7 +241,8 @@ def main(argv: list[str] | None = None) -> int:
             os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
             from oip_drake import bench
 
-            return bench.main(["--no-snopt"] if arguments.no_snopt else [])
+            forwarded = ["--no-snopt"] if arguments.no_snopt else []
+            return bench.main([*forwarded, "--memory-soak", str(arguments.memory_soak)])
         os.environ.setdefault("MPLBACKEND", "Agg")
         if arguments.command == "simulate":
             overrides = {}

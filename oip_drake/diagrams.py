@@ -32,6 +32,7 @@ from oip_drake.ocp import NewtonOptions
 from oip_drake.scenarios import Scenario
 from oip_drake.systems.agent import GoalSwitchingAgent
 from oip_drake.systems.estimator import STATUS_FIELDS, STATUS_NAMES, IntentionEstimator
+from oip_drake.systems.lifetime import release
 from oip_drake.systems.noise import ObservationNoise
 from oip_drake.systems.plant import ModelPlant, QuadrotorPlant
 
@@ -305,7 +306,9 @@ def simulate(
         simulator.AdvanceTo((k + 0.25) * scenario.dt)
         predicted[k] = np.array(handles.estimator.get_memory(estimator_context).predicted_trajectory)
     simulator.AdvanceTo(steps * scenario.dt)
-    return results_from_logs(handles, context, steps, predicted)
+    results = results_from_logs(handles, context, steps, predicted)
+    release(handles.diagram)  # nothing of the diagram escapes; see oip_drake.systems.lifetime
+    return results
 
 
 def _full_size(observation: np.ndarray, handles: SimulationDiagram) -> np.ndarray:

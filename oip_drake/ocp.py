@@ -18,7 +18,7 @@ import numpy as np
 
 from oip_drake.derivatives import ModelDerivatives, StageFirstOrder, derivatives_for
 from oip_drake.model import ControlModel
-from oip_drake.validation import finite_vector
+from oip_drake.validation import finite_vector, positive_number
 
 
 @dataclass(frozen=True)
@@ -105,8 +105,10 @@ class NewtonOCPSolver:
     def __init__(self, model: ControlModel, dt: float, options: NewtonOptions | None = None):
         if not isinstance(model, ControlModel):
             raise TypeError(f"model: expected a ControlModel, got {type(model).__name__}")
+        if options is not None and not isinstance(options, NewtonOptions):
+            raise TypeError(f"options: expected NewtonOptions, got {type(options).__name__}")
         self.model = model
-        self.dt = float(dt)
+        self.dt = positive_number(dt, "dt")
         self.options = options or NewtonOptions()
         self.derivatives: ModelDerivatives = derivatives_for(model, self.dt)
 

@@ -28,6 +28,7 @@ from oip_drake.model import ControlModel
 from oip_drake.models import get_model
 from oip_drake.recordings import Recording, SampledRecording, read_recording
 from oip_drake.systems.estimator import STATUS_FIELDS, STATUS_NAMES, IntentionEstimator
+from oip_drake.systems.lifetime import release
 
 #: Defaults of a replay (the filter's are those the replay tests use for a 5 mm noisy recording).
 DEFAULT_DT = 0.1
@@ -250,7 +251,7 @@ def replay(
 
     status = logged(handles, context, "status", steps)
     s = model.parameter_size
-    return ReplayResults(
+    results = ReplayResults(
         model=model,
         settings=settings,
         sampled=sampled,
@@ -266,6 +267,8 @@ def replay(
         recorded_state=sampled.states(model),
         predicted_trajectories=predicted,
     )
+    release(handles.diagram)  # nothing of the diagram escapes; see oip_drake.systems.lifetime
+    return results
 
 
 def snapshot_steps(steps: int) -> tuple[int, ...]:

@@ -16,3 +16,14 @@ def finite_vector(value, size: int, name: str) -> np.ndarray:
     if not np.all(np.isfinite(array)):
         raise ValueError(f"{name}: expected finite numbers, got {array.tolist()}")
     return array
+
+
+def positive_number(value, name: str, allow_zero: bool = False) -> float:
+    """``value`` as a finite float > 0 (or >= 0), else a ValueError naming ``name``."""
+    expected = "a number >= 0" if allow_zero else "a positive number"
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise ValueError(f"{name}: expected {expected}, got {value!r}")
+    number = float(value)
+    if not np.isfinite(number) or number < 0 or (number == 0 and not allow_zero):
+        raise ValueError(f"{name}: expected {expected}, got {value!r}")
+    return number

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from oip_drake.model import ControlModel, ParameterBlock, ParameterLayout
+from oip_drake.validation import positive_number
 
 GRAVITY = 10.0
 
@@ -71,7 +72,7 @@ class Quadrotor(ControlModel):
     position_state_indices = (0, 1, 2)
 
     def __init__(self, gravity: float = GRAVITY):
-        self.gravity = float(gravity)
+        self.gravity = positive_number(gravity, "gravity")
 
     def continuous_dynamics(self, x, u, p):
         jx, jy, jz, mass, arm, torque_coefficient = p

@@ -12,6 +12,8 @@ from pydrake.systems.framework import LeafSystem
 from oip_drake.agent import AGENT_SOLVER_OPTIONS, goal_at, normalise_goal_schedule, plan
 from oip_drake.model import ControlModel
 from oip_drake.ocp import NewtonOCPSolver
+from oip_drake.systems.lifetime import weak_method
+from oip_drake.validation import positive_number
 
 
 @dataclass(frozen=True)
@@ -54,6 +56,7 @@ class GoalSwitchingAgent(LeafSystem):
         LeafSystem.__init__(self)
         if not isinstance(model, ControlModel):
             raise TypeError(f"model: expected a ControlModel, got {type(model).__name__}")
+        dt = positive_number(dt, "dt")
         if not (isinstance(horizon, (int, np.integer)) and horizon >= 1):
             raise ValueError(f"horizon: expected an integer >= 1, got {horizon!r}")
         theta = np.array(true_theta, dtype=float).reshape(-1)
@@ -71,12 +74,14 @@ class GoalSwitchingAgent(LeafSystem):
         self._plan_index = self.DeclareAbstractState(AbstractValue.Make(empty))
         self.DeclareVectorInputPort("state", n)
         ticket = {self.abstract_state_ticket(self._plan_index)}
-        self.DeclareVectorOutputPort("thrusts", m, self._calc_thrusts, prerequisites_of_calc=ticket)
         self.DeclareVectorOutputPort(
-            "current_goal", model.goal_size, self._calc_goal, prerequisites_of_calc=ticket
+            "thrusts", m, weak_method(self._calc_thrusts), prerequisites_of_calc=ticket
         )
-        self.DeclareInitializationUnrestrictedUpdateEvent(self._initialize)
-        self.DeclarePeriodicUnrestrictedUpdateEvent(self.dt, 0.5 * self.dt, self._advance)
+        self.DeclareVectorOutputPort(
+            "current_goal", model.goal_size, weak_method(self._calc_goal), prerequisites_of_calc=ticket
+        )
+        self.DeclareInitializationUnrestrictedUpdateEvent(weak_method(self._initialize))
+        self.DeclarePeriodicUnrestrictedUpdateEvent(self.dt, 0.5 * self.dt, weak_method(self._advance))
 
     def get_plan(self, context) -> AgentPlan:
         return context.get_abstract_state(self._plan_index).get_value()

@@ -13,6 +13,7 @@ from oip_drake import estimator as core
 from oip_drake.estimator import EstimatorState, FilterSettings, ShiftingHorizonEstimator, UpdateReport
 from oip_drake.model import ControlModel
 from oip_drake.ocp import NewtonOptions
+from oip_drake.systems.lifetime import weak_method
 
 #: Entries of the ``status`` output, in order.
 STATUS_FIELDS = (
@@ -111,43 +112,48 @@ class IntentionEstimator(LeafSystem):
         self._memory_index = self.DeclareAbstractState(AbstractValue.Make(initial))
         self.DeclareVectorInputPort("observation", self.estimator.measurement_size)
         ticket = {self.abstract_state_ticket(self._memory_index)}
-        goal_slice = model.parameter_layout.goal_slice
         self.DeclareVectorOutputPort(
-            "goal_estimate", model.goal_size,
-            lambda context, output: output.SetFromVector(self._theta(context)[goal_slice]),
+            "goal_estimate",
+            model.goal_size,
+            weak_method(self._calc_goal_estimate),
             prerequisites_of_calc=ticket,
-        )  # fmt: skip
+        )
         self.DeclareVectorOutputPort(
-            "parameter_estimate", s,
-            lambda context, output: output.SetFromVector(self._theta(context)),
-            prerequisites_of_calc=ticket,
-        )  # fmt: skip
+            "parameter_estimate", s, weak_method(self._calc_parameter_estimate), prerequisites_of_calc=ticket
+        )
         self.DeclareVectorOutputPort(
-            "parameter_covariance", s * s,
-            lambda context, output: output.SetFromVector(self._covariance(context).reshape(-1)),
+            "parameter_covariance", s * s, weak_method(self._calc_parameter_covariance),
             prerequisites_of_calc=ticket,
         )  # fmt: skip
         self.DeclareAbstractOutputPort(
             "predicted_trajectory",
             lambda: AbstractValue.Make(np.zeros((0, n))),
-            lambda context, output: output.set_value(self.get_memory(context).predicted_trajectory),
+            weak_method(self._calc_predicted_trajectory),
             prerequisites_of_calc=ticket,
         )
         self.DeclareVectorOutputPort(
-            "status", len(STATUS_FIELDS),
-            lambda context, output: output.SetFromVector(self.get_memory(context).status),
-            prerequisites_of_calc=ticket,
-        )  # fmt: skip
-        self.DeclarePeriodicUnrestrictedUpdateEvent(self.dt, 0.0, self._update)
+            "status", len(STATUS_FIELDS), weak_method(self._calc_status), prerequisites_of_calc=ticket
+        )
+        self.DeclarePeriodicUnrestrictedUpdateEvent(self.dt, 0.0, weak_method(self._update))
 
     def get_memory(self, context) -> EstimatorMemory:
         return context.get_abstract_state(self._memory_index).get_value()
 
-    def _theta(self, context) -> np.ndarray:
-        return self.get_memory(context).state.theta
+    def _calc_goal_estimate(self, context, output) -> None:
+        theta = self.get_memory(context).state.theta
+        output.SetFromVector(theta[self.model.parameter_layout.goal_slice])
 
-    def _covariance(self, context) -> np.ndarray:
-        return self.get_memory(context).state.covariance
+    def _calc_parameter_estimate(self, context, output) -> None:
+        output.SetFromVector(self.get_memory(context).state.theta)
+
+    def _calc_parameter_covariance(self, context, output) -> None:
+        output.SetFromVector(self.get_memory(context).state.covariance.reshape(-1))
+
+    def _calc_predicted_trajectory(self, context, output) -> None:
+        output.set_value(self.get_memory(context).predicted_trajectory)
+
+    def _calc_status(self, context, output) -> None:
+        output.SetFromVector(self.get_memory(context).status)
 
     def _update(self, context, state):
         memory = self.get_memory(context)

@@ -7,6 +7,8 @@ import math
 import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
+from oip_drake.systems.lifetime import weak_method
+
 NOISE_KINDS = ("normal", "uniform")
 
 
@@ -57,7 +59,7 @@ class ObservationNoise(LeafSystem):
         self.level = float(level)
         self._seed_index = self.DeclareNumericParameter(BasicVector([float(seed)]))
         self.DeclareVectorInputPort("state", size)
-        self.DeclareVectorOutputPort("observation", size, self._calc_observation)
+        self.DeclareVectorOutputPort("observation", size, weak_method(self._calc_observation))
 
     def sample_index(self, time: float) -> int:
         return math.floor(time / self.dt + 1e-6)

@@ -8,6 +8,7 @@ from pydrake.systems.scalar_conversion import TemplateSystem
 
 from oip_drake.model import ControlModel
 from oip_drake.models.quadrotor import Quadrotor
+from oip_drake.systems.lifetime import weak_method
 
 
 def _check_plant_arguments(model, dt, initial_state) -> np.ndarray:
@@ -51,7 +52,7 @@ def ModelPlant_(T):
             self._state_index = self.DeclareDiscreteState(BasicVector_[T](x0))
             self.DeclareVectorInputPort(input_port_name, model.input_size)
             self.DeclareStateOutputPort("state", self._state_index)
-            self.DeclarePeriodicDiscreteUpdateEvent(self.dt, 0.0, self._step)
+            self.DeclarePeriodicDiscreteUpdateEvent(self.dt, 0.0, weak_method(self._step))
 
         def _construct_copy(self, other, converter=None):
             Impl._construct(

@@ -1,0 +1,197 @@
+"""Bad input at every public entry point: the error's type, and a message naming the argument.
+
+Scenario files have their own table (tests/test_scenarios.py); this one covers the models, the
+solvers, the filter settings, the estimator, the LeafSystems, the diagram builders and the CLI.
+"""
+
+import numpy as np
+import pytest
+from conftest import default_guess
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantVectorSource
+
+from oip_drake.cli import main
+from oip_drake.estimator import FilterSettings, ShiftingHorizonEstimator
+from oip_drake.models import get_model
+from oip_drake.models.quadrotor import Quadrotor
+from oip_drake.ocp import NewtonOCPSolver, NewtonOptions
+from oip_drake.ocp_program import MathematicalProgramOCPSolver
+from oip_drake.systems import IntentionEstimator
+from oip_drake.systems.agent import GoalSwitchingAgent
+from oip_drake.systems.noise import ObservationNoise
+from oip_drake.systems.plant import ModelPlant, QuadrotorPlant
+
+Q = get_model("quadrotor")
+THETA = Q.default_theta()
+GOAL = Q.goal_from_position((1.0, 2.0, 1.0))
+SETTINGS = FilterSettings.from_scalars(Q)
+
+
+def estimator(**overrides):
+    arguments = dict(
+        model=Q, dt=0.15, horizon=100, memory=10, initial_theta=default_guess(Q), filter_settings=SETTINGS
+    )
+    arguments.update(overrides)
+    return ShiftingHorizonEstimator(**arguments)
+
+
+def leaf_estimator(**overrides):
+    arguments = dict(
+        model=Q, dt=0.15, horizon=100, memory=10, filter_settings=SETTINGS, initial_theta=default_guess(Q)
+    )
+    arguments.update(overrides)
+    return IntentionEstimator(**arguments)
+
+
+def settings(P0=None, R=None, Q_=None, floor=1e-8):
+    return FilterSettings(
+        initial_covariance=np.eye(24) if P0 is None else P0,
+        measurement_covariance=np.eye(13) if R is None else R,
+        process_covariance=Q_,
+        floor=floor,
+    )
+
+
+def connect_full_state_to_position_estimator():
+    builder = DiagramBuilder()
+    source = builder.AddSystem(ConstantVectorSource(np.zeros(13)))
+    system = builder.AddSystem(
+        leaf_estimator(
+            measurement="position", filter_settings=FilterSettings.from_scalars(Q, measurement_size=3)
+        )
+    )
+    builder.Connect(source.get_output_port(0), system.GetInputPort("observation"))
+
+
+BAD_INPUTS = [
+    # models
+    ("model gravity NaN", lambda: Quadrotor(gravity=float("nan")), ValueError, "gravity"),
+    ("model gravity negative", lambda: Quadrotor(gravity=-9.81), ValueError, "gravity"),
+    ("unknown model", lambda: get_model("helicopter"), ValueError, "model"),
+    # Newton solver
+    ("solver dt zero", lambda: NewtonOCPSolver(Q, 0.0), ValueError, "dt"),
+    ("solver model type", lambda: NewtonOCPSolver("quadrotor", 0.15), TypeError, "model"),
+    ("solver options type", lambda: NewtonOCPSolver(Q, 0.15, options={}), TypeError, "options"),
+    ("options tolerance", lambda: NewtonOptions(gradient_tolerance=0.0), ValueError, "gradient_tolerance"),
+    ("options iterations", lambda: NewtonOptions(max_iterations=0), ValueError, "max_iterations"),
+    (
+        "solve theta size",
+        lambda: NewtonOCPSolver(Q, 0.15).solve(THETA[:5], np.zeros(13), 10),
+        ValueError,
+        "theta",
+    ),
+    (
+        "solve start NaN",
+        lambda: NewtonOCPSolver(Q, 0.15).solve(THETA, np.full(13, np.nan), 10),
+        ValueError,
+        "initial_state",
+    ),
+    ("solve horizon", lambda: NewtonOCPSolver(Q, 0.15).solve(THETA, np.zeros(13), 0), ValueError, "horizon"),
+    (
+        "solve controls shape",
+        lambda: NewtonOCPSolver(Q, 0.15).solve(THETA, np.zeros(13), 10, initial_controls=np.zeros((3, 4))),
+        ValueError,
+        "initial_controls",
+    ),
+    (
+        "program solver name",
+        lambda: MathematicalProgramOCPSolver(Q, 0.15, solver="cplex"),
+        ValueError,
+        "solver",
+    ),
+    # filter settings
+    ("P0 indefinite", lambda: estimator(filter_settings=settings(P0=-np.eye(24))), ValueError, "P0"),
+    (
+        "P0 asymmetric",
+        lambda: estimator(filter_settings=settings(P0=np.triu(np.ones((24, 24))))),
+        ValueError,
+        "P0",
+    ),
+    ("R singular", lambda: estimator(filter_settings=settings(R=np.zeros((13, 13)))), ValueError, "R"),
+    ("R wrong size", lambda: estimator(filter_settings=settings(R=np.eye(3))), ValueError, "R"),
+    ("Q indefinite", lambda: estimator(filter_settings=settings(Q_=-np.eye(24))), ValueError, "Q"),
+    ("floor negative", lambda: estimator(filter_settings=settings(floor=-1.0)), ValueError, "floor"),
+    ("filter settings type", lambda: estimator(filter_settings={"P0": 1e-7}), TypeError, "filter_settings"),
+    # estimator
+    ("estimator model type", lambda: estimator(model="quadrotor"), TypeError, "model"),
+    ("estimator dt", lambda: estimator(dt=-0.15), ValueError, "dt"),
+    ("estimator horizon", lambda: estimator(horizon=1), ValueError, "horizon"),
+    ("estimator memory", lambda: estimator(memory=0), ValueError, "memory"),
+    ("estimator memory float", lambda: estimator(memory=2.5), ValueError, "memory"),
+    (
+        "estimator convention",
+        lambda: estimator(residual_convention="mixed"),
+        ValueError,
+        "residual_convention",
+    ),
+    ("estimator theta size", lambda: estimator(initial_theta=np.zeros(13)), ValueError, "initial_theta"),
+    (
+        "estimator theta inf",
+        lambda: estimator(initial_theta=np.full(24, np.inf)),
+        ValueError,
+        "initial_theta",
+    ),
+    ("estimator gate", lambda: estimator(innovation_gate=-1.0), ValueError, "innovation_gate"),
+    ("estimator measurement", lambda: estimator(measurement=[0, 20]), ValueError, "measurement"),
+    ("observation size", lambda: estimator().update(np.zeros(3)), ValueError, "observation"),
+    # LeafSystems and diagrams
+    ("leaf estimator dt", lambda: leaf_estimator(dt=0.0), ValueError, "dt"),
+    ("leaf estimator measurement", lambda: leaf_estimator(measurement="attitude"), ValueError, "measurement"),
+    ("noise kind", lambda: ObservationNoise(13, 0.15, "cauchy", 0.1, 0), ValueError, "kind"),
+    ("noise level", lambda: ObservationNoise(13, 0.15, "normal", -0.1, 0), ValueError, "level"),
+    ("noise seed", lambda: ObservationNoise(13, 0.15, "normal", 0.1, -3), ValueError, "seed"),
+    ("noise size", lambda: ObservationNoise(0, 0.15, "normal", 0.1, 0), ValueError, "size"),
+    ("agent dt", lambda: GoalSwitchingAgent(Q, 0.0, 100, THETA, [(0, GOAL)]), ValueError, "dt"),
+    ("agent horizon", lambda: GoalSwitchingAgent(Q, 0.15, 0, THETA, [(0, GOAL)]), ValueError, "horizon"),
+    (
+        "agent theta",
+        lambda: GoalSwitchingAgent(Q, 0.15, 100, THETA[:3], [(0, GOAL)]),
+        ValueError,
+        "true_theta",
+    ),
+    (
+        "agent schedule",
+        lambda: GoalSwitchingAgent(Q, 0.15, 100, THETA, [(5, GOAL)]),
+        ValueError,
+        "goal_schedule",
+    ),
+    ("plant dt", lambda: ModelPlant(Q, 0.0, np.zeros(13), "input"), ValueError, "dt"),
+    ("plant state size", lambda: ModelPlant(Q, 0.15, np.zeros(3), "input"), ValueError, "initial_state"),
+    ("quadrotor plant NaN", lambda: QuadrotorPlant(0.15, np.full(13, np.nan)), ValueError, "initial_state"),
+    ("port size mismatch", connect_full_state_to_position_estimator, RuntimeError, "observation"),
+]
+
+
+@pytest.mark.parametrize(
+    "call, error, field", [case[1:] for case in BAD_INPUTS], ids=[c[0] for c in BAD_INPUTS]
+)
+def test_bad_input_raises_an_error_naming_the_argument(call, error, field):
+    with pytest.raises(error) as raised:
+        call()
+    assert field in str(raised.value), str(raised.value)
+
+
+def test_the_table_covers_at_least_25_cases():
+    assert len(BAD_INPUTS) >= 25
+
+
+CLI_CASES = [
+    (["simulate", "no-such-scenario"], "no-such-scenario"),
+    (["simulate", "r2", "--memory", "0"], "--memory"),
+    (["simulate", "r2", "--memory", "ten"], "--memory"),
+    (["simulate", "r2", "--residual-convention", "late"], "--residual-convention"),
+    (["simulate", "r2", "--seed", "x"], "--seed"),
+    (["frobnicate"], "frobnicate"),
+]
+
+
+@pytest.mark.parametrize("argv, field", CLI_CASES, ids=[" ".join(a) for a, _ in CLI_CASES])
+def test_cli_bad_input_is_one_line_and_a_nonzero_exit(argv, field, capsys):
+    try:
+        code = main(argv)
+    except SystemExit as exit_:  # argparse usage errors
+        code = exit_.code
+    assert code != 0
+    error = capsys.readouterr().err.strip().splitlines()
+    assert "Traceback" not in "\n".join(error)
+    assert field in error[-1], error
