@@ -6,9 +6,11 @@ with one EKF update. ``memory=None`` keeps the window start at 0: the OCIL full-
 
 The estimator may observe only part of the state (``measurement``: the measured state indices);
 the filter then uses C = S dx/dtheta. The OCP's start state is the observation at the window
-start; entries that are not measured there (or not finite) are filled, in this order, from the
-latest prediction of that state, from the first later observation in the window that has them,
-and from the model's default initial state.
+start; entries that are not measured there (or not finite) are filled, in this order: velocities
+whose positions are measured by finite differences of those positions
+(``ControlModel.velocity_state_indices``), then from the latest prediction of that state, from
+the first later observation in the window that has them, and from the model's default initial
+state.
 
 The estimator object holds only configuration. Everything that changes from step to step lives in
 an :class:`EstimatorState`, so that a Drake system can keep it in its Context; :meth:`advance`
@@ -341,33 +343,55 @@ class ShiftingHorizonEstimator:
     def start_state(self, state: EstimatorState, observations: np.ndarray, window_start: int, step: int):
         """The OCP's start state for the window starting at ``window_start`` (see the module doc).
 
-        Measured, finite entries come from the observation at the window start; the others from
-        the latest prediction of that state, then from the first later observation in the
-        window (up to ``step``) that has them, then from the model's default initial state.
+        Measured, finite entries come from the observation at the window start; unmeasured
+        velocities of measured positions from finite differences of the observed positions
+        (central where the neighbours are observed); the others from the latest prediction of
+        that state, then from the first later observation in the window (up to ``step``) that
+        has them, then from the model's default initial state.
         """
         n = self.model.state_size
         measured = list(self.measurement)
-        start = np.full(n, np.nan)
-        start[measured] = observations[window_start]
+
+        def observed(row: int) -> np.ndarray:
+            full = np.full(n, np.nan)
+            if 0 <= row <= step:
+                full[measured] = observations[row]
+            return full
+
+        start = observed(window_start)
         if np.all(np.isfinite(start)):
             return start
+        self._fill_velocities(start, observed(window_start - 1), observed(window_start + 1))
         warm = state.warm_start
         if warm is not None and 0 <= window_start - warm.window_start < warm.policy.states.shape[0]:
             predicted = warm.policy.states[window_start - warm.window_start]
             missing = ~np.isfinite(start)
             start[missing] = predicted[missing]
-        for row in observations[window_start + 1 : step + 1]:
+        for row in range(window_start + 1, step + 1):
             missing = ~np.isfinite(start)
             if not missing.any():
                 break
-            later = np.full(n, np.nan)
-            later[measured] = row
-            start[missing] = later[missing]
+            start[missing] = observed(row)[missing]
         missing = ~np.isfinite(start)
         start[missing] = self.model.default_initial_state()[missing]
         return start
 
     # --- internals --------------------------------------------------------------------------
+
+    def _fill_velocities(self, start: np.ndarray, before: np.ndarray, after: np.ndarray) -> None:
+        """Fills missing velocities of ``start`` from positions one step before and after it."""
+        positions, velocities = self.model.position_state_indices, self.model.velocity_state_indices
+        if not velocities:
+            return
+        for position, velocity in zip(positions, velocities, strict=True):
+            if np.isfinite(start[velocity]):
+                continue
+            if np.isfinite(before[position]) and np.isfinite(after[position]):
+                start[velocity] = (after[position] - before[position]) / (2 * self.dt)
+            elif np.isfinite(start[position]) and np.isfinite(after[position]):
+                start[velocity] = (after[position] - start[position]) / self.dt
+            elif np.isfinite(start[position]) and np.isfinite(before[position]):
+                start[velocity] = (start[position] - before[position]) / self.dt
 
     def _warm_policy(self, state: EstimatorState, window_start: int) -> Policy | None:
         warm = state.warm_start

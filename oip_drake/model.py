@@ -89,6 +89,10 @@ class ControlModel(abc.ABC):
     goal_position_indices: tuple[int, ...]
     #: Indices, within the state, that the goal's position entries correspond to.
     position_state_indices: tuple[int, ...]
+    #: The state entries that are the time derivatives of ``position_state_indices`` (same
+    #: order), or () when the state has none. With positions measured and these not, the
+    #: estimator fills them by finite differences of the measured positions.
+    velocity_state_indices: tuple[int, ...] = ()
 
     @property
     def state_size(self) -> int:

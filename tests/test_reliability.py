@@ -79,7 +79,11 @@ def test_start_state_fills_unmeasured_entries_from_prediction_then_later_rows_th
     start = estimator.start_state(state, observations, 2, 3)
     expected = quadrotor.default_initial_state().copy()
     expected[:3] = (1.0, 2.0, 3.0)
-    np.testing.assert_array_equal(start, expected)
+    expected[3:6] = 3.0 / 0.15  # forward differences of the positions (no row 1)
+    np.testing.assert_allclose(start, expected, rtol=1e-12)
+    observations[1] = (0.0, 0.0, 0.0)  # central differences once the row before exists
+    start = estimator.start_state(state, observations, 2, 3)
+    np.testing.assert_allclose(start[3:6], np.array([4.0, 5.0, 6.0]) / 0.3, rtol=1e-12)
     # Non-finite at the window start: the first later row with the entry.
     observations[2, 1] = np.nan
     start = estimator.start_state(state, observations, 2, 3)
@@ -90,7 +94,7 @@ def test_start_state_fills_unmeasured_entries_from_prediction_then_later_rows_th
     assert report.status == "updated"
     predicted = state.warm_start.policy.states[0]
     start = estimator.start_state(state, observations, 0, 3)
-    np.testing.assert_array_equal(start[3:], predicted[3:])
+    np.testing.assert_array_equal(start[6:], predicted[6:])
     assert start.shape == (n,)
 
 

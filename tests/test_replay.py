@@ -164,16 +164,13 @@ def test_scenarios_with_the_hardware_models(name, goal):
     assert results.goal_position_error[-1] < results.goal_position_error[1]
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason=(
-        "the estimator fills the unmeasured start-state entries (velocity, attitude, rates) open loop "
-        "from its previous prediction; R2 measured by position only then diverges (err3 163 at k = 99). "
-        "A prototype filling the velocity by central differences of the measured positions converges "
-        "(err3 42 / 2.3 / 1e-4 at k = 19 / 59 / 99)."
-    ),
-)
 def test_r2_measured_by_position_only_converges_on_each_goal():
+    """Measured: err3 105 -> 42.0, 84.2 -> 2.27, 27.3 -> 1e-4 over the three goal segments
+    (full state: 105 -> 25.2, 80.1 -> 3.79, 34.8 -> 7e-4); velocities of the start state come
+    from finite differences of the measured positions, attitude and rates from the prediction."""
     results = simulate(reference_scenario("r2").with_overrides(measurement="position"))
     err3 = results.goal_position_error
-    assert err3[19] < 50 and err3[59] < 5 and err3[99] < 0.01
+    for first, last in ((1, 19), (20, 59), (60, 99)):
+        assert err3[last] < 0.5 * err3[first], (first, last, err3[first], err3[last])
+    assert err3[99] < 0.05**2, err3[99]
+    assert all(status == "updated" for status in results.status[1:])

@@ -27,6 +27,7 @@ class PlanarPointMass(ControlModel):
     )
     goal_position_indices = (0, 1)
     position_state_indices = (0, 1)
+    velocity_state_indices = (2, 3)
 
     def continuous_dynamics(self, x, u, p):
         mass, drag = p

@@ -70,6 +70,7 @@ class Quadrotor(ControlModel):
     )
     goal_position_indices = (0, 1, 2)
     position_state_indices = (0, 1, 2)
+    velocity_state_indices = (3, 4, 5)
 
     def __init__(self, gravity: float = GRAVITY):
         self.gravity = positive_number(gravity, "gravity")

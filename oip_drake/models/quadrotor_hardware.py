@@ -41,6 +41,7 @@ class QuadrotorHardware(Quadrotor):
     )
     goal_position_indices = (0, 1, 2)
     position_state_indices = (0, 1, 2)
+    velocity_state_indices = (3, 4, 5)
     #: The sample period and horizon of the hardware experiment.
     default_dt = 0.1
     default_horizon = 100
