@@ -160,7 +160,7 @@ def _add_replay_parser(commands) -> None:
     replay.add_argument("--initial-goal", type=_numbers, default=None, help="initial goal guess")
     replay.add_argument("--out", default=None, help="output folder (default: out/replay-<csv name>)")
     replay.add_argument("--horizon", type=int, default=None, help="T in steps (default: the model's)")
-    replay.add_argument("--memory", type=_memory, default=30, help="T_m, or 'none' for OCIL (default 30)")
+    replay.add_argument("--memory", type=_memory, default=10, help="T_m, or 'none' for OCIL (default 10)")
     replay.add_argument("--interpolation", choices=("nearest", "linear"), default="nearest")
     replay.add_argument("--velocities", action="store_true", help="finite-difference velocities and rates")
     replay.add_argument(

@@ -32,7 +32,7 @@ from oip_drake.systems.lifetime import release
 
 #: Defaults of a replay (the filter's are those the replay tests use for a 5 mm noisy recording).
 DEFAULT_DT = 0.1
-DEFAULT_MEMORY = 30
+DEFAULT_MEMORY = 10
 DEFAULT_P0 = 1e-7
 DEFAULT_P0_GOAL_POSITION = 0.01
 DEFAULT_R = 1e-4
