@@ -35,9 +35,10 @@ from oip_drake.validation import finite_vector
 RESIDUAL_CONVENTIONS = ("paper", "reference-code")
 
 #: The estimator's Newton settings: warm-started solves of the reference scenarios converge in
-#: at most 13 iterations (cold ones at N = 120 in about 16), so a solve still unconverged after
-#: 30 is counted as failed (the update is skipped) instead of spending 100 iterations on it.
-ESTIMATOR_SOLVER_OPTIONS = NewtonOptions(max_iterations=30)
+#: at most 13 iterations, so a warm solve still unconverged after 30 is counted as failed (the
+#: update is skipped) instead of spending 100 iterations on it. Cold solves (the first ones, or
+#: from noisy start states) keep the cap of 100.
+ESTIMATOR_SOLVER_OPTIONS = NewtonOptions(warm_max_iterations=30)
 
 #: Status strings reported by each update.
 STATUS_INITIAL = "initial"

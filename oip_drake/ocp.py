@@ -28,6 +28,9 @@ class NewtonOptions:
     #: Converged when max_k |dJ/du_k| (the reduced gradient) is below this.
     gradient_tolerance: float = 1e-9
     max_iterations: int = 100
+    #: The cap when the solve starts from an ``initial_policy`` (a warm start); None: the same
+    #: as ``max_iterations``. A warm start that needs many iterations is usually a lost cause.
+    warm_max_iterations: int | None = None
     #: Armijo sufficient-decrease constant.
     armijo: float = 1e-4
     #: Line-search step factors tried in order.
@@ -44,6 +47,11 @@ class NewtonOptions:
         _require(
             isinstance(self.max_iterations, int) and self.max_iterations >= 1,
             "max_iterations", "an integer >= 1", self.max_iterations,
+        )  # fmt: skip
+        _require(
+            self.warm_max_iterations is None
+            or (isinstance(self.warm_max_iterations, int) and self.warm_max_iterations >= 1),
+            "warm_max_iterations", "None or an integer >= 1", self.warm_max_iterations,
         )  # fmt: skip
         _require(0 < self.armijo < 0.5, "armijo", "a number in (0, 0.5)", self.armijo)
         _require(
@@ -137,7 +145,11 @@ class NewtonOCPSolver:
         # Trial rollouts may overflow; they are rejected as non-finite, so numpy's warnings are noise.
         with np.errstate(over="ignore", invalid="ignore"):
             states, controls = self._initial_trajectory(theta, x0, horizon, initial_controls, initial_policy)
-            return self._newton(theta, states, controls)
+            options = self.options
+            cap = options.max_iterations
+            if initial_policy is not None and options.warm_max_iterations is not None:
+                cap = options.warm_max_iterations
+            return self._newton(theta, states, controls, cap)
 
     def rollout(self, theta: np.ndarray, initial_state: np.ndarray, controls: np.ndarray) -> np.ndarray:
         """Open-loop states (N + 1, n) under ``controls`` (N, m)."""
@@ -194,7 +206,7 @@ class NewtonOCPSolver:
             states[k + 1] = step(states[k], controls[k], theta)
         return states, controls
 
-    def _newton(self, theta, states, controls) -> OCPSolution:
+    def _newton(self, theta, states, controls, max_iterations: int) -> OCPSolution:
         options = self.options
         derivatives = self.derivatives
         n, m = self.model.state_size, self.model.input_size
@@ -220,7 +232,7 @@ class NewtonOCPSolver:
                 if iterations == 0:
                     gains = self._gains(first_order, costates, states, controls, theta, h_xx)
                 break
-            if iterations >= options.max_iterations:
+            if iterations >= max_iterations:
                 break
             exact = derivatives.hessians(states[:-1], controls, costates[1:], theta)
             # The exact Newton step first; where the Lagrangian Hessian is indefinite (far from
