@@ -75,6 +75,12 @@ BAD_INPUTS = [
     ("options tolerance", lambda: NewtonOptions(gradient_tolerance=0.0), ValueError, "gradient_tolerance"),
     ("options iterations", lambda: NewtonOptions(max_iterations=0), ValueError, "max_iterations"),
     (
+        "options warm iterations",
+        lambda: NewtonOptions(warm_max_iterations=0),
+        ValueError,
+        "warm_max_iterations",
+    ),
+    (
         "solve theta size",
         lambda: NewtonOCPSolver(Q, 0.15).solve(THETA[:5], np.zeros(13), 10),
         ValueError,

@@ -230,3 +230,24 @@ def test_stress_random_guesses_never_produce_nan(quadrotor, r3_states, memory):
     print(f"memory={memory}: err13 > 10 at the end in {(final_errors > 10).sum()} of 20 seeds; "
           f"median final err13 {np.median(final_errors):.3g}; skipped updates per run {skipped}")  # fmt: skip
     assert np.isfinite(final_errors).all()
+
+
+# --- numerical failure --------------------------------------------------------------------------
+
+
+def test_warm_start_cap_returns_the_best_iterate_unconverged(quadrotor):
+    from oip_drake.ocp import NewtonOCPSolver, NewtonOptions, Policy
+
+    theta = quadrotor.default_theta()
+    theta[quadrotor.parameter_layout.goal_slice] = quadrotor.goal_from_position((2, 10, 1))
+    x0 = quadrotor.default_initial_state()
+    solver = NewtonOCPSolver(quadrotor, 0.15, NewtonOptions(warm_max_iterations=1))
+    cold = solver.solve(theta, x0, 30)
+    assert cold.converged and cold.iterations > 1
+    hover = np.tile(quadrotor.nominal_input(theta), (30, 1))
+    warm = solver.solve(
+        theta, x0, 30, initial_policy=Policy(hover, np.tile(x0, (30, 1)), np.zeros((30, 4, 13)))
+    )
+    assert not warm.converged and warm.iterations == 1
+    start_cost = solver.total_cost(theta, solver.rollout(theta, x0, hover), hover)
+    assert np.isfinite(warm.states).all() and warm.cost <= start_cost
