@@ -149,8 +149,17 @@ def build_replay_diagram(
     entries it plays. The source holds each sample (zero-order hold) from half a period before its
     time stamp, so the estimator's update at a sample time reads that sample, not its neighbour.
     """
+    recording = None
     if estimator is None:
         recording, estimator = times, observations
+        if not (hasattr(recording, "observations") and hasattr(recording, "dt")):
+            raise TypeError(
+                "build_replay_diagram: expected (times, observations, estimator) or (recording, "
+                f"estimator); got a {type(recording).__name__} where the recording goes"
+            )
+    if not isinstance(estimator, IntentionEstimator):
+        raise TypeError(f"estimator: expected an IntentionEstimator, got {type(estimator).__name__}")
+    if recording is not None:
         if abs(recording.dt - estimator.dt) > 1e-12:
             raise ValueError(
                 f"recording: resampled at {recording.dt:g} s, the estimator runs at {estimator.dt:g} s"
@@ -296,19 +305,20 @@ def simulate(
     at each step of ``snapshot_steps``. ``solver_options`` configure the estimator's OCP solver.
     """
     handles = build_intention_prediction_diagram(scenario, solver_options=solver_options)
-    steps = scenario.horizon
-    context = handles.create_context(seed)
-    simulator = Simulator(handles.diagram, context)
-    simulator.Initialize()
-    estimator_context = handles.estimator.GetMyContextFromRoot(context)
-    predicted = {}
-    for k in sorted(step for step in set(snapshot_steps) if 0 <= step < steps):
-        simulator.AdvanceTo((k + 0.25) * scenario.dt)
-        predicted[k] = np.array(handles.estimator.get_memory(estimator_context).predicted_trajectory)
-    simulator.AdvanceTo(steps * scenario.dt)
-    results = results_from_logs(handles, context, steps, predicted)
-    release(handles.diagram)  # nothing of the diagram escapes; see oip_drake.systems.lifetime
-    return results
+    try:
+        steps = scenario.horizon
+        context = handles.create_context(seed)
+        simulator = Simulator(handles.diagram, context)
+        simulator.Initialize()
+        estimator_context = handles.estimator.GetMyContextFromRoot(context)
+        predicted = {}
+        for k in sorted(step for step in set(snapshot_steps) if 0 <= step < steps):
+            simulator.AdvanceTo((k + 0.25) * scenario.dt)
+            predicted[k] = np.array(handles.estimator.get_memory(estimator_context).predicted_trajectory)
+        simulator.AdvanceTo(steps * scenario.dt)
+        return results_from_logs(handles, context, steps, predicted)
+    finally:
+        release(handles.diagram)  # nothing of the diagram escapes; see oip_drake.systems.lifetime
 
 
 def _full_size(observation: np.ndarray, handles: SimulationDiagram) -> np.ndarray:

@@ -19,6 +19,7 @@ is a pure function of (state, observation). :meth:`update` is a convenience for 
 
 from __future__ import annotations
 
+import numbers
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
@@ -30,7 +31,7 @@ from oip_drake.measurement import measurement_indices
 from oip_drake.model import ControlModel
 from oip_drake.ocp import NewtonOCPSolver, NewtonOptions, Policy
 from oip_drake.pdp import PDPError, solution_sensitivity
-from oip_drake.validation import finite_vector
+from oip_drake.validation import finite_vector, positive_number
 
 RESIDUAL_CONVENTIONS = ("paper", "reference-code")
 
@@ -173,8 +174,7 @@ class ShiftingHorizonEstimator:
     ):
         if not isinstance(model, ControlModel):
             raise TypeError(f"model: expected a ControlModel, got {type(model).__name__}")
-        if not (isinstance(dt, (int, float)) and np.isfinite(dt) and dt > 0):
-            raise ValueError(f"dt: expected a positive number, got {dt!r}")
+        dt = positive_number(dt, "dt")
         if not (isinstance(horizon, (int, np.integer)) and not isinstance(horizon, bool) and horizon >= 2):
             raise ValueError(f"horizon: expected an integer >= 2, got {horizon!r}")
         if memory is not None and not (
@@ -192,7 +192,7 @@ class ShiftingHorizonEstimator:
         self.residual_convention = residual_convention
         self.measurement = measurement_indices(model, measurement)
         if innovation_gate is not None and not (
-            isinstance(innovation_gate, (int, float, np.floating))
+            isinstance(innovation_gate, numbers.Real)
             and not isinstance(innovation_gate, bool)
             and np.isfinite(innovation_gate)
             and innovation_gate > 0
@@ -348,14 +348,16 @@ class ShiftingHorizonEstimator:
         velocities of measured positions from finite differences of the observed positions
         (central where the neighbours are observed); the others from the latest prediction of
         that state, then from the first later observation in the window (up to ``step``) that
-        has them, then from the model's default initial state.
+        has them, then from the model's default initial state. With the gate on, the
+        observation at ``step`` itself (not yet accepted) is left out of the filling.
         """
         n = self.model.state_size
         measured = list(self.measurement)
+        last_row = step - 1 if self.innovation_gate is not None else step
 
         def observed(row: int) -> np.ndarray:
             full = np.full(n, np.nan)
-            if 0 <= row <= step:
+            if 0 <= row <= last_row:
                 full[measured] = observations[row]
             return full
 
@@ -368,7 +370,7 @@ class ShiftingHorizonEstimator:
             predicted = warm.policy.states[window_start - warm.window_start]
             missing = ~np.isfinite(start)
             start[missing] = predicted[missing]
-        for row in range(window_start + 1, step + 1):
+        for row in range(window_start + 1, last_row + 1):
             missing = ~np.isfinite(start)
             if not missing.any():
                 break

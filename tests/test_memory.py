@@ -32,3 +32,40 @@ def test_released_diagram_frees_its_python_systems():
     del handles
     gc.collect()
     assert all(reference() is None for reference in systems)
+
+
+def test_release_reaches_systems_inside_nested_diagrams():
+    import gc
+    import weakref
+
+    from pydrake.systems.framework import DiagramBuilder
+
+    from oip_drake.diagrams import build_intention_prediction_diagram
+    from oip_drake.systems.lifetime import release
+
+    inner = build_intention_prediction_diagram(short_scenario(1))
+    builder = DiagramBuilder()
+    builder.AddSystem(inner.diagram)
+    outer = builder.Build()
+    systems = [weakref.ref(s) for s in (inner.estimator, inner.agent, inner.noise, inner.plant)]
+    release(outer)
+    del inner, outer, builder
+    gc.collect()
+    assert all(reference() is None for reference in systems)
+
+
+def test_a_callback_of_a_freed_system_says_so():
+    import pytest
+
+    from oip_drake.systems.lifetime import weak_method
+
+    class Owner:
+        def method(self):
+            return 1
+
+    owner = Owner()
+    callback = weak_method(owner.method)
+    assert callback() == 1
+    del owner
+    with pytest.raises(RuntimeError, match="no longer exists"):
+        callback()

@@ -84,7 +84,8 @@ class IntentionEstimator(LeafSystem):
 
     ``parameter_covariance`` is P flattened row by row (s * s); ``predicted_trajectory`` is an
     abstract numpy array (N + 1, n) of the last solved prediction; ``status`` holds
-    :data:`STATUS_FIELDS` (``code`` from :data:`STATUS_CODES`).
+    :data:`STATUS_FIELDS` (``code`` from :data:`STATUS_CODES`; ``normalised_innovation`` is
+    e' S^-1 e of the step's innovation, 0 when the step computed none, since no output is NaN).
     """
 
     def __init__(

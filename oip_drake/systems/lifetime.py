@@ -18,21 +18,32 @@ from __future__ import annotations
 import weakref
 from collections.abc import Callable
 
+from pydrake.systems.framework import Diagram
+
 
 def weak_method(method: Callable) -> Callable:
     """A function that calls the bound ``method`` while its object lives, holding it weakly."""
     reference = weakref.WeakMethod(method)
+    name = getattr(method, "__qualname__", repr(method))
 
     def call(*args):
-        return reference()(*args)
+        bound = reference()
+        if bound is None:
+            raise RuntimeError(f"{name}: its system no longer exists (was its diagram released?)")
+        return bound(*args)
 
     return call
 
 
 def release(diagram) -> None:
-    """Breaks the port reference cycles of ``diagram`` and its subsystems so that they can be
-    freed. Call it only when nothing uses the diagram, its systems or their ports any more."""
-    for system in [diagram, *diagram.GetSystems()]:
+    """Breaks the port reference cycles of ``diagram`` and of all the systems inside it (nested
+    diagrams included) so that they can be freed. Call it only when nothing uses the diagram,
+    its systems or their ports any more."""
+    pending = [diagram]
+    while pending:
+        system = pending.pop()
         peers = getattr(system, "_pydrake_internal_ref_cycle_peers", None)
         if peers is not None:
             peers.clear()
+        if isinstance(system, Diagram):
+            pending.extend(system.GetSystems())
