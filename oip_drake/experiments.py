@@ -779,7 +779,7 @@ class TimingExperiment(SwitchingExperiment):
         from oip_drake import plotting
 
         summary = Summary()
-        rows, samples, per_step = [], {}, {}
+        rows, samples, per_step, split = [], {}, {}, {}
         for method, trials in records.items():
             timing = {
                 key: np.array([[np.nan if v is None else v for v in r["timing"][key][1:]] for r in trials])
@@ -790,6 +790,7 @@ class TimingExperiment(SwitchingExperiment):
             samples[_label(method)] = flat
             per_step[_label(method)] = (np.arange(1, updates.shape[1] + 1), np.nanmedian(updates, axis=0))
             parts = [1e3 * np.nanmean(timing[k]) for k in ("ocp_seconds", "pdp_seconds", "filter_seconds")]
+            split[_label(method)] = dict(zip(("OCP", "PDP", "filter"), parts, strict=True))
             rows.append([
                 _label(method), flat.size, f"{1e3 * np.median(flat):.1f}", f"{1e3 * np.mean(flat):.1f}",
                 f"{1e3 * np.percentile(flat, 95):.1f}", f"{1e3 * np.max(flat):.0f}",
@@ -808,7 +809,9 @@ class TimingExperiment(SwitchingExperiment):
             ["method", "updates", "median", "mean", "p95", "max", "> 150 ms", "mean OCP / PDP / filter"],
             rows,
         ))  # fmt: skip
-        summary.figures.append(plotting.plot_timing(samples, per_step, SAMPLE_PERIOD, out_dir / "timing.png"))
+        summary.figures.append(
+            plotting.plot_timing(samples, per_step, SAMPLE_PERIOD, out_dir / "timing.png", split)
+        )
         summary.notes.append(
             "Measured inside the worker processes while the study ran with --workers 2 on a 2-vCPU "
             "machine shared with other jobs (one BLAS thread per worker)."

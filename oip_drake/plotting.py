@@ -571,30 +571,42 @@ def plot_timing(
     per_step: Mapping[str, tuple[np.ndarray, np.ndarray]],
     period: float,
     path: str | Path,
+    split: Mapping[str, Mapping[str, float]] | None = None,
 ) -> Path:
-    """Histogram of per-update seconds per method (log x) and the median per step, with the period."""
+    """Histogram of per-update seconds per method (log x), the median per step against the period,
+    and (``split``: {method: {part: mean ms}}) the mean time of each part of an update."""
     colours = plt.get_cmap("tab10")
-    with _png_panels(path, 2, 2, (5.0, 3.4)) as (_, axes):
+    with _png_panels(path, 3 if split else 2, 3 if split else 2, (4.6, 3.4)) as (_, axes):
         finite = [np.asarray(v, dtype=float) for v in samples.values() if len(v)]
         low = max(min((v[v > 0].min() for v in finite if np.any(v > 0)), default=1e-3), 1e-5)
         high = max(max((v.max() for v in finite), default=1.0), period) * 1.2
         bins = np.geomspace(low, high, 60)
         for i, (label, values) in enumerate(samples.items()):
             axes[0].hist(np.clip(values, low, None), bins=bins, alpha=0.55, color=colours(i), label=label)
+        axes[0].axvline(period, color="k", linestyle="--", linewidth=1.0, label=f"sample period {period:g} s")
         axes[0].set_xscale("log")
         axes[0].set_xlabel("seconds per update")
         axes[0].set_ylabel("updates")
         axes[0].set_title("per-update time, all updates", fontsize="medium")
         for i, (label, (steps, median)) in enumerate(per_step.items()):
             axes[1].plot(steps, median, color=colours(i), label=label)
+        axes[1].axhline(period, color="k", linestyle="--", linewidth=1.0, label=f"sample period {period:g} s")
         axes[1].set_yscale("log")
         axes[1].set_xlabel("step k")
         axes[1].set_ylabel("median seconds per update")
         axes[1].set_title("median over trials per step", fontsize="medium")
+        if split:
+            methods = list(split)
+            bottom = np.zeros(len(methods))
+            parts = list(next(iter(split.values())))
+            for j, part in enumerate(parts):
+                values = np.array([split[m][part] for m in methods], dtype=float)
+                axes[2].bar(range(len(methods)), values, bottom=bottom, color=colours(j + 3), label=part)
+                bottom += values
+            axes[2].set_xticks(range(len(methods)), [m.split(" (")[0] for m in methods], fontsize="small")
+            axes[2].set_ylabel("mean ms per update")
+            axes[2].set_title("mean split of an update", fontsize="medium")
         for ax in axes:
-            ax.axvline(period, color="k", linestyle="--", linewidth=1.0) if ax is axes[0] else ax.axhline(
-                period, color="k", linestyle="--", linewidth=1.0, label=f"sample period {period:g} s"
-            )
             ax.grid(True, which="major", alpha=0.3)
             ax.legend(loc="best", fontsize="x-small")
     return Path(path)
