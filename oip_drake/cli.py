@@ -159,8 +159,13 @@ def _add_replay_parser(commands) -> None:
     replay.add_argument("--true-goal", type=_numbers, default=None, help="known goal, e.g. 2,0,0.6")
     replay.add_argument("--initial-goal", type=_numbers, default=None, help="initial goal guess")
     replay.add_argument("--out", default=None, help="output folder (default: out/replay-<csv name>)")
-    replay.add_argument("--horizon", type=int, default=None, help="T in steps (default: the model's)")
-    replay.add_argument("--memory", type=_memory, default=10, help="T_m, or 'none' for OCIL (default 10)")
+    replay.add_argument(
+        "--horizon", type=int, default=None, help="T in steps (default: the resampled steps of the window)"
+    )
+    # Default: oip_drake.replay.DEFAULT_MEMORY (not imported here: it would load pydrake to parse).
+    replay.add_argument(
+        "--memory", type=_memory, default=argparse.SUPPRESS, help="T_m, or 'none' for OCIL (default 10)"
+    )
     replay.add_argument("--interpolation", choices=("nearest", "linear"), default="nearest")
     replay.add_argument("--velocities", action="store_true", help="finite-difference velocities and rates")
     replay.add_argument(
@@ -182,8 +187,16 @@ def _column_map(text: str | None) -> dict | None:
         channel, _, column = item.partition("=")
         if not column:
             raise ValueError(f"--columns: expected channel=column items, got {item!r}")
-        columns[channel.strip()] = int(column) if column.strip().isdigit() else column.strip()
+        channel = channel.strip()
+        if channel in columns:
+            raise ValueError(f"--columns: channel {channel!r} is given more than once")
+        columns[channel] = int(column) if column.strip().isdigit() else column.strip()
     return columns
+
+
+def _number(value) -> str:
+    """A number of a results summary (None, a non-finite value in results.json, as n/a)."""
+    return "n/a" if value is None else f"{value:.4g}"
 
 
 def _replay(arguments) -> Path:
@@ -203,22 +216,30 @@ def _replay(arguments) -> Path:
         interpolation=arguments.interpolation,
         velocities=arguments.velocities,
         horizon=arguments.horizon,
-        memory=arguments.memory,
+        memory=getattr(arguments, "memory", replay.DEFAULT_MEMORY),
         initial_goal=arguments.initial_goal,
         true_goal=arguments.true_goal,
         **filter_values,
     )
-    print(f"replaying {arguments.csv}: {recording.timing().summary()}", file=sys.stderr)
     results = replay.replay(recording, arguments.model, settings)
+    # The timing of the replayed part, with the gap rule of the resampling (as in results.json).
+    print(f"replayed {arguments.csv}: {results.sampled.timing.summary()}", file=sys.stderr)
+    if results.cut_by_horizon:
+        # Of the steps a default replay runs: all but the last, the final time at the end of the data.
+        dt, horizon, data = results.sampled.dt, results.horizon, results.recorded_steps - 1
+        print(f"replayed {results.steps} of {data} steps: the horizon T = {horizon} ({horizon * dt:g} s) "
+              f"ends before the data ({data * dt:g} s)", file=sys.stderr)  # fmt: skip
     out_dir = Path(arguments.out) if arguments.out else Path("out") / f"replay-{Path(arguments.csv).stem}"
     written = results.write(out_dir, plots=not arguments.no_plots)
     final = results.to_json_dict()["final"]
     skipped = sum(status.startswith("skipped") for status in results.status)
-    summary = f"final goal estimate {final['goal_position_estimate']}"
+    estimate = ", ".join(_number(value) for value in final["goal_position_estimate"])
+    summary = f"final goal estimate [{estimate}]"
     if final["goal_distance"] is not None:
-        summary += f", {final['goal_distance']:.4g} m from the true goal"
+        summary += f", {_number(final['goal_distance'])} m from the true goal"
     summary += (
-        f", {final['distance_to_last_position']:.4g} m from the last recorded position; {skipped} skipped"
+        f", {_number(final['distance_to_last_position'])} m from the last recorded position; "
+        f"{skipped} skipped"
     )
     print(summary, file=sys.stderr)
     for item in written:

@@ -19,6 +19,7 @@ Every error is a ``ValueError`` naming the problem and the 1-based file line of 
 from __future__ import annotations
 
 import math
+import numbers
 import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
@@ -34,6 +35,20 @@ REQUIRED_CHANNELS = ("time", "x", "y")
 INTERPOLATIONS = ("nearest", "linear")
 #: Time stamps closer than this (s) are the same instant when resampling.
 TIME_TOLERANCE = 1e-9
+#: A gap is an interval between samples longer than this many median sample periods (and than dt).
+GAP_PERIODS = 1.5
+#: The timing report warns when the median sample period exceeds dt by more than this fraction.
+SLOW_LOG_TOLERANCE = 0.01
+
+
+def gap_threshold(median_period: float, dt: float | None = None) -> float:
+    """The longest sample interval that is no gap: max(dt, 1.5 median sample periods) (s).
+
+    Timing jitter makes about half of the intervals of a log sampled at the estimator's period
+    longer than dt; 1.5 median periods tells those from missing samples.
+    """
+    threshold = GAP_PERIODS * median_period
+    return threshold if dt is None else max(float(dt), threshold)
 
 
 # --- rotations --------------------------------------------------------------------------------
@@ -105,7 +120,8 @@ def body_rates(quaternions: np.ndarray, dt: float) -> np.ndarray:
 
 @dataclass(frozen=True)
 class Gap:
-    """An interval between consecutive samples longer than the period (times after the first sample)."""
+    """An interval between consecutive samples longer than the gap threshold (times after the first
+    sample), see :func:`gap_threshold`."""
 
     start: float
     end: float
@@ -118,15 +134,28 @@ class Gap:
 
 @dataclass(frozen=True)
 class TimingReport:
-    """Sample-time statistics of a recording: nominal period, jitter, and gaps longer than ``period``."""
+    """Sample-time statistics of a recording: nominal period, jitter, and gaps longer than ``period``
+    (the gap threshold, max(dt, 1.5 median periods), see :func:`gap_threshold`)."""
 
     samples: int
     duration: float
     median_period: float
     jitter_std: float  # standard deviation of the sample periods (s)
     jitter_max: float  # largest |period - median period| (s)
-    period: float  # the threshold a gap exceeds (the resampling period)
+    period: float  # the gap threshold: a gap is a sample interval longer than this (s)
     gaps: tuple[Gap, ...] = ()
+    dt: float | None = None  # the resampling period, if any (s)
+
+    @property
+    def warning(self) -> str | None:
+        """Set when the recording is sampled more slowly than the estimator runs (the median
+        period more than 1 % longer than dt; timing jitter moves a log's median by less)."""
+        if self.dt is None or self.median_period <= (1 + SLOW_LOG_TOLERANCE) * self.dt:
+            return None
+        return (
+            f"the median sample period {self.median_period:.4g} s is longer than dt = {self.dt:g} s: "
+            "several estimator steps share a sample (nearest) or interpolate between samples (linear)"
+        )
 
     def to_dict(self) -> dict:
         return {
@@ -136,10 +165,12 @@ class TimingReport:
             "rate_hz": 1.0 / self.median_period if self.median_period > 0 else None,
             "jitter_std": self.jitter_std,
             "jitter_max": self.jitter_max,
+            "dt": self.dt,
             "gap_threshold": self.period,
             "gaps": [
                 {"start": g.start, "end": g.end, "duration": g.duration, "line": g.line} for g in self.gaps
             ],
+            "warning": self.warning,
         }
 
     def summary(self) -> str:
@@ -152,7 +183,13 @@ class TimingReport:
             text += f"; {len(self.gaps)} gap(s) longer than {self.period:g} s: " + ", ".join(
                 f"{g.start:.3f}-{g.end:.3f} s (line {g.line})" for g in self.gaps
             )
+        if self.warning:
+            text += f"\nwarning: {self.warning}"
         return text
+
+    def until(self, time: float) -> TimingReport:
+        """The report with only the gaps that start before ``time`` (s after the first sample)."""
+        return replace(self, gaps=tuple(g for g in self.gaps if g.start < time - TIME_TOLERANCE))
 
 
 # --- recordings -------------------------------------------------------------------------------
@@ -207,11 +244,12 @@ class Recording:
             self.source,
         )
 
-    def timing(self, period: float | None = None) -> TimingReport:
-        """Jitter and gaps; a gap is an interval longer than ``period`` (default 1.5 median periods)."""
+    def timing(self, dt: float | None = None) -> TimingReport:
+        """Jitter and gaps; a gap is an interval longer than max(dt, 1.5 median periods) (1.5
+        median periods without ``dt``), the same rule as :meth:`resample`'s."""
         periods = np.diff(self.times)
         median = float(np.median(periods))
-        threshold = 1.5 * median if period is None else float(period)
+        threshold = gap_threshold(median, dt)
         relative = self.relative_times
         gaps = tuple(
             Gap(float(relative[i]), float(relative[i + 1]), int(self.lines[i + 1]))
@@ -225,6 +263,7 @@ class Recording:
             jitter_max=float(np.max(np.abs(periods - median))),
             period=threshold,
             gaps=gaps,
+            dt=None if dt is None else float(dt),
         )
 
     def resample(
@@ -233,17 +272,19 @@ class Recording:
         """Samples at t_k = t_0 + k dt (t_0 the first sample) up to the last sample (within half a
         recorded period), by the nearest sample or linear interpolation.
 
-        A step that falls inside a gap longer than ``dt`` (between two samples more than dt apart)
-        is NaN, so the estimator skips its update. ``velocities`` adds finite-difference linear
-        velocities and body rates.
+        A step that falls inside a gap (between two samples more than max(dt, 1.5 median sample
+        periods) apart, see :func:`gap_threshold`) is NaN, so the estimator skips its update.
+        ``velocities`` adds finite-difference linear velocities and body rates.
         """
-        if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
+        if not (isinstance(dt, numbers.Real) and not isinstance(dt, bool) and math.isfinite(dt) and dt > 0):
             raise ValueError(f"dt: expected a positive number, got {dt!r}")
         if interpolation not in INTERPOLATIONS:
             raise ValueError(f"interpolation: expected one of {INTERPOLATIONS}, got {interpolation!r}")
+        dt = float(dt)
         relative = self.relative_times
+        median = float(np.median(np.diff(relative)))
         # The last step may lie up to half a recorded period after the last sample (timing jitter).
-        end = relative[-1] + 0.5 * float(np.median(np.diff(relative)))
+        end = relative[-1] + 0.5 * median
         steps = math.floor(end / dt + 1e-9) + 1
         times = dt * np.arange(steps)
         after = np.clip(np.searchsorted(relative, times - TIME_TOLERANCE), 1, relative.size - 1)
@@ -251,7 +292,7 @@ class Recording:
         t0, t1 = relative[before], relative[after]
         exact_before = np.abs(times - t0) <= TIME_TOLERANCE
         exact_after = np.abs(times - t1) <= TIME_TOLERANCE
-        in_gap = (t1 - t0 > dt + TIME_TOLERANCE) & ~exact_before & ~exact_after
+        in_gap = (t1 - t0 > gap_threshold(median, dt) + TIME_TOLERANCE) & ~exact_before & ~exact_after
         angles = _unwrap(self.angles)
         if interpolation == "nearest":
             index = np.where(times - t0 <= t1 - times, before, after)
@@ -265,7 +306,7 @@ class Recording:
         positions[in_gap] = np.nan
         angles[in_gap] = np.nan
         return SampledRecording(
-            dt=float(dt),
+            dt=dt,
             times=times,
             positions=positions,
             angles=angles,
@@ -318,13 +359,16 @@ class SampledRecording:
         return int(self.times.size)
 
     def head(self, steps: int) -> SampledRecording:
-        """The first ``steps`` steps (e.g. to stop at the estimator's horizon)."""
+        """The first ``steps`` steps (e.g. to stop at the estimator's horizon); ``timing`` keeps
+        the gaps that start before the last of them."""
+        times = self.times[:steps]
         return replace(
             self,
-            times=self.times[:steps],
+            times=times,
             positions=self.positions[:steps],
             angles=self.angles[:steps],
             missing=self.missing[:steps],
+            timing=self.timing.until(float(times[-1])) if times.size else replace(self.timing, gaps=()),
         )
 
     def quaternions(self) -> np.ndarray:
@@ -337,11 +381,12 @@ class SampledRecording:
         roll, pitch, yaw = self.angles.T
         values = {"x": x, "y": y, "z": z, "rx": x, "ry": y, "rz": z, "px": x, "py": y}
         values.update(roll=roll, pitch=pitch, yaw=yaw, psi=yaw)
-        values.update(zip(("qw", "qx", "qy", "qz"), self.quaternions().T, strict=True))
+        quaternions = self.quaternions()
+        values.update(zip(("qw", "qx", "qy", "qz"), quaternions.T, strict=True))
         if self.velocities:
             velocity = np.gradient(self.positions, self.dt, axis=0)
             values.update(zip(("vx", "vy", "vz"), velocity.T, strict=True))
-            values.update(zip(("wx", "wy", "wz"), body_rates(self.quaternions(), self.dt).T, strict=True))
+            values.update(zip(("wx", "wy", "wz"), body_rates(quaternions, self.dt).T, strict=True))
         recorded = set(self.channels)
         needs = {
             "x": {"x"}, "rx": {"x"}, "px": {"x"}, "y": {"y"}, "ry": {"y"}, "py": {"y"},
@@ -412,7 +457,7 @@ def parse_recording(
     if not rows:
         raise ValueError(f"{source}: empty recording: no data rows")
     header = None
-    if not all(_is_number(item) for item in rows[0][1]):
+    if _is_header(rows[0][1], columns):
         header_line, header = rows.pop(0)
     if not rows:
         raise ValueError(f"{source}: empty recording: a header (line {header_line}) but no data rows")
@@ -421,6 +466,7 @@ def parse_recording(
     names = sorted(column_of, key=column_of.get)
     data = np.full((len(rows), len(CHANNELS)), np.nan)
     lines = np.empty(len(rows), dtype=int)
+    first_is_data = header is None and not all(_is_number(item) for item in rows[0][1])
     for r, (number, items) in enumerate(rows):
         if len(items) < needed:
             raise ValueError(
@@ -432,9 +478,14 @@ def parse_recording(
             try:
                 value = float(item)
             except ValueError:
+                hint = (
+                    " (the line is read as data, not as a header, since some of its items are numbers)"
+                    if r == 0 and first_is_data
+                    else ""
+                )
                 raise ValueError(
                     f"{source}: line {number}: column {column + 1} ({channel}): "
-                    f"cannot read {item!r} as a number"
+                    f"cannot read {item!r} as a number{hint}"
                 ) from None
             if not math.isfinite(value):
                 raise ValueError(
@@ -476,12 +527,33 @@ def _is_number(item: str) -> bool:
     return True
 
 
+def _header_name(name: str) -> str:
+    """Header names match case-insensitively, ignoring surrounding blanks."""
+    return name.strip().lower()
+
+
+def _is_header(items: list[str], columns: Mapping[str, int | str] | None) -> bool:
+    """Whether the first row is a header: none of its items is a number, or it holds every name
+    the layout looks up (the channel names by default, else the column map's header names).
+
+    Any other row with an item that is no number is a data row with a typo (reported as such).
+    """
+    if not any(_is_number(item) for item in items):
+        return True
+    names = {_header_name(item) for item in items}
+    if columns is None:
+        wanted = set(CHANNELS)
+    else:
+        wanted = {_header_name(column) for column in columns.values() if isinstance(column, str)}
+    return bool(wanted) and wanted <= names
+
+
 def _column_map(
     columns: Mapping[str, int | str] | None, header: list[str] | None, source: str
 ) -> dict[str, int]:
     """Channel -> 0-based column; by header names where the header has them, else by position."""
+    lowered = [_header_name(name) for name in header] if header else []
     if columns is None:
-        lowered = [name.lower() for name in header] if header else []
         if header and all(channel in lowered for channel in CHANNELS):
             return {channel: lowered.index(channel) for channel in CHANNELS}
         if header is not None and len(header) < len(CHANNELS):
@@ -495,11 +567,11 @@ def _column_map(
         if channel not in CHANNELS:
             raise ValueError(f"columns: unknown channel {channel!r} (known: {', '.join(CHANNELS)})")
         if isinstance(column, str):
-            if header is None or column not in header:
+            if header is None or _header_name(column) not in lowered:
                 raise ValueError(
                     f"{source}: missing columns: no header column named {column!r} (for {channel})"
                 )
-            column = header.index(column)
+            column = lowered.index(_header_name(column))
         if isinstance(column, bool) or not isinstance(column, (int, np.integer)) or column < 0:
             raise ValueError(
                 f"columns: {channel}: expected a column number >= 0 or a header name, got {column!r}"

@@ -12,16 +12,16 @@ distance of the goal estimate to the last recorded position.
 from __future__ import annotations
 
 import json
+import numbers
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 from pydrake.systems.analysis import Simulator
 
-from oip_drake.diagrams import build_replay_diagram, logged
+from oip_drake.diagrams import _plain, build_replay_diagram, logged
 from oip_drake.estimator import FilterSettings
 from oip_drake.measurement import measurement_indices
 from oip_drake.model import ControlModel
@@ -40,9 +40,11 @@ DEFAULT_R = 1e-4
 
 @dataclass(frozen=True)
 class ReplaySettings:
-    """How a recording is replayed. ``None`` for ``dt`` / ``horizon`` means the model's default
-    (``default_dt`` / ``default_horizon`` where the model has them, else 0.1 s and the recording's
-    length); ``window`` is (start, end) in s after the first sample."""
+    """How a recording is replayed. ``None`` for ``dt`` means the model's ``default_dt`` (0.1 s
+    where it has none). ``None`` for ``horizon`` puts the final time T at the last resampled step
+    of the window (T = steps - 1: the recorded agent arrives at the end of the data); a given
+    ``horizon`` shorter than that replays only T steps. ``window`` is (start, end) in s after the
+    first sample."""
 
     dt: float | None = None
     window: tuple[float, float | None] | None = None
@@ -77,6 +79,7 @@ class ReplayResults:
     observation: np.ndarray
     recorded_state: np.ndarray
     predicted_trajectories: dict[int, np.ndarray] = field(default_factory=dict)
+    available_steps: int | None = None  # resampled steps of the window (None: as many as replayed)
 
     @property
     def steps(self) -> int:
@@ -92,11 +95,26 @@ class ReplayResults:
         return None if goal is None else _goal_position(self.model, goal, "true_goal")
 
     @property
+    def recorded_steps(self) -> int:
+        """The resampled steps of the window; by default the last is the final time T, not replayed."""
+        return self.steps if self.available_steps is None else int(self.available_steps)
+
+    @property
+    def cut_by_horizon(self) -> bool:
+        """Whether the horizon ends before the data (steps of the recording were not replayed)."""
+        return self.steps < self.recorded_steps - 1
+
+    @property
     def last_position(self) -> np.ndarray:
-        """The last recorded position (the model's position entries) of the replayed steps."""
+        """The last recorded value of each of the model's position entries over the replayed steps
+        (NaN for an entry the recording does not have, e.g. z of a ``time,x,y`` log)."""
         positions = self.recorded_state[:, list(self.model.position_state_indices)]
-        finite = np.flatnonzero(np.all(np.isfinite(positions), axis=1))
-        return positions[finite[-1]] if finite.size else np.full(positions.shape[1], np.nan)
+        last = np.full(positions.shape[1], np.nan)
+        for i, column in enumerate(positions.T):
+            finite = np.flatnonzero(np.isfinite(column))
+            if finite.size:
+                last[i] = column[finite[-1]]
+        return last
 
     def goal_distance(self) -> np.ndarray:
         """||goal position estimate - true goal position|| per step (m); NaN without a true goal."""
@@ -112,7 +130,13 @@ class ReplayResults:
         return np.linalg.norm(self.goal_position_estimate[:, :2] - truth[:2], axis=1)
 
     def distance_to_last_position(self) -> np.ndarray:
-        return np.linalg.norm(self.goal_position_estimate - self.last_position, axis=1)
+        """||goal position estimate - last recorded position|| per step (m) over the position
+        entries the recording has (NaN if it has none)."""
+        last = self.last_position
+        recorded = np.isfinite(last)
+        if not recorded.any():
+            return np.full(self.steps, np.nan)
+        return np.linalg.norm(self.goal_position_estimate[:, recorded] - last[recorded], axis=1)
 
     def goal_position_covariance(self) -> np.ndarray:
         """(steps, p, p): the covariance of the goal's position entries."""
@@ -128,7 +152,7 @@ class ReplayResults:
         skipped = [
             {"step": k, "status": status}
             for k, status in enumerate(self.status)
-            if status.startswith("skipped") and status != "skipped-horizon-ended"
+            if status.startswith("skipped")
         ]
         names = model.state_names
         result = {
@@ -136,6 +160,7 @@ class ReplayResults:
             "source": sampled.source,
             "dt": sampled.dt,
             "horizon": self.horizon,
+            "recorded_steps": self.recorded_steps,
             "memory": settings.memory,
             "measurement": list(self.measurement),
             "measurement_names": [names[i] for i in self.measurement],
@@ -204,6 +229,16 @@ def replay(
     model = get_model(model) if isinstance(model, str) else model
     if not isinstance(model, ControlModel):
         raise TypeError(f"model: expected a ControlModel or a model name, got {type(model).__name__}")
+    horizon = settings.horizon
+    if horizon is not None and (
+        isinstance(horizon, bool) or not isinstance(horizon, numbers.Integral) or horizon < 2
+    ):
+        raise ValueError(f"horizon: expected an integer >= 2 (steps), got {horizon!r}")
+    theta = np.array(model.default_theta(), dtype=float)
+    goal = model.default_goal_guess() if settings.initial_goal is None else settings.initial_goal
+    theta[model.parameter_layout.goal_slice] = _full_goal(model, goal, "initial_goal")
+    if settings.true_goal is not None:
+        _goal_position(model, settings.true_goal, "true_goal")
     if isinstance(recording, (str, os.PathLike)):
         recording = read_recording(recording)
     dt = settings.dt if settings.dt is not None else getattr(model, "default_dt", DEFAULT_DT)
@@ -220,16 +255,19 @@ def replay(
             recording = recording.crop(*settings.window)
         sampled = recording.resample(dt, settings.interpolation, settings.velocities)
     indices = measurement_indices(model, settings.measurement)
-    horizon = settings.horizon or getattr(model, "default_horizon", None) or sampled.steps
-    steps = min(sampled.steps, horizon)
+    available = sampled.steps
+    if horizon is None:
+        if available < 3:
+            raise ValueError(
+                f"recording: a replay needs at least 3 steps at dt = {dt:g} s (2 updates and the final "
+                f"time), got {available}"
+            )
+        horizon = available - 1  # the final time at the last step: the agent arrives there
+    horizon = int(horizon)
+    steps = min(available, horizon)
     if steps < 2:
         raise ValueError(f"recording: a replay needs at least 2 samples at dt = {dt:g} s, got {steps}")
     sampled = sampled.head(steps)
-    sampled.observations(model, indices)  # raises for measured entries the recording does not have
-
-    theta = np.array(model.default_theta(), dtype=float)
-    goal = model.default_goal_guess() if settings.initial_goal is None else settings.initial_goal
-    theta[model.parameter_layout.goal_slice] = _full_goal(model, goal, "initial_goal")
     filter_settings = FilterSettings.from_scalars(
         model, P0=settings.P0, P0_goal_position=settings.P0_goal_position, R=settings.R,
         measurement_size=len(indices),
@@ -266,6 +304,7 @@ def replay(
         observation=logged(handles, context, "observation", steps),
         recorded_state=sampled.states(model),
         predicted_trajectories=predicted,
+        available_steps=available,
     )
     release(handles.diagram)  # nothing of the diagram escapes; see oip_drake.systems.lifetime
     return results
@@ -282,7 +321,10 @@ def _goal_position(model: ControlModel, goal: Sequence[float], name: str) -> np.
 
 def _full_goal(model: ControlModel, goal: Sequence[float], name: str) -> np.ndarray:
     """The full goal vector of ``goal`` given by its position entries or in full."""
-    goal = np.array(goal, dtype=float).reshape(-1)
+    try:
+        goal = np.array(goal, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}: expected numbers, got {goal!r}") from None
     positions = len(model.goal_position_indices)
     if goal.shape[0] == model.goal_size:
         full = goal
@@ -295,15 +337,3 @@ def _full_goal(model: ControlModel, goal: Sequence[float], name: str) -> np.ndar
     if not np.all(np.isfinite(full)):
         raise ValueError(f"{name}: expected finite numbers")
     return full
-
-
-def _plain(array: Any) -> Any:
-    """A nested list with non-finite numbers replaced by None (a float or None for a scalar)."""
-    array = np.asarray(array, dtype=float)
-    if array.ndim == 0:
-        return float(array) if np.isfinite(array) else None
-    return (
-        [_plain(row) for row in array]
-        if array.ndim > 1
-        else [float(v) if np.isfinite(v) else None for v in array]
-    )

@@ -197,3 +197,110 @@ def test_yaw_is_unwrapped_and_quaternions_stay_continuous():
     np.testing.assert_allclose(sampled.angles[:, 2], 2.0 * sampled.times, atol=1e-9)
     quaternions = sampled.quaternions()
     assert np.all(np.sum(quaternions[1:] * quaternions[:-1], axis=1) > 0.9)
+
+
+def _jittered(rate, samples, jitter=0.002, seed=3):
+    times = np.arange(samples) / rate + np.random.default_rng(seed).uniform(-jitter, jitter, samples)
+    times[0] = 0.0
+    return times
+
+
+def test_jitter_of_a_log_at_the_estimator_period_is_no_gap():
+    """A 10 Hz log with +-2 ms jitter at dt 0.1: about half its intervals exceed dt, none is a gap."""
+    times = _jittered(10.0, 51)
+    assert np.sum(np.diff(times) > 0.1) > 10
+    recording = parse_recording(_rows(times), source="10hz.csv")
+    timing = recording.timing(0.1)
+    assert timing.gaps == () and timing.period == pytest.approx(1.5 * timing.median_period)
+    assert timing.to_dict()["gap_threshold"] == timing.period and timing.warning is None
+    for interpolation in ("nearest", "linear"):
+        sampled = recording.resample(0.1, interpolation)
+        assert not sampled.missing.any() and np.all(np.isfinite(sampled.positions))
+        assert sampled.timing == timing
+    # A missing sample (an interval of two periods) still is a gap.
+    dropped = parse_recording(_rows(np.delete(times, 20)), source="10hz.csv")
+    (gap,) = dropped.timing(0.1).gaps
+    assert gap.start == pytest.approx(times[19]) and gap.end == pytest.approx(times[21]) and gap.line == 21
+    # Every step strictly inside the gap is NaN, those within jitter of its ends too.
+    assert list(np.flatnonzero(dropped.resample(0.1).missing)) == [19, 20, 21]
+
+
+def test_a_log_slower_than_dt_warns_and_is_resampled_without_gaps():
+    recording = parse_recording(_rows(_jittered(10.0, 31)), source="slow.csv")
+    timing = recording.timing(0.05)
+    assert timing.gaps == () and timing.dt == 0.05
+    assert timing.warning.startswith("the median sample period 0.1001 s is longer than dt = 0.05 s")
+    assert timing.summary().splitlines()[1].startswith("warning: the median sample period")
+    assert timing.to_dict()["warning"] == timing.warning
+    sampled = recording.resample(0.05, "linear")
+    assert sampled.steps == 61 and not sampled.missing.any() and sampled.timing.warning == timing.warning
+    assert recording.timing().warning is None and recording.timing(0.1).warning is None
+
+
+def test_head_keeps_the_gaps_of_the_kept_steps():
+    times = np.concatenate([0.01 * np.arange(0, 41), 0.01 * np.arange(66, 101), 0.01 * np.arange(130, 201)])
+    sampled = parse_recording(_rows(times)).resample(0.1)
+    assert [round(g.start, 2) for g in sampled.timing.gaps] == [0.4, 1.0]
+    assert [round(g.start, 2) for g in sampled.head(8).timing.gaps] == [0.4]  # steps up to 0.7 s
+    assert sampled.head(11).timing.gaps == sampled.timing.gaps[:1]  # the step at 1.0 s is a sample
+    assert sampled.head(12).timing.gaps == sampled.timing.gaps
+    assert sampled.head(3).timing.gaps == () and sampled.head(3).timing.samples == sampled.timing.samples
+
+
+@pytest.mark.parametrize(
+    "first, message",
+    [
+        (
+            "0,0,0,0.6,0,0,x",
+            r"line 1: column 7 \(yaw\): cannot read 'x' as a number \(the line is read as data",
+        ),
+        ("0,0,O,0.6,0,0,0", r"line 1: column 3 \(y\): cannot read 'O'"),
+    ],
+)
+def test_a_first_row_with_a_typo_is_data_not_a_header(first, message):
+    with pytest.raises(ValueError, match=message):
+        parse_recording(f"{first}\n0.01,0,0,0.6,0,0,0\n0.02,0,0,0.6,0,0,0\n", source="typo.csv")
+
+
+def test_header_rows_and_names_match_case_insensitively():
+    rows = _rows([0, 0.01, 0.02])
+    # A header is a row without numbers, or one holding every name the layout looks up.
+    for header in (
+        HEADER,
+        "Time, X, Y, Z, Roll, Pitch, Yaw",
+        "frame,t,u,v,w,a,b",
+        "time,x,y,z,roll,pitch,yaw,1",
+    ):
+        recording = parse_recording(f"{header}\n{rows}")
+        assert recording.times.size == 3 and recording.lines[0] == 2
+    text = "frame;T;Heading;PX;PY;2\n" + "\n".join(
+        f"{i};{t};0;{t};{-t};0" for i, t in enumerate([0, 0.1, 0.2])
+    )
+    for names in (
+        {"time": "t", "x": "px", "y": "py", "yaw": "HEADING"},
+        {"time": " T", "x": "PX", "y": "Py"},
+    ):
+        recording = parse_recording(text, names, delimiter=";")
+        np.testing.assert_array_equal(recording.positions[:, 1], [0, -0.1, -0.2])
+    with pytest.raises(ValueError, match="line 1: column 2 \\(time\\): cannot read 'T'"):
+        parse_recording(text, {"time": 1, "x": 3, "y": 4}, delimiter=";")  # numbers in row 1: data
+
+
+def test_dt_accepts_numpy_numbers_and_rejects_bool():
+    recording = parse_recording(_rows(0.01 * np.arange(21)))
+    for dt in (np.float64(0.1), np.float32(0.1), 0.1):
+        sampled = recording.resample(dt)
+        assert sampled.steps == 3 and type(sampled.dt) is float
+    for dt in (True, "0.1", -0.1, float("nan")):
+        with pytest.raises(ValueError, match="dt: expected a positive number"):
+            recording.resample(dt)
+
+
+def test_channel_values_compute_the_quaternions_once(monkeypatch):
+    from oip_drake import recordings
+
+    sampled = parse_recording(_rows(0.01 * np.arange(21))).resample(0.1, velocities=True)
+    calls = []
+    original = recordings.quaternion_from_euler
+    monkeypatch.setattr(recordings, "quaternion_from_euler", lambda *a: calls.append(1) or original(*a))
+    assert {"qw", "wz"} <= set(sampled.channel_values()) and len(calls) == 1

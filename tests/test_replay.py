@@ -5,12 +5,13 @@ import json
 import numpy as np
 import pytest
 
-from oip_drake import cli
+from oip_drake import cli, diagrams
 from oip_drake.agent import simulate_agent
 from oip_drake.diagrams import build_intention_prediction_diagram, simulate
 from oip_drake.models import get_model
+from oip_drake.models.quadrotor_hardware import QuadrotorHardware
 from oip_drake.recordings import euler_from_quaternion, read_recording, write_recording
-from oip_drake.replay import ReplaySettings, replay, snapshot_steps
+from oip_drake.replay import DEFAULT_MEMORY, ReplaySettings, replay, snapshot_steps
 from oip_drake.scenarios import Scenario, ScenarioError, reference_scenario
 
 DT = 0.1
@@ -22,15 +23,15 @@ QUADROTOR_GOAL = (2.5, 1.5, 0.6)
 ROBOT_GOAL = (1.0, -4.0)
 
 
-def make_recording(path, name, goal, seed=0, gap=None):
-    """The agent's optimal run to ``goal`` at dt = 0.1, sampled at 100 Hz with timing jitter and
-    noise, written in the 7-column format; ``gap`` (t0, t1) drops the samples in between."""
+def make_recording(path, name, goal, seed=0, gap=None, rate=RATE):
+    """The agent's optimal run to ``goal`` at dt = 0.1, sampled at ``rate`` (100 Hz) with timing
+    jitter and noise, written in the 7-column format; ``gap`` (t0, t1) drops the samples in between."""
     model = get_model(name)
     states, _ = simulate_agent(model, DT, STEPS, model.default_theta(), [(0, goal)])
     step_times = DT * np.arange(STEPS + 1)
     rng = np.random.default_rng(seed)
-    times = np.arange(0.0, STEPS * DT + 1e-9, 1 / RATE) + rng.uniform(
-        -JITTER, JITTER, int(STEPS * DT * RATE) + 1
+    times = np.arange(0.0, STEPS * DT + 1e-9, 1 / rate) + rng.uniform(
+        -JITTER, JITTER, round(STEPS * DT * rate) + 1
     )
     times[0] = 0.0
     if name == "ground-robot":
@@ -59,7 +60,10 @@ def test_simulated_recording_replays_to_the_known_goal_measuring_planar_position
     timing = recording.timing(DT)
     assert timing.gaps == () and 0.001 < timing.jitter_std < 0.003
     results = replay(recording, name, ReplaySettings(measurement="xy", true_goal=goal))
-    assert results.measurement == (0, 1) and results.steps == STEPS
+    # The default horizon puts the final time at the last of the 101 resampled steps (t = 10 s,
+    # where the agent arrives); the model's default_horizon plays no part.
+    assert results.measurement == (0, 1) and results.steps == results.horizon == STEPS
+    assert results.recorded_steps == STEPS + 1
     assert set(results.status[1:]) == {"updated"}
     distance = results.goal_distance()
     print(f"{name}: goal distance at k = 19, 49, 79, 99: {np.round(distance[[19, 49, 79, 99]], 4)}")
@@ -84,8 +88,10 @@ def test_gap_steps_are_skipped_and_reported(tmp_path):
 def test_replay_command_runs_headless_end_to_end(tmp_path, capsys):
     path = make_recording(tmp_path / "walk.csv", "ground-robot", ROBOT_GOAL)
     out = tmp_path / "out"
+    # The window ends before the agent arrives (at 10 s, T = 100): the horizon is given.
     assert cli.main(["replay", str(path), "--model", "ground-robot", "--true-goal", "1,-4", "--out", str(out),
-                     "--window", "0", "8", "--measure", "xy", "--interpolation", "linear"]) == 0  # fmt: skip
+                     "--window", "0", "8", "--measure", "xy", "--interpolation", "linear",
+                     "--horizon", "100"]) == 0  # fmt: skip
     data = json.loads((out / "results.json").read_text())
     assert data["model"] == "ground-robot" and data["measurement_names"] == ["x", "y"]
     steps = len(data["goal_estimate"])
@@ -174,3 +180,101 @@ def test_r2_measured_by_position_only_converges_on_each_goal():
         assert err3[last] < 0.5 * err3[first], (first, last, err3[first], err3[last])
     assert err3[99] < 0.05**2, err3[99]
     assert all(status == "updated" for status in results.status[1:])
+
+
+def test_a_10_hz_log_replays_without_gaps_and_the_cli_reports_its_timing(tmp_path, capsys):
+    path = make_recording(tmp_path / "slow.csv", "ground-robot", ROBOT_GOAL, rate=10.0)
+    out = tmp_path / "out"
+    assert cli.main(["replay", str(path), "--model", "ground-robot", "--window", "0", "4", "--out", str(out),
+                     "--no-plots"]) == 0  # fmt: skip
+    err = capsys.readouterr().err
+    data = json.loads((out / "results.json").read_text())
+    assert data["timing"]["gaps"] == [] and data["skipped_steps"] == [] and data["timing"]["warning"] is None
+    assert data["timing"]["gap_threshold"] == pytest.approx(1.5 * data["timing"]["median_period"])
+    assert "gap" not in err and "warning" not in err and "replayed 40 of" not in err
+    # Replayed at dt 0.05 the log is slower than the estimator: a warning line, no failure.
+    assert cli.main(["replay", str(path), "--model", "ground-robot", "--window", "0", "3", "--dt", "0.05",
+                     "--out", str(out), "--no-plots"]) == 0  # fmt: skip
+    err = capsys.readouterr().err
+    assert "\nwarning: the median sample period " in err and "longer than dt = 0.05 s" in err
+    assert json.loads((out / "results.json").read_text())["skipped_steps"] == []
+
+
+def test_planar_recording_on_the_quadrotor_reports_the_planar_distance_to_the_last_position(tmp_path, capsys):
+    full = read_recording(make_recording(tmp_path / "run.csv", "quadrotor-hardware", QUADROTOR_GOAL))
+    planar = tmp_path / "planar.csv"
+    rows = [f"{t:.9g},{x:.9g},{y:.9g}" for t, (x, y, _) in zip(full.times, full.positions, strict=True)]
+    planar.write_text("time,x,y\n" + "\n".join(rows) + "\n")
+    out = tmp_path / "out"
+    assert cli.main(["replay", str(planar), "--model", "quadrotor-hardware", "--columns", "time=0,x=1,y=2",
+                     "--window", "0", "3", "--out", str(out), "--no-plots"]) == 0  # fmt: skip
+    err = capsys.readouterr().err
+    data = json.loads((out / "results.json").read_text())
+    last = data["last_recorded_position"]
+    assert last[2] is None and last[:2] == data["recorded_state"][-1][:2]
+    nearest = np.argmin(np.abs(full.times - data["times"][-1]))  # the sample of the last step
+    assert last[:2] == pytest.approx(full.positions[nearest, :2], abs=1e-9)
+    final = np.array(data["final"]["goal_position_estimate"])
+    distance = data["final"]["distance_to_last_position"]
+    assert distance == pytest.approx(np.linalg.norm(final[:2] - last[:2]))
+    assert f"{distance:.4g} m from the last recorded position" in err
+    assert cli._number(None) == "n/a" and cli._number(0.123456) == "0.1235"
+
+
+def test_horizon_default_validation_and_cut(tmp_path, capsys):
+    path = make_recording(tmp_path / "walk.csv", "ground-robot", ROBOT_GOAL)
+    # Default: the final time at the end of the window (6 s: T = 60), not the model's 100 steps.
+    results = replay(path, "ground-robot", ReplaySettings(window=(0.0, 6.0)))
+    assert results.horizon == results.steps == 60 and results.recorded_steps == 61
+    assert not results.cut_by_horizon and results.to_json_dict()["recorded_steps"] == 61
+    for horizon in (0, 1, -5, 2.5, True, "50"):
+        with pytest.raises(ValueError, match=r"^horizon: expected an integer >= 2"):
+            replay(path, "ground-robot", ReplaySettings(horizon=horizon))
+    out = tmp_path / "out"
+    assert cli.main(["replay", str(path), "--model", "ground-robot", "--horizon", "0"]) == 2
+    assert "error: horizon: expected an integer >= 2 (steps), got 0" in capsys.readouterr().err
+    # A horizon shorter than the data replays that many steps and says so.
+    assert cli.main(["replay", str(path), "--model", "ground-robot", "--window", "0", "6", "--horizon", "30",
+                     "--out", str(out), "--no-plots"]) == 0  # fmt: skip
+    assert "replayed 30 of 60 steps: the horizon T = 30 (3 s) ends before the data (6 s)" in (
+        capsys.readouterr().err
+    )
+    data = json.loads((out / "results.json").read_text())
+    assert data["horizon"] == 30 and len(data["status"]) == 30 and data["recorded_steps"] == 61
+    # A longer horizon than the data: the agent arrives after it; every step is replayed.
+    longer = replay(path, "ground-robot", ReplaySettings(window=(0.0, 2.0), horizon=50))
+    assert longer.steps == 21 and longer.horizon == 50 and not longer.cut_by_horizon
+
+
+def test_bad_true_goal_fails_before_the_replay(tmp_path):
+    missing = tmp_path / "not-there.csv"  # the goal is checked before the file is read
+    cases = [((1.0, 2.0, 3.0, 4.0), "expected 2 numbers, got 4"), ((1.0, np.nan), "expected finite")]
+    for goal, message in [*cases, (("a", "b"), "expected numbers")]:
+        with pytest.raises(ValueError, match=f"^true_goal: {message}"):
+            replay(missing, "ground-robot", ReplaySettings(true_goal=goal))
+
+
+def test_cli_columns_duplicates_and_the_memory_default(tmp_path, capsys):
+    path = make_recording(tmp_path / "walk.csv", "ground-robot", ROBOT_GOAL)
+    assert cli.main(["replay", str(path), "--model", "ground-robot", "--columns", "time=0,x=1,y=2,x=3"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--columns: channel 'x' is given more than once" in err
+    out = tmp_path / "out"
+    assert cli.main(["replay", str(path), "--model", "ground-robot", "--window", "0", "2", "--out", str(out),
+                     "--no-plots"]) == 0  # fmt: skip
+    assert json.loads((out / "results.json").read_text())["memory"] == DEFAULT_MEMORY
+    replay_parser = cli._parser()._subparsers._group_actions[0].choices["replay"]
+    assert f"(default {DEFAULT_MEMORY})" in " ".join(replay_parser.format_help().split())
+
+
+def test_replay_shares_plain_and_the_hardware_quadrotor_checks_its_constant():
+    from oip_drake import replay as replay_module
+
+    assert replay_module._plain is diagrams._plain
+    model = QuadrotorHardware()
+    assert "nominal_input" not in QuadrotorHardware.__dict__  # the quadrotor's, with g = 9.81
+    np.testing.assert_allclose(model.nominal_input(model.default_theta()), 1.1 * 9.81 / 4)
+    assert QuadrotorHardware(np.float64(0.03)).torque_coefficient == 0.03
+    for bad in (0.0, -0.02, float("nan"), float("inf"), True, "0.02", None):
+        with pytest.raises(ValueError, match=r"^torque_coefficient: expected a positive number"):
+            QuadrotorHardware(bad)

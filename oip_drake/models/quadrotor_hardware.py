@@ -12,6 +12,7 @@ import numpy as np
 
 from oip_drake.model import ParameterBlock, ParameterLayout
 from oip_drake.models.quadrotor import STATE_NAMES, Quadrotor, attitude_error, squared_norm
+from oip_drake.validation import positive_number
 
 HARDWARE_GRAVITY = 9.81
 TORQUE_COEFFICIENT = 0.02
@@ -48,7 +49,7 @@ class QuadrotorHardware(Quadrotor):
 
     def __init__(self, torque_coefficient: float = TORQUE_COEFFICIENT):
         super().__init__(gravity=HARDWARE_GRAVITY)
-        self.torque_coefficient = float(torque_coefficient)
+        self.torque_coefficient = positive_number(torque_coefficient, "torque_coefficient")
 
     def continuous_dynamics(self, x, u, p):
         return super().continuous_dynamics(x, u, np.append(np.asarray(p), self.torque_coefficient))
@@ -80,9 +81,6 @@ class QuadrotorHardware(Quadrotor):
         x0 = super().default_initial_state()
         x0[2] = ALTITUDE
         return x0
-
-    def nominal_input(self, theta: np.ndarray) -> np.ndarray:
-        return np.full(4, theta[3] * self.gravity / 4)
 
     def default_goal_guess(self) -> np.ndarray:
         return np.array([0.0, 0.0, ALTITUDE])
