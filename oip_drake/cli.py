@@ -127,10 +127,15 @@ def _experiment(arguments) -> Path:
 
     get_experiment(arguments.name)
     out_dir = Path(arguments.out) if arguments.out else Path("out") / "experiments" / arguments.name
-    result = run_study(
-        arguments.name, arguments.trials, out_dir, workers=arguments.workers, resume=arguments.resume,
-        base_seed=arguments.seed, quick=arguments.quick,
-    )  # fmt: skip
+    try:
+        result = run_study(
+            arguments.name, arguments.trials, out_dir, workers=arguments.workers, resume=arguments.resume,
+            base_seed=arguments.seed, quick=arguments.quick,
+        )  # fmt: skip
+    except KeyboardInterrupt:
+        print(f"\noip-drake experiment: interrupted; the finished trials are in {out_dir / 'trials'}, "
+              "continue with --resume", file=sys.stderr)  # fmt: skip
+        raise SystemExit(130) from None
     print(f"experiment {arguments.name}: {result.computed} trials computed, {result.resumed} resumed, "
           f"wall time {result.wall_seconds:.0f} s", file=sys.stderr)  # fmt: skip
     for path in [out_dir / "summary.md", out_dir / "summary.json", *result.summary.figures]:
