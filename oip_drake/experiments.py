@@ -480,6 +480,8 @@ class SwitchingExperiment(Experiment):
         summary.notes.append(
             f"Shifting horizon has the lower after-switch error in {100 * wins:.0f} % of the trials."
         )
+        if set(records) == {"shifting", "ocil"}:
+            summary.tables.append(self._segment_table(records, switches, T, summary.numbers))
         figure_name = self.name.replace("-", "_")
         summary.figures.append(
             plotting.plot_band_panels(
@@ -496,6 +498,33 @@ class SwitchingExperiment(Experiment):
                 plotting.plot_top_view_panels(panels, out_dir / f"{figure_name}_top_views.png")
             )
         return summary
+
+    @staticmethod
+    def _segment_table(records: dict[str, list[dict]], switches: list[int], T: int, numbers: dict) -> tuple:
+        """Per goal segment after a switch: the per-trial mean err13 over the segment, both methods."""
+        rows = []
+        ends = [*switches[1:], T]
+        errors = {method: _series(trials) for method, trials in records.items()}
+        for start, end in zip(switches, ends, strict=True):
+            means = {m: _segment_means(e, [start], end - start) for m, e in errors.items()}
+            wins = float(np.mean(means["shifting"] < means["ocil"]))
+            rows.append([
+                f"switch at {start} (k = {start} .. {end - 1})",
+                _fmt(np.nanmean(means["shifting"])), _fmt(np.nanmean(means["ocil"])),
+                _fmt(np.nanmedian(means["shifting"])), _fmt(np.nanmedian(means["ocil"])),
+                f"{100 * wins:.0f} %",
+            ])  # fmt: skip
+            numbers[f"segment_{start}"] = {
+                "shifting": float(np.nanmean(means["shifting"])),
+                "ocil": float(np.nanmean(means["ocil"])),
+                "shifting_better_fraction": wins,
+            }
+        return (
+            "Per goal segment: per-trial mean of err13 over the segment after each switch, then mean / "
+            "median over trials",
+            ["segment", "shifting mean", "OCIL mean", "shifting median", "OCIL median", "shifting better"],
+            rows,
+        )
 
 
 def _label(method: str) -> str:
