@@ -424,7 +424,7 @@ def save_replay_figures(results: Mapping[str, Any], out_dir: str | Path) -> list
 
 # --- Monte-Carlo study figures (oip_drake.experiments) --------------------------------------------
 
-STUDY_DPI = 90
+STUDY_DPI = 80
 
 
 @contextmanager
