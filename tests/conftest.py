@@ -57,3 +57,25 @@ def goal_errors(model, reports, schedule):
         err_full.append(float(difference @ difference))
         err_position.append(float(difference[positions] @ difference[positions]))
     return np.array(err_full), np.array(err_position)
+
+
+def assert_symbolic_matches_autodiff(compiled, autodiff, x, u, lam, theta, atol=1e-10):
+    """Every stage and final derivative of ``compiled`` equals the AutoDiffXd one at the points."""
+    first = compiled.first_order(x, u, theta)
+    H_xx, H_xu, H_uu = compiled.hessians(x, u, lam, theta)
+    E, H_xtheta, H_utheta = compiled.parameter_terms(x, u, lam, theta)
+    for k in range(x.shape[0]):
+        reference = autodiff.stage(x[k], u[k], lam[k], theta)
+        ours = dict(
+            step=compiled.step(x[k], u[k], theta), F=first.F[k], G=first.G[k], E=E[k],
+            l_x=first.l_x[k], l_u=first.l_u[k], H_xx=H_xx[k], H_xu=H_xu[k], H_uu=H_uu[k],
+            H_xtheta=H_xtheta[k], H_utheta=H_utheta[k],
+        )  # fmt: skip
+        for key, value in ours.items():
+            np.testing.assert_allclose(value, reference[key], rtol=0, atol=atol, err_msg=key)
+    h, h_x, h_xx, h_xtheta = compiled.final(x[0], theta)
+    reference = autodiff.final(x[0], theta)
+    assert abs(h - reference["h"]) <= atol
+    np.testing.assert_allclose(h_x, reference["h_x"], atol=atol)
+    np.testing.assert_allclose(h_xx, reference["h_xx"], atol=atol)
+    np.testing.assert_allclose(h_xtheta, reference["h_xtheta"], atol=atol)

@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from conftest import assert_symbolic_matches_autodiff
 
 from oip_drake.agent import simulate_agent
 from oip_drake.derivatives import AutoDiffDerivatives, derivatives_for
@@ -26,24 +27,7 @@ def test_symbolic_derivatives_match_autodiff(name):
     compiled = derivatives_for(model, model.default_dt)
     autodiff = AutoDiffDerivatives(model, model.default_dt)
     x, u, lam, theta = _random_point(model, np.random.default_rng(4))
-    first = compiled.first_order(x, u, theta)
-    H_xx, H_xu, H_uu = compiled.hessians(x, u, lam, theta)
-    E, H_xtheta, H_utheta = compiled.parameter_terms(x, u, lam, theta)
-    for k in range(x.shape[0]):
-        reference = autodiff.stage(x[k], u[k], lam[k], theta)
-        ours = dict(
-            step=compiled.step(x[k], u[k], theta), F=first.F[k], G=first.G[k], E=E[k],
-            l_x=first.l_x[k], l_u=first.l_u[k], H_xx=H_xx[k], H_xu=H_xu[k], H_uu=H_uu[k],
-            H_xtheta=H_xtheta[k], H_utheta=H_utheta[k],
-        )  # fmt: skip
-        for key, value in ours.items():
-            np.testing.assert_allclose(value, reference[key], rtol=0, atol=1e-10, err_msg=key)
-    h, h_x, h_xx, h_xtheta = compiled.final(x[0], theta)
-    reference = autodiff.final(x[0], theta)
-    assert abs(h - reference["h"]) <= 1e-10
-    np.testing.assert_allclose(h_x, reference["h_x"], atol=1e-10)
-    np.testing.assert_allclose(h_xx, reference["h_xx"], atol=1e-10)
-    np.testing.assert_allclose(h_xtheta, reference["h_xtheta"], atol=1e-10)
+    assert_symbolic_matches_autodiff(compiled, autodiff, x, u, lam, theta)
 
 
 @pytest.mark.parametrize("name", NAMES)
