@@ -1,8 +1,10 @@
-"""Benchmark: per-update time of the estimator and Newton-vs-SNOPT OCP solve times.
+"""Benchmark: per-update time of the estimator, cold OCP solves and Newton-vs-SNOPT solve times.
 
 Run as ``oip-drake bench`` or ``python -m oip_drake.bench``. Timing is single-threaded: the
 BLAS thread count is pinned to 1 before numpy loads (when this module is the entry point).
-Reports median, p95 and max, since shared machines are noisy.
+Reports median, p95, p99 and max, since shared machines are noisy. ``--json FILE`` writes the
+figures as ``{"machine", "updates": {label: {median_ms, p95_ms, p99_ms, max_ms, ocp_ms, pdp_ms,
+filter_ms, iterations}}, "cold_solves": [{start, horizon, iterations, converged, seconds}]}``.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ for _variable in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_variable, "1")
 
 import argparse  # noqa: E402
+import json  # noqa: E402
 import platform  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
@@ -21,6 +24,7 @@ from dataclasses import dataclass  # noqa: E402
 import numpy as np  # noqa: E402
 
 from oip_drake.agent import simulate_agent  # noqa: E402
+from oip_drake.bench_options import add_bench_arguments  # noqa: E402
 from oip_drake.estimator import FilterSettings, ShiftingHorizonEstimator  # noqa: E402
 from oip_drake.models import get_model  # noqa: E402
 from oip_drake.ocp import NewtonOCPSolver, NewtonOptions  # noqa: E402
@@ -88,10 +92,73 @@ def run_estimator(name: str, horizon: int, memory: int | None, schedule, convent
     )
 
 
-def _ms(values: np.ndarray) -> str:
-    return (
-        f"{1e3 * np.median(values):7.2f} {1e3 * np.percentile(values, 95):7.2f} {1e3 * np.max(values):7.2f}"
+def update_figures(run: EstimatorRun) -> dict[str, float]:
+    """The per-update figures of one run, in milliseconds (the ``--json`` contract)."""
+    total = 1e3 * run.total
+    return {
+        "median_ms": float(np.median(total)),
+        "p95_ms": float(np.percentile(total, 95)),
+        "p99_ms": float(np.percentile(total, 99)),
+        "max_ms": float(np.max(total)),
+        "ocp_ms": float(1e3 * np.median(run.ocp)),
+        "pdp_ms": float(1e3 * np.median(run.pdp)),
+        "filter_ms": float(1e3 * np.median(run.filter)),
+        "iterations": float(np.mean(run.iterations)),
+    }
+
+
+#: Cold-solve starts: the initial controls as multiples of hover thrust, or normal noise of
+#: this sigma on all 13 entries of the hover state (the quaternion not renormalised).
+COLD_STARTS = {"hover": 1.0, "zero-thrust": 0.0, "double-hover": 2.0}
+NOISY_STARTS = {"noisy-0.2": 0.2, "noisy-0.5": 0.5}
+COLD_SEED = 0
+
+
+def r3_theta_at(step: int) -> tuple[np.ndarray, np.ndarray]:
+    """The theta R3's estimator (OCIL, reference-code convention) holds before its update at
+    ``step``, and R3's initial state: the data of the stiff late OCPs of that scenario."""
+    model = get_model("quadrotor")
+    states, _ = simulate_agent(model, 0.15, 120, model.default_theta(), R3_SCHEDULE)
+    theta0 = model.default_theta().copy()
+    theta0[model.parameter_layout.goal_slice] = model.default_goal_guess()
+    estimator = ShiftingHorizonEstimator(
+        model, 0.15, 120, None, theta0, FilterSettings.from_scalars(model), "reference-code"
     )
+    for k in range(step):
+        estimator.update(states[k])
+    return estimator.state.theta.copy(), states[0]
+
+
+def cold_solves(max_iterations: int = 200) -> list[dict]:
+    """Cold Newton solves (N = 100, true theta, goal (2, 10, 1); "r3-k105": N = 120)."""
+    model = get_model("quadrotor")
+    theta = model.default_theta()
+    theta[model.parameter_layout.goal_slice] = model.goal_from_position((2, 10, 1))
+    x0 = model.default_initial_state()
+    hover = model.nominal_input(theta)
+    rng = np.random.default_rng(COLD_SEED)
+    cases = [(name, theta, x0, factor * hover, 100) for name, factor in COLD_STARTS.items()]
+    cases += [
+        (name, theta, x0 + rng.normal(0.0, sigma, x0.shape), hover, 100)
+        for name, sigma in NOISY_STARTS.items()
+    ]
+    r3_theta, r3_x0 = r3_theta_at(105)
+    cases.append(("r3-k105", r3_theta, r3_x0, model.nominal_input(r3_theta), 120))
+    solver = NewtonOCPSolver(model, 0.15, NewtonOptions(max_iterations=max_iterations))
+    rows = []
+    for name, case_theta, start, controls, horizon in cases:
+        tic = time.perf_counter()
+        solution = solver.solve(case_theta, start, horizon, initial_controls=np.tile(controls, (horizon, 1)))
+        rows.append(
+            {
+                "start": name,
+                "horizon": horizon,
+                "iterations": solution.iterations,
+                "converged": bool(solution.converged),
+                "seconds": time.perf_counter() - tic,
+            }
+        )
+    return rows
 
 
 def solver_comparison(horizons=(20, 50), repeats: int = 3) -> list[tuple[int, float, float, float]]:
@@ -160,27 +227,41 @@ def _soak_report(runs: int) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="oip-drake bench", description=__doc__.splitlines()[0])
-    parser.add_argument("--no-snopt", action="store_true", help="skip the Newton-vs-SNOPT comparison")
-    parser.add_argument(
-        "--memory-soak",
-        type=int,
-        default=0,
-        metavar="N",
-        help="also run N scenarios in a row and report memory",
-    )
-    arguments = parser.parse_args(argv)
-    print(f"machine: {machine_description()}")
+    add_bench_arguments(parser)
+    return run(parser.parse_args(argv))
+
+
+def run(arguments: argparse.Namespace) -> int:
+    """Runs the benchmark with options parsed by :func:`add_bench_arguments`; prints the tables."""
+    machine = machine_description()
+    print(f"machine: {machine}")
     runs = [
         run_estimator("R2 paper", 100, 10, R2_SCHEDULE, "paper"),
         run_estimator("R2 reference-code", 100, 10, R2_SCHEDULE, "reference-code"),
         run_estimator("R4 paper", 120, 10, R3_SCHEDULE, "paper"),
     ]
-    print("\nper-update time in ms (median p95 max); OCP / PDP / filter medians; Newton iterations")
-    print(f"{'scenario':20s} {'total':>23s}   {'ocp':>6s} {'pdp':>6s} {'filter':>6s}  iters  final err13")
+    figures = {
+        "machine": machine,
+        "updates": {run.name: update_figures(run) for run in runs},
+        "cold_solves": [],
+    }
+    print("\nper-update time in ms (median p95 p99 max); OCP / PDP / filter medians; Newton iterations")
+    header = "  ".join(f"{label:>6s}" for label in ("median", "p95", "p99", "max", "ocp", "pdp", "filter"))
+    print(f"{'scenario':20s} {header}  iters  final err13")
     for run in runs:
-        split = " ".join(f"{1e3 * np.median(values):6.2f}" for values in (run.ocp, run.pdp, run.filter))
-        tail = f"{np.mean(run.iterations):5.2f}  {run.final_goal_error:.4g}"
-        print(f"{run.name:20s} {_ms(run.total)}   {split}  {tail}")
+        row = figures["updates"][run.name]
+        keys = ("median_ms", "p95_ms", "p99_ms", "max_ms", "ocp_ms", "pdp_ms", "filter_ms")
+        numbers = "  ".join(f"{row[key]:6.2f}" for key in keys)
+        print(f"{run.name:20s} {numbers}  {row['iterations']:5.2f}  {run.final_goal_error:.4g}")
+    if not arguments.no_cold:
+        figures["cold_solves"] = cold_solves()
+        print("\ncold Newton solves (true theta, goal (2, 10, 1); r3-k105: R3's theta at k = 105)")
+        print(f"{'start':14s} {'N':>4s} {'iters':>6s} {'converged':>10s} {'seconds':>8s}")
+        for row in figures["cold_solves"]:
+            print(
+                f"{row['start']:14s} {row['horizon']:4d} {row['iterations']:6d} "
+                f"{row['converged']!s:>10s} {row['seconds']:8.3f}"
+            )
     if not arguments.no_snopt:
         print("\ncold OCP solve from hover to (2, 10, 1), median of 3 (s)")
         print(f"{'N':>4s} {'Newton':>9s} {'SNOPT':>9s} {'speed-up':>9s} {'max |du|':>10s}")
@@ -191,6 +272,10 @@ def main(argv: list[str] | None = None) -> int:
             )
     if arguments.memory_soak > 0:
         _soak_report(arguments.memory_soak)
+    if arguments.json:
+        with open(arguments.json, "w") as out:
+            json.dump(figures, out, indent=2)
+        print(f"\nwrote {arguments.json}")
     return 0
 
 

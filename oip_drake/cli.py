@@ -7,6 +7,8 @@ import os
 import sys
 from pathlib import Path
 
+from oip_drake.bench_options import add_bench_arguments
+
 
 def _memory(value: str):
     if value.lower() in ("none", "null", "ocil"):
@@ -42,14 +44,7 @@ def _parser() -> argparse.ArgumentParser:
     demo.add_argument("--out", default="out/demo", help="output folder (default: out/demo)")
 
     bench = commands.add_parser("bench", help="time the estimator and the OCP solvers (single-threaded)")
-    bench.add_argument("--no-snopt", action="store_true", help="skip the Newton-vs-SNOPT comparison")
-    bench.add_argument(
-        "--memory-soak",
-        type=int,
-        default=0,
-        metavar="N",
-        help="also run N scenarios in a row and report memory",
-    )
+    add_bench_arguments(bench)
 
     _add_replay_parser(commands)
     _add_experiment_parser(commands)
@@ -267,8 +262,7 @@ def main(argv: list[str] | None = None) -> int:
             os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
             from oip_drake import bench
 
-            forwarded = ["--no-snopt"] if arguments.no_snopt else []
-            return bench.main([*forwarded, "--memory-soak", str(arguments.memory_soak)])
+            return bench.run(arguments)
         os.environ.setdefault("MPLBACKEND", "Agg")
         if arguments.command == "simulate":
             overrides = {}

@@ -79,6 +79,18 @@ _GENERIC_NAMESPACE = {
 }
 
 
+_ZERO = repr(0.0)
+
+
+def _is_literal(code: str) -> bool:
+    """Whether generated code is a number literal (an expression folded to a constant)."""
+    try:
+        float(code)
+    except ValueError:
+        return False
+    return True
+
+
 def _is_zero(expression: Expression) -> bool:
     return expression.get_kind() == ExpressionKind.Constant and expression.Evaluate() == 0.0
 
@@ -89,10 +101,11 @@ class _Compiler:
     Each distinct subexpression becomes one temporary, so shared terms are computed once.
     """
 
-    def __init__(self, inputs: dict[str, np.ndarray], vectorised: bool):
+    def __init__(self, inputs: dict[str, np.ndarray], vectorised: bool, float_inputs: bool):
         self._names: dict[int, str] = {}
         self._input_lines: list[str] = []
         self._vectorised = vectorised
+        self._unpacked: dict[str, list[str]] = {}
         for array_name, variables in inputs.items():
             per_sample = array_name != "theta"
             for index, variable in enumerate(variables):
@@ -100,6 +113,10 @@ class _Compiler:
                 self._names[variable.get_id()] = code_name
                 if vectorised and per_sample:
                     self._input_lines.append(f"    {code_name} = {array_name}[:, {index}]")
+                elif float_inputs:
+                    # Python floats: scalar arithmetic on them is several times faster than on
+                    # numpy scalars, and one tolist() call replaces an index call per entry.
+                    self._unpacked.setdefault(array_name, []).append(code_name)
                 else:
                     self._input_lines.append(f"    {code_name} = {array_name}[{index}]")
         self._memo: dict[str, str] = {}
@@ -132,7 +149,15 @@ class _Compiler:
         if kind in (ExpressionKind.Add, ExpressionKind.Mul):
             constant = float(args[0])
             terms = [self.emit(arg) for arg in args[1:]]
+            # Drake's Jacobians leave terms such as 0 / theta^2 unsimplified: fold them away.
+            if kind == ExpressionKind.Mul and (constant == 0.0 or _ZERO in terms):
+                return _ZERO
             if kind == ExpressionKind.Add:
+                terms = [term for term in terms if term != _ZERO]
+                if not terms:
+                    return repr(constant)
+                if constant == 0.0 and len(terms) == 1:
+                    return terms[0]
                 code = " + ".join(terms) if constant == 0.0 else " + ".join([repr(constant), *terms])
             elif constant == 1.0:
                 code = " * ".join(terms)
@@ -142,7 +167,10 @@ class _Compiler:
                 code = " * ".join([repr(constant), *terms])
             return self._temporary(code)
         if kind == ExpressionKind.Div:
-            return self._temporary(f"{self.emit(args[0])} / {self.emit(args[1])}")
+            numerator = self.emit(args[0])
+            if numerator == _ZERO:
+                return _ZERO
+            return self._temporary(f"{numerator} / {self.emit(args[1])}")
         if kind == ExpressionKind.Pow:
             base = self.emit(args[0])
             exponent = args[1]
@@ -185,7 +213,11 @@ class _Compiler:
                 if entry.get_kind() == ExpressionKind.Constant:
                     template[index] = entry.Evaluate()
                     continue
-                assignments.append((index, self.emit(entry)))
+                code = self.emit(entry)
+                if _is_literal(code):
+                    template[index] = float(code)
+                    continue
+                assignments.append((index, code))
             constant_name = f"constant_{output_name}"
             constants[constant_name] = template
             if self._vectorised:
@@ -195,16 +227,25 @@ class _Compiler:
                 for index, code in assignments:
                     subscript = ", ".join(str(i) for i in index)
                     output_lines.append(f"    {output_name}[:, {subscript}] = {code}")
-            else:
-                element_type = "object" if namespace is _GENERIC_NAMESPACE else "float"
-                output_lines.append(f"    {output_name} = {constant_name}.astype({element_type})")
+            elif namespace is _GENERIC_NAMESPACE:
+                output_lines.append(f"    {output_name} = {constant_name}.astype(object)")
                 for index, code in assignments:
                     subscript = ", ".join(str(i) for i in index)
                     output_lines.append(f"    {output_name}[{subscript}] = {code}")
+            else:
+                literal = np.array([repr(float(value)) for value in template.reshape(-1)], dtype=object)
+                for index, code in assignments:
+                    literal[np.ravel_multi_index(index, array.shape)] = code
+                nested = np.array(literal, dtype=object).reshape(array.shape).tolist()
+                output_lines.append(f"    {output_name} = np.array({_literal(nested)})")
         header = [f"def {function_name}({signature}):"]
         if self._vectorised:
             header.append("    samples = x.shape[0]")
         body = [line for line in self._input_lines if line.split(" = ")[0].strip() in self._used]
+        for array_name, code_names in self._unpacked.items():
+            if any(name in self._used for name in code_names):
+                targets = ", ".join(code_names) + ("," if len(code_names) == 1 else "")
+                body.append(f"    {targets} = {array_name}.tolist()")
         source = "\n".join(
             header + body + self._lines + output_lines + [f"    return {', '.join(result_names)}"]
         )
@@ -216,8 +257,16 @@ class _Compiler:
         return function
 
 
+def _literal(nested) -> str:
+    """Source of a (nested) list whose leaves are code strings."""
+    if isinstance(nested, list):
+        return "[" + ", ".join(_literal(item) for item in nested) + "]"
+    return nested
+
+
 def _compile(inputs, outputs, signature, function_name, vectorised, namespace):
-    compiler = _Compiler(inputs, vectorised)
+    float_inputs = namespace is not _GENERIC_NAMESPACE
+    compiler = _Compiler(inputs, vectorised, float_inputs)
     return compiler.compile(function_name, outputs, signature, namespace)
 
 
@@ -230,6 +279,7 @@ class StageFirstOrder:
     G: np.ndarray  # (N, n, m)
     l_x: np.ndarray  # (N, n)
     l_u: np.ndarray  # (N, m)
+    next_state: np.ndarray | None = None  # (N, n): F(x_k, u_k)
 
 
 class ModelDerivatives:
@@ -299,7 +349,7 @@ class ModelDerivatives:
         )
         self._first_order = _compile(
             sample_inputs,
-            dict(cost=running[0], F=F, G=G, l_x=l_x, l_u=l_u),
+            dict(cost=running[0], F=F, G=G, l_x=l_x, l_u=l_u, x_next=step),
             "x, u, theta",
             "first_order",
             True,
@@ -352,8 +402,8 @@ class ModelDerivatives:
         return np.broadcast_to(self._running_cost(x, u, theta), (x.shape[0],))
 
     def first_order(self, x: np.ndarray, u: np.ndarray, theta: np.ndarray) -> StageFirstOrder:
-        cost, F, G, l_x, l_u = self._first_order(x, u, theta)
-        return StageFirstOrder(np.broadcast_to(cost, (x.shape[0],)), F, G, l_x, l_u)
+        cost, F, G, l_x, l_u, x_next = self._first_order(x, u, theta)
+        return StageFirstOrder(np.broadcast_to(cost, (x.shape[0],)), F, G, l_x, l_u, x_next)
 
     def hessians(self, x, u, lam, theta):
         """(H_xx, H_xu, H_uu) per stage, with lam[k] = lambda_{k+1}."""

@@ -29,7 +29,7 @@ import numpy as np
 from oip_drake.ekf import apply_floor, kalman_update
 from oip_drake.measurement import measurement_indices
 from oip_drake.model import ControlModel
-from oip_drake.ocp import NewtonOCPSolver, NewtonOptions, Policy
+from oip_drake.ocp import NewtonOCPSolver, NewtonOptions
 from oip_drake.pdp import PDPError, solution_sensitivity
 from oip_drake.validation import finite_vector, positive_number
 
@@ -91,12 +91,25 @@ class FilterSettings:
 
 @dataclass
 class WarmStart:
-    """What the next solve starts from: the last solution as a policy and its sensitivity."""
+    """What the next solve starts from: the last solution and its derivative in theta.
+
+    The next solve's initial guess is this solution shifted to the new window start and moved
+    to first order in the theta correction (the PDP predictor), with no fresh rollout: the
+    multiple-shooting solver takes it as it is, including the gap at the new start state.
+    """
 
     window_start: int
-    policy: Policy
-    feedforward: np.ndarray  # (N, m, s): du/dtheta feedforward of the PDP feedback law
-    theta: np.ndarray  # the theta the policy was solved with
+    states: np.ndarray  # (N + 1, n)
+    controls: np.ndarray  # (N, m)
+    costates: np.ndarray  # (N + 1, n)
+    state_sensitivity: np.ndarray  # (N + 1, n, s): dx/dtheta
+    control_sensitivity: np.ndarray  # (N, m, s): du/dtheta
+    theta: np.ndarray  # the theta the solution was solved with
+
+    @property
+    def policy_states(self) -> np.ndarray:
+        """The predicted states at absolute times window_start .. T - 1."""
+        return self.states[:-1]
 
 
 @dataclass
@@ -266,12 +279,16 @@ class ShiftingHorizonEstimator:
         theta = state.theta
 
         tic = time.perf_counter()
+        guess_states, guess_controls, guess_costates = self._warm_guess(state, window_start)
         try:
             solution = self.solver.solve(
                 theta,
                 start_state,
                 self.horizon - window_start,
-                initial_policy=self._warm_policy(state, window_start),
+                initial_controls=guess_controls,
+                initial_states=guess_states,
+                initial_costates=guess_costates,
+                parameter_sensitivity=True,
             )
         except np.linalg.LinAlgError:
             return finish(STATUS_SKIPPED_SOLVER, converged=False)
@@ -291,7 +308,7 @@ class ShiftingHorizonEstimator:
 
         tic = time.perf_counter()
         try:
-            sensitivity = solution_sensitivity(self.solver.derivatives, solution, theta, stop_index=index)
+            sensitivity = solution_sensitivity(self.solver.derivatives, solution, theta)
         except PDPError:
             return finish(STATUS_SKIPPED_SOLVER, **solved)
         timings["pdp"] = time.perf_counter() - tic
@@ -325,8 +342,11 @@ class ShiftingHorizonEstimator:
         new_state.covariance = update.covariance
         new_state.warm_start = WarmStart(
             window_start=window_start,
-            policy=Policy(solution.controls, solution.states[:-1], sensitivity.gains),
-            feedforward=sensitivity.feedforward,
+            states=solution.states,
+            controls=solution.controls,
+            costates=solution.costates,
+            state_sensitivity=sensitivity.state,
+            control_sensitivity=sensitivity.control,
             theta=theta,
         )
         return finish(STATUS_UPDATED, predicted_states=solution.states, innovation=innovation, **solved)
@@ -366,8 +386,8 @@ class ShiftingHorizonEstimator:
             return start
         self._fill_velocities(start, observed(window_start - 1), observed(window_start + 1))
         warm = state.warm_start
-        if warm is not None and 0 <= window_start - warm.window_start < warm.policy.states.shape[0]:
-            predicted = warm.policy.states[window_start - warm.window_start]
+        if warm is not None and 0 <= window_start - warm.window_start < warm.policy_states.shape[0]:
+            predicted = warm.policy_states[window_start - warm.window_start]
             missing = ~np.isfinite(start)
             start[missing] = predicted[missing]
         for row in range(window_start + 1, last_row + 1):
@@ -396,14 +416,17 @@ class ShiftingHorizonEstimator:
             elif np.isfinite(start[position]) and np.isfinite(before[position]):
                 start[velocity] = (start[position] - before[position]) / self.dt
 
-    def _warm_policy(self, state: EstimatorState, window_start: int) -> Policy | None:
+    def _warm_guess(self, state: EstimatorState, window_start: int) -> tuple[np.ndarray | None, ...]:
+        """The last solution (states, controls, costates) shifted to ``window_start``, states and
+        controls plus the PDP predictor; (None, None, None) for a cold start."""
         warm = state.warm_start
         if warm is None or warm.window_start > window_start:
-            return None
+            return None, None, None
         offset = window_start - warm.window_start
-        policy = warm.policy.shifted(offset)
-        correction = warm.feedforward[offset:] @ (state.theta - warm.theta)
-        return Policy(policy.controls + correction, policy.states, policy.gains)
+        change = state.theta - warm.theta
+        states = warm.states[offset:] + warm.state_sensitivity[offset:] @ change
+        controls = warm.controls[offset:] + warm.control_sensitivity[offset:] @ change
+        return states, controls, warm.costates[offset:]
 
     def _report(self, step: int, status: str, state: EstimatorState) -> UpdateReport:
         goal = state.theta[self.model.parameter_layout.goal_slice].copy()

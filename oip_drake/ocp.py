@@ -3,11 +3,29 @@
     minimise  sum_{k=0}^{N-1} l(x_k, u_k; theta) + h(x_N; theta)
     subject to x_{k+1} = F(x_k, u_k; theta), x_0 given.
 
-:class:`NewtonOCPSolver` is the default: a stage-wise Newton method (DDP with the exact Hessian of
-the Lagrangian, i.e. including the lambda' F_xx terms), Levenberg-Marquardt regularisation of
-Q_uu, an Armijo line search on the total cost with closed-loop rollouts, and a warm start from a
-feedback policy. :class:`MathematicalProgramOCPSolver` states the same OCP as a Drake
-``MathematicalProgram`` (solved by SNOPT or IPOPT) for cross-checks and cold starts.
+:class:`NewtonOCPSolver` is the default: a multiple-shooting Newton method. The states are
+decision variables next to the inputs, so the iterate may violate the dynamics by the gaps
+f_k = F(x_k, u_k) - x_{k+1}; this lets a solve start from any state trajectory (the shifted
+previous solution, observed states, a straight line), not only from a rollout. Each iteration
+
+1. evaluates the costates (lambda_N = h_x, lambda_k = l_x + F' lambda_{k+1}) and the exact
+   Hessians of the Lagrangian (the lambda' F_xx terms included: Gauss-Newton alone does not
+   converge on the quadrotor at long horizons);
+2. solves the Newton step's LQ problem, gaps included, with the one Riccati recursion of
+   :mod:`oip_drake.riccati` (action-value function, policy and value function per stage);
+3. rolls the new policy out nonlinearly with step size alpha while closing the gaps to
+   (1 - alpha) f_k (the forward pass of feasibility-driven DDP), so alpha = 1 gives a feasible
+   trajectory;
+4. accepts alpha when the LQ model predicts the trial's cost change well enough: an Armijo test
+   where it predicts a decrease, at most twice the predicted increase where closing the gaps
+   raises the cost (the acceptance rule of feasibility-driven DDP).
+
+It stops when both the reduced gradient max |l_u + G' lambda| and the gaps are below tolerance.
+At the solution one more backward pass, with the parameter directions as extra right-hand-side
+columns, gives the feedback gains and PDP's derivative data (:mod:`oip_drake.pdp`) at once.
+
+:class:`~oip_drake.ocp_program.MathematicalProgramOCPSolver` states the same OCP as a Drake
+``MathematicalProgram`` (SNOPT or IPOPT) for cross-checks.
 """
 
 from __future__ import annotations
@@ -18,32 +36,50 @@ import numpy as np
 
 from oip_drake.derivatives import ModelDerivatives, StageFirstOrder, derivatives_for
 from oip_drake.model import ControlModel
+from oip_drake.pdp import PDPError, SolutionPass, parameter_columns, solution_pass
+from oip_drake.riccati import LQPolicy, backward_pass, forward_pass, stage_problem
 from oip_drake.validation import finite_vector, positive_number
+
+#: How cold solves guess the state trajectory: "hold" repeats the initial state (an infeasible
+#: guess that multiple shooting closes), "rollout" simulates the initial controls.
+COLD_STATE_GUESSES = ("hold", "rollout")
+
+#: After a full step from an iterate whose gradient was below this, the next iterate is most
+#: likely converged (quadratic convergence), so its backward pass carries PDP's columns.
+_SPECULATION_GRADIENT = 1e-4
 
 
 @dataclass(frozen=True)
 class NewtonOptions:
     """Settings of :class:`NewtonOCPSolver`."""
 
-    #: Converged when max_k |dJ/du_k| (the reduced gradient) is below this.
+    #: Converged when max_k |dJ/du_k| (the reduced gradient) is below this ...
     gradient_tolerance: float = 1e-9
+    #: ... and every dynamics gap max_k |F(x_k, u_k) - x_{k+1}| is below this.
+    feasibility_tolerance: float = 1e-9
     max_iterations: int = 100
-    #: The cap when the solve starts from an ``initial_policy`` (a warm start); None: the same
-    #: as ``max_iterations``. A warm start that needs many iterations is usually a lost cause.
+    #: The cap when the solve is warm-started (``initial_states`` or ``initial_policy`` given);
+    #: None: the same as ``max_iterations``. A warm start that needs many iterations is usually
+    #: a lost cause.
     warm_max_iterations: int | None = None
     #: Armijo sufficient-decrease constant.
     armijo: float = 1e-4
     #: Line-search step factors tried in order.
     step_sizes: tuple[float, ...] = (1.0, 0.5, 0.25, 0.1, 0.03, 0.01, 1e-3)
-    #: Regularisation added to Q_uu when it is not positive definite or no step is accepted.
+    #: Regularisation added to the Hessian's diagonal when some Q_uu is not positive definite
+    #: or no step is accepted: it starts here and grows by ``regularisation_growth``.
     initial_regularisation: float = 1e-6
     regularisation_growth: float = 10.0
     max_regularisation: float = 1e10
+    #: The exact-Hessian step gives way to Gauss-Newton beyond this regularisation.
+    max_exact_regularisation: float = 1e-2
+    #: The state guess of a cold solve, one of :data:`COLD_STATE_GUESSES`.
+    cold_state_guess: str = "hold"
 
     def __post_init__(self) -> None:
-        _require(
-            self.gradient_tolerance > 0, "gradient_tolerance", "a positive number", self.gradient_tolerance
-        )
+        for name in ("gradient_tolerance", "feasibility_tolerance"):
+            value = getattr(self, name)
+            _require(_is_real(value) and value > 0, name, "a positive number", value)
         _require(
             isinstance(self.max_iterations, int) and self.max_iterations >= 1,
             "max_iterations", "an integer >= 1", self.max_iterations,
@@ -57,6 +93,10 @@ class NewtonOptions:
         _require(
             len(self.step_sizes) > 0 and all(0 < a <= 1 for a in self.step_sizes),
             "step_sizes", "a non-empty sequence of numbers in (0, 1]", self.step_sizes,
+        )  # fmt: skip
+        _require(
+            self.cold_state_guess in COLD_STATE_GUESSES,
+            "cold_state_guess", f"one of {COLD_STATE_GUESSES}", self.cold_state_guess,
         )  # fmt: skip
 
 
@@ -87,6 +127,10 @@ class OCPSolution:
     gradient_norm: float
     message: str = ""
     first_order: StageFirstOrder | None = field(default=None, repr=False)
+    #: max_k |F(x_k, u_k) - x_{k+1}| at the returned iterate.
+    gap_norm: float = 0.0
+    #: The Riccati pass at the solution (gains and, when requested, PDP's parameter columns).
+    solution_pass: SolutionPass | None = field(default=None, repr=False)
 
     @property
     def horizon(self) -> int:
@@ -107,8 +151,40 @@ def adjoint_costates(first_order: StageFirstOrder, final_gradient: np.ndarray) -
     return costates
 
 
+def reduced_gradient(first_order: StageFirstOrder, costates: np.ndarray) -> np.ndarray:
+    """dJ/du_k = l_u + G' lambda_{k+1} (N, m): the first-order optimality measure of the OCP."""
+    return first_order.l_u + np.einsum("kij,ki->kj", first_order.G, costates[1:])
+
+
+@dataclass
+class _Iterate:
+    """A multiple-shooting iterate: states, inputs, gaps f_k = F(x_k, u_k) - x_{k+1}, cost."""
+
+    states: np.ndarray  # (N + 1, n)
+    controls: np.ndarray  # (N, m)
+    gaps: np.ndarray | None  # (N, n); None: not yet evaluated
+    cost: float
+
+
+@dataclass
+class _Step:
+    """An accepted step: the new iterate and what the line search settled on."""
+
+    iterate: _Iterate
+    gains: np.ndarray
+    step_size: float
+    regularisation: float
+    multipliers: np.ndarray
+
+
 class NewtonOCPSolver:
-    """Stage-wise Newton (exact-Hessian DDP) solver of the OCP for one model and dt."""
+    """Multiple-shooting Newton solver of the OCP (exact-Hessian, gap-closing DDP) for one model and dt.
+
+    Args:
+        model: the agent's control model.
+        dt: the sample period (s).
+        options: solver settings (default :class:`NewtonOptions`).
+    """
 
     def __init__(self, model: ControlModel, dt: float, options: NewtonOptions | None = None):
         if not isinstance(model, ControlModel):
@@ -129,27 +205,54 @@ class NewtonOCPSolver:
         horizon: int,
         initial_controls: np.ndarray | None = None,
         initial_policy: Policy | None = None,
+        initial_states: np.ndarray | None = None,
+        parameter_sensitivity: bool = False,
+        initial_costates: np.ndarray | None = None,
     ) -> OCPSolution:
         """Solves the OCP from ``initial_state`` over ``horizon`` stages.
 
-        Starts from ``initial_policy`` rolled out in closed loop from ``initial_state`` when given,
-        else from ``initial_controls`` (N, m), else from the model's nominal input.
-        Returns the best iterate; ``converged`` says whether the gradient test was met.
+        The initial guess, in order of precedence:
+
+        * ``initial_policy``: rolled out in closed loop from ``initial_state`` (a feasible start);
+        * ``initial_states`` (N + 1, n) with ``initial_controls`` (N, m): taken as they are, not
+          rolled out, so they need not satisfy the dynamics; the first state is replaced by
+          ``initial_state``;
+        * ``initial_controls`` alone, else the model's nominal input, with the state guess of
+          ``options.cold_state_guess``.
+
+        ``initial_costates`` (N + 1, n) are the multipliers of the first Hessian (e.g. the
+        previous solution's costates, shifted); default: the adjoint costates of the guess.
+        ``parameter_sensitivity`` adds PDP's parameter columns to the Riccati pass at the
+        solution (see :func:`oip_drake.pdp.solution_sensitivity`). Returns the best iterate;
+        ``converged`` says whether the gradient and feasibility tests were met.
         """
         model = self.model
         theta = finite_vector(theta, model.parameter_size, "theta")
         x0 = finite_vector(initial_state, model.state_size, "initial_state")
-        if not (isinstance(horizon, (int, np.integer)) and horizon >= 1):
+        if not (isinstance(horizon, (int, np.integer)) and not isinstance(horizon, bool) and horizon >= 1):
             raise ValueError(f"horizon: expected an integer >= 1, got {horizon!r}")
         horizon = int(horizon)
         # Trial rollouts may overflow; they are rejected as non-finite, so numpy's warnings are noise.
         with np.errstate(over="ignore", invalid="ignore"):
-            states, controls = self._initial_trajectory(theta, x0, horizon, initial_controls, initial_policy)
+            iterate = self._initial_iterate(
+                theta, x0, horizon, initial_controls, initial_policy, initial_states
+            )
             options = self.options
             cap = options.max_iterations
-            if initial_policy is not None and options.warm_max_iterations is not None:
+            warm = initial_policy is not None or initial_states is not None
+            if warm and options.warm_max_iterations is not None:
                 cap = options.warm_max_iterations
-            return self._newton(theta, states, controls, cap)
+            multipliers = None
+            if initial_costates is not None:
+                multipliers = np.array(initial_costates, dtype=float)
+                if multipliers.shape != (horizon + 1, model.state_size):
+                    raise ValueError(
+                        f"initial_costates: expected shape {(horizon + 1, model.state_size)}, "
+                        f"got {multipliers.shape}"
+                    )
+                if not np.isfinite(multipliers).all():
+                    raise ValueError("initial_costates: expected finite numbers")
+            return self._newton(theta, iterate, cap, parameter_sensitivity, multipliers)
 
     def rollout(self, theta: np.ndarray, initial_state: np.ndarray, controls: np.ndarray) -> np.ndarray:
         """Open-loop states (N + 1, n) under ``controls`` (N, m)."""
@@ -164,208 +267,325 @@ class NewtonOCPSolver:
         running = self.derivatives.running_cost(states[:-1], controls, theta)
         return float(np.sum(running) + self.derivatives.final(states[-1], theta)[0])
 
-    # --- internals --------------------------------------------------------------------------
+    def gaps(self, theta: np.ndarray, states: np.ndarray, controls: np.ndarray) -> np.ndarray:
+        """The dynamics gaps F(x_k, u_k) - x_{k+1} (N, n) of a state and input trajectory."""
+        step = self.derivatives.step
+        gaps = np.empty((controls.shape[0], states.shape[1]))
+        for k in range(controls.shape[0]):
+            gaps[k] = step(states[k], controls[k], theta) - states[k + 1]
+        return gaps
 
-    def _initial_trajectory(self, theta, x0, horizon, initial_controls, initial_policy):
-        m = self.model.input_size
+    # --- the initial guess ------------------------------------------------------------------
+
+    def _initial_iterate(self, theta, x0, horizon, initial_controls, initial_policy, initial_states):
+        n, m = self.model.state_size, self.model.input_size
         if initial_policy is not None:
             if initial_policy.controls.shape != (horizon, m):
                 raise ValueError(
                     f"initial_policy: expected controls of shape {(horizon, m)}, "
                     f"got {initial_policy.controls.shape}"
                 )
-            states, controls = self._closed_loop(theta, x0, initial_policy, 1.0, None)
+            states, controls = self._closed_loop(theta, x0, initial_policy)
             if np.all(np.isfinite(states)) and np.all(np.isfinite(controls)):
-                return states, controls
+                return self._iterate(theta, states, controls, np.zeros((horizon, n)))
             initial_controls = initial_policy.controls
         if initial_controls is None:
+            if initial_states is not None:
+                raise ValueError("initial_states: expected initial_controls with it")
             initial_controls = np.tile(self.model.nominal_input(theta), (horizon, 1))
         controls = np.array(initial_controls, dtype=float)
         if controls.shape != (horizon, m):
             raise ValueError(f"initial_controls: expected shape {(horizon, m)}, got {controls.shape}")
         if not np.all(np.isfinite(controls)):
             raise ValueError("initial_controls: expected finite numbers")
-        states = self.rollout(theta, x0, controls)
-        if not np.all(np.isfinite(states)):
-            controls = np.tile(self.model.nominal_input(theta), (horizon, 1))
+        if initial_states is not None:
+            states = np.array(initial_states, dtype=float)
+            if states.shape != (horizon + 1, n):
+                raise ValueError(f"initial_states: expected shape {(horizon + 1, n)}, got {states.shape}")
+            if not np.all(np.isfinite(states)):
+                raise ValueError("initial_states: expected finite numbers")
+            states[0] = x0
+        elif self.options.cold_state_guess == "hold":
+            states = np.tile(x0, (horizon + 1, 1))
+        else:
             states = self.rollout(theta, x0, controls)
-        return states, controls
+            if not np.all(np.isfinite(states)):
+                states = np.tile(x0, (horizon + 1, 1))
+        # The gaps of a guess come from the first iteration's vectorised evaluation.
+        return self._iterate(theta, states, controls, None)
 
-    def _closed_loop(self, theta, x0, policy: Policy, step_size, feedforward):
-        """Rolls out u_k = u_ref + step_size * feedforward + K (x_k - x_ref)."""
+    def _iterate(self, theta, states, controls, gaps) -> _Iterate:
+        return _Iterate(states, controls, gaps, self.total_cost(theta, states, controls))
+
+    def _closed_loop(self, theta, x0, policy: Policy):
+        """Rolls out u_k = u_ref + K (x_k - x_ref)."""
         step = self.derivatives.step
         horizon = policy.controls.shape[0]
         states = np.empty((horizon + 1, x0.shape[0]))
         controls = np.empty_like(policy.controls)
         states[0] = x0
-        reference_controls = policy.controls
-        if feedforward is not None:
-            reference_controls = reference_controls + step_size * feedforward
         for k in range(horizon):
-            controls[k] = reference_controls[k] + policy.gains[k].dot(states[k] - policy.states[k])
+            controls[k] = policy.controls[k] + policy.gains[k].dot(states[k] - policy.states[k])
             states[k + 1] = step(states[k], controls[k], theta)
         return states, controls
 
-    def _newton(self, theta, states, controls, max_iterations: int) -> OCPSolution:
+    # --- the Newton iteration ---------------------------------------------------------------
+
+    def _newton(
+        self, theta, iterate: _Iterate, max_iterations: int, parameter_sensitivity: bool, multipliers
+    ) -> OCPSolution:
+        """The Newton iteration from ``iterate``; ``multipliers`` (N + 1, n) estimate the costates.
+
+        The multipliers of each Hessian come from the previous iteration's LQ solution (the value
+        gradient s_k + S_k dx_k at the new iterate), not from an adjoint recursion along the
+        iterate: with stiff dynamics (e.g. a tiny inertia) that recursion amplifies rounding by
+        the open-loop Jacobians at every stage, while the Riccati values stay bounded.
+        """
         options = self.options
         derivatives = self.derivatives
         n, m = self.model.state_size, self.model.input_size
-        horizon = controls.shape[0]
-        cost = self.total_cost(theta, states, controls)
+        horizon = iterate.controls.shape[0]
         regularisation = 0.0
         iterations = 0
         message = "iteration limit reached"
         converged = False
         gains = np.zeros((horizon, m, n))
+        speculate = False
+        gradient_norm = float("inf")
+        final_pass = None
         while True:
+            states, controls = iterate.states, iterate.controls
             first_order = derivatives.first_order(states[:-1], controls, theta)
             _, h_x, h_xx, _ = derivatives.final(states[-1], theta)
-            costates = adjoint_costates(first_order, h_x)
-            gradient = first_order.l_u + np.einsum("kij,ki->kj", first_order.G, costates[1:])
-            gradient_norm = float(np.max(np.abs(gradient)))
-            if not np.isfinite(gradient_norm):
-                message = "non-finite gradient"
-                break
-            if gradient_norm <= options.gradient_tolerance:
-                converged = True
-                message = "converged"
-                if iterations == 0:
-                    gains = self._gains(first_order, costates, states, controls, theta, h_xx)
-                break
+            if iterate.gaps is None:
+                iterate.gaps = first_order.next_state - states[1:]
+            if multipliers is None:
+                multipliers = adjoint_costates(first_order, h_x)
+                if not np.isfinite(multipliers).all():
+                    multipliers = np.zeros_like(multipliers)
+            gap_norm = float(np.max(np.abs(iterate.gaps))) if horizon else 0.0
+            hessians = derivatives.hessians(states[:-1], controls, multipliers[1:], theta)
+            # The parameter columns join this pass when it is likely the last one (the previous
+            # full Newton step left a small gradient): then PDP costs no extra backward pass.
+            columns = None
+            if parameter_sensitivity and speculate:
+                columns = parameter_columns(derivatives, states, controls, multipliers, theta)
+            problem = _newton_problem(first_order, hessians, iterate.gaps, h_x, h_xx, columns)
+            policy = backward_pass(problem)
+            if policy is not None:
+                gradient_norm = float(np.max(np.abs(policy.control_gradient[:, :, 0])))
+                if not (np.isfinite(gradient_norm) and np.isfinite(gap_norm)):
+                    message = "non-finite gradient"
+                    break
+                if gradient_norm <= options.gradient_tolerance and gap_norm <= options.feasibility_tolerance:
+                    converged = True
+                    message = "converged"
+                    break
             if iterations >= max_iterations:
                 break
-            exact = derivatives.hessians(states[:-1], controls, costates[1:], theta)
-            # The exact Newton step first; where the Lagrangian Hessian is indefinite (far from
-            # the solution) or that step fails the line search, a Gauss-Newton step (the
-            # Hessians of the costs alone, lambda = 0) with growing regularisation.
+            # The exact Newton step first, with at most a little regularisation; where the
+            # Lagrangian Hessian is indefinite (far from the solution) or that step fails the
+            # line search, a Gauss-Newton step (the Hessians of the costs alone, lambda = 0) with
+            # growing regularisation. Measured on cold quadrotor solves: letting the exact step
+            # grow its regularisation instead took 80-200 iterations where this takes 5-41.
             step = self._step(
-                theta, states, controls, cost, first_order, gradient, exact, h_xx, regularisation, None
+                theta, iterate, first_order, problem, policy, regularisation, options.max_exact_regularisation
             )
             if step is None:
-                zero_costates = np.zeros_like(costates[1:])
-                gauss_newton = derivatives.hessians(states[:-1], controls, zero_costates, theta)
+                zero = np.zeros_like(multipliers[1:])
+                gauss_newton = derivatives.hessians(states[:-1], controls, zero, theta)
+                gauss_problem = _newton_problem(first_order, gauss_newton, iterate.gaps, h_x, h_xx, None)
                 step = self._step(
                     theta,
-                    states,
-                    controls,
-                    cost,
+                    iterate,
                     first_order,
-                    gradient,
-                    gauss_newton,
-                    h_xx,
-                    regularisation,
+                    gauss_problem,
                     None,
+                    regularisation,
+                    options.max_regularisation,
                 )
             if step is None:
                 message = "no descent step found"
                 break
-            states, controls, cost, gains, step_size, regularisation = step
+            iterate, gains, multipliers = step.iterate, step.gains, step.multipliers
+            regularisation = step.regularisation
             iterations += 1
-            if step_size == 1.0 or regularisation <= options.initial_regularisation:
+            speculate = step.step_size == 1.0 and gradient_norm <= _SPECULATION_GRADIENT
+            if step.step_size == 1.0 or regularisation <= options.initial_regularisation:
                 regularisation = 0.0
             else:
                 regularisation /= options.regularisation_growth
+        costates = multipliers
+        if converged:
+            # The costates of the returned iterate by their definition (the adjoint recursion);
+            # where that recursion overflows (stiff dynamics), the Riccati value gradients.
+            costates = adjoint_costates(first_order, h_x)
+            if not np.isfinite(costates).all():
+                costates = policy.values[:, :, n]
+            gains = policy.gains
+            if columns is not None:
+                final_pass = SolutionPass(
+                    theta=np.array(theta, dtype=float),
+                    dynamics=problem.dynamics,
+                    gains=policy.gains,
+                    parameter_feedforward=policy.feedforward[:, :, 1:],
+                    parameter_forcing=columns[2],
+                )
+            elif parameter_sensitivity:
+                try:
+                    final_pass = solution_pass(
+                        derivatives, states, controls, multipliers, theta, first_order, hessians=hessians
+                    )
+                except PDPError as error:
+                    message = f"converged, but {error}"
+            else:
+                final_pass = SolutionPass(np.array(theta, dtype=float), problem.dynamics, policy.gains)
         return OCPSolution(
-            states=states,
-            controls=controls,
+            states=iterate.states,
+            controls=iterate.controls,
             costates=costates,
             feedback_gains=gains,
-            cost=cost,
+            cost=iterate.cost,
             iterations=iterations,
             converged=converged,
             gradient_norm=gradient_norm,
             message=message,
             first_order=first_order,
+            gap_norm=gap_norm,
+            solution_pass=final_pass,
         )
 
     def _step(
-        self, theta, states, controls, cost, first_order, gradient, hessians, h_xx, regularisation, attempts
-    ):
-        """One line-searched step; grows the regularisation up to ``attempts`` times (None: to the cap)."""
+        self, theta, iterate: _Iterate, first_order, problem, policy, regularisation: float, cap: float
+    ) -> _Step | None:
+        """One line-searched step; grows the regularisation up to ``cap``, else None.
+
+        ``policy`` is the unregularised solution of ``problem`` when already computed.
+        """
         options = self.options
-        H_xx, H_xu, H_uu = hessians
-        tried = 0
-        while attempts is None or tried < attempts:
-            tried += 1
-            backward = self._backward(first_order, gradient, H_xx, H_xu, H_uu, h_xx, regularisation)
-            if backward is not None:
-                feedforward, gains, expected_linear, expected_quadratic = backward
-                policy = Policy(controls, states[:-1], gains)
-                # Near the solution the decrease is below what the cost resolves in floating
-                # point; then a step that does not raise the cost beyond rounding is accepted
-                # (the gradient test, not the cost, decides convergence).
-                resolution = 1e-13 * max(1.0, abs(cost))
-                for step_size in options.step_sizes:
-                    new_states, new_controls = self._closed_loop(
-                        theta, states[0], policy, step_size, feedforward
-                    )
-                    new_cost = self.total_cost(theta, new_states, new_controls)
-                    expected = -(step_size * expected_linear + step_size**2 * expected_quadratic)
-                    if np.isfinite(new_cost) and (
-                        cost - new_cost >= options.armijo * expected
-                        or (expected <= resolution and new_cost <= cost + resolution)
-                    ):
-                        return new_states, new_controls, new_cost, gains, step_size, regularisation
+        gaps = iterate.gaps
+        feasible = not gaps.size or float(np.max(np.abs(gaps))) <= options.feasibility_tolerance
+        h_x = problem.final_linear[:, 0]
+        n = gaps.shape[1]
+        while True:
+            if policy is None or regularisation:
+                policy = backward_pass(problem, regularisation)
+            if policy is not None:
+                if feasible:
+                    slope, curvature = _feasible_model(policy)
+                else:
+                    slope, curvature = _gap_model(problem, policy, first_order, h_x)
+                accepted = self._line_search(theta, iterate, policy, slope, curvature)
+                if accepted is not None:
+                    trial, step_size = accepted
+                    # The new multipliers: the LQ value gradient s_k + S_k dx_k at the new iterate.
+                    values = policy.values
+                    deviation = trial.states - iterate.states
+                    multipliers = values[:, :, n] + np.einsum("kij,kj->ki", values[:, :, :n], deviation)
+                    return _Step(trial, policy.gains, step_size, regularisation, multipliers)
             regularisation = self._grow(regularisation)
-            if regularisation > options.max_regularisation:
+            if regularisation > cap:
                 return None
+
+    def _line_search(self, theta, iterate: _Iterate, policy: LQPolicy, slope: float, curvature: float):
+        """The first step size whose trial the LQ model predicts well enough.
+
+        The model predicts the cost change alpha slope + alpha^2 curvature / 2. Where it predicts
+        a decrease, the trial must achieve a fraction (Armijo) of it. Where it predicts an
+        increase, which happens while gaps are being closed, the trial may raise the cost by at
+        most twice the prediction (the feasibility-driven acceptance of FDDP).
+        """
+        options = self.options
+        cost = iterate.cost
+        # Near the solution the decrease is below what the cost resolves in floating point;
+        # then a step that does not raise the cost beyond rounding is accepted (the gradient
+        # test, not the cost, decides convergence).
+        resolution = 1e-13 * max(1.0, abs(cost))
+        for step_size in options.step_sizes:
+            trial = self._trial(theta, iterate, policy, step_size)
+            if trial is None:
+                continue
+            change = trial.cost - cost
+            expected = step_size * slope + 0.5 * step_size**2 * curvature
+            if expected < 0:
+                accepted = change <= options.armijo * expected or (
+                    -expected <= resolution and change <= resolution
+                )
+            else:
+                accepted = change <= 2.0 * expected + resolution
+            if accepted:
+                return trial, step_size
         return None
+
+    def _trial(self, theta, iterate: _Iterate, policy: LQPolicy, step_size: float) -> _Iterate | None:
+        """The forward pass: u = u_k + alpha k_k + K_k (x - x_k), gaps closed to (1 - alpha) f_k."""
+        step = self.derivatives.step
+        states, controls = iterate.states, iterate.controls
+        horizon = controls.shape[0]
+        new_states = np.empty_like(states)
+        new_controls = controls + step_size * policy.feedforward[:, :, 0]
+        new_gaps = (1.0 - step_size) * iterate.gaps
+        gains = policy.gains
+        new_states[0] = states[0]
+        for k in range(horizon):
+            new_controls[k] += gains[k].dot(new_states[k] - states[k])
+            new_states[k + 1] = step(new_states[k], new_controls[k], theta) - new_gaps[k]
+        if not (np.isfinite(new_states).all() and np.isfinite(new_controls).all()):
+            return None
+        cost = self.total_cost(theta, new_states, new_controls)
+        if not np.isfinite(cost):
+            return None
+        return _Iterate(new_states, new_controls, new_gaps, cost)
 
     def _grow(self, regularisation: float) -> float:
         options = self.options
         return max(options.initial_regularisation, regularisation * options.regularisation_growth)
 
-    def _gains(self, first_order, costates, states, controls, theta, h_xx):
-        """Feedback gains at a converged point (for warm starts), from one backward pass."""
-        H_xx, H_xu, H_uu = self.derivatives.hessians(states[:-1], controls, costates[1:], theta)
-        zero_gradient = np.zeros_like(controls)
-        regularisation = 0.0
-        while regularisation <= self.options.max_regularisation:
-            backward = self._backward(first_order, zero_gradient, H_xx, H_xu, H_uu, h_xx, regularisation)
-            if backward is not None:
-                return backward[1]
-            regularisation = self._grow(regularisation)
-        return np.zeros((controls.shape[0], controls.shape[1], states.shape[1]))
 
-    def _backward(self, first_order, gradient, H_xx, H_xu, H_uu, h_xx, regularisation):
-        """Riccati pass of the Newton LQ subproblem; None when Q_uu is not positive definite."""
-        F, G = first_order.F, first_order.G
-        horizon, n, m = G.shape
-        S = h_xx
-        s = np.zeros(n)
-        feedforward = np.empty((horizon, m))
-        gains = np.empty((horizon, m, n))
-        expected_linear = 0.0
-        expected_quadratic = 0.0
-        identity = np.eye(m)
-        for k in range(horizon - 1, -1, -1):
-            Gk, Fk = G[k], F[k]
-            SG = S.dot(Gk)
-            SF = S.dot(Fk)
-            Qu = gradient[k] + Gk.T.dot(s)
-            Qx = Fk.T.dot(s)
-            Quu = H_uu[k] + Gk.T.dot(SG)
-            Qux = H_xu[k].T + Gk.T.dot(SF)
-            Qxx = H_xx[k] + Fk.T.dot(SF)
-            regularised = Quu + regularisation * identity if regularisation else Quu
-            try:
-                cholesky = np.linalg.cholesky(regularised)
-                solution = np.linalg.solve(cholesky.T, np.linalg.solve(cholesky, np.column_stack([Qu, Qux])))
-            except np.linalg.LinAlgError:
-                return None
-            if not np.all(np.isfinite(solution)):
-                return None
-            kff = -solution[:, 0]
-            K = -solution[:, 1:]
-            feedforward[k] = kff
-            gains[k] = K
-            QuuK = Quu.dot(K)
-            s = Qx + K.T.dot(Quu.dot(kff)) + K.T.dot(Qu) + Qux.T.dot(kff)
-            S = Qxx + K.T.dot(QuuK) + K.T.dot(Qux) + Qux.T.dot(K)
-            S = 0.5 * (S + S.T)
-            expected_linear += kff.dot(Qu)
-            expected_quadratic += 0.5 * kff.dot(Quu.dot(kff))
-        return feedforward, gains, expected_linear, expected_quadratic
+def _newton_problem(first_order, hessians, gaps, h_x, h_xx, columns):
+    """The Newton step's LQ problem (one column), with PDP's parameter columns appended if given."""
+    linear_x, linear_u = first_order.l_x[:, :, None], first_order.l_u[:, :, None]
+    forcing, final_linear = gaps[:, :, None], h_x[:, None]
+    if columns is not None:
+        H_xtheta, H_utheta, E, h_xtheta = columns
+        linear_x = np.concatenate([linear_x, H_xtheta], axis=2)
+        linear_u = np.concatenate([linear_u, H_utheta], axis=2)
+        forcing = np.concatenate([forcing, E], axis=2)
+        final_linear = np.concatenate([final_linear, h_xtheta], axis=1)
+    return stage_problem(
+        first_order.F, first_order.G, hessians, linear_x, linear_u, forcing, h_xx, final_linear
+    )
+
+
+def _gap_model(problem, policy: LQPolicy, first_order, h_x) -> tuple[float, float]:
+    """Slope and curvature of the LQ model along the step when gaps remain (a linear rollout)."""
+    n = problem.final_hessian.shape[0]
+    dX, dU = forward_pass(
+        problem.dynamics,
+        policy.gains,
+        policy.feedforward[:, :, :1],
+        problem.forcing[:, :, :1],
+        np.zeros((n, 1)),
+    )
+    dx, du = dX[:, :, 0], dU[:, :, 0]
+    slope = float(np.sum(first_order.l_x * dx[:-1]) + np.sum(first_order.l_u * du) + h_x.dot(dx[-1]))
+    dz = np.concatenate([du, dx[:-1]], axis=1)
+    curvature = float(
+        np.einsum("ki,kij,kj->", dz, problem.hessian, dz) + dx[-1].dot(problem.final_hessian.dot(dx[-1]))
+    )
+    return slope, curvature
+
+
+def _feasible_model(policy: LQPolicy) -> tuple[float, float]:
+    """Slope sum Q_u' k and curvature sum k' Q_uu k of the LQ model on a feasible iterate."""
+    feedforward = policy.feedforward[:, :, 0]
+    slope = float(np.sum(policy.control_gradient[:, :, 0] * feedforward))
+    curvature = float(np.einsum("ki,kij,kj->", feedforward, policy.control_hessian, feedforward))
+    return slope, curvature
+
+
+def _is_real(value) -> bool:
+    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
 
 
 def _require(condition: bool, name: str, expected: str, value) -> None:

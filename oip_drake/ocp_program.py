@@ -45,7 +45,7 @@ from pydrake.solvers import (
 from pydrake.symbolic import Expression
 
 from oip_drake.model import ControlModel
-from oip_drake.ocp import NewtonOCPSolver, OCPSolution, adjoint_costates
+from oip_drake.ocp import NewtonOCPSolver, OCPSolution, adjoint_costates, reduced_gradient
 from oip_drake.validation import finite_vector
 
 SOLVERS = ("snopt", "ipopt")
@@ -278,12 +278,8 @@ class MathematicalProgramOCPSolver:
         first_order = derivatives.first_order(states[:-1], controls, theta)
         _, h_x, _, _ = derivatives.final(states[-1], theta)
         costates = adjoint_costates(first_order, h_x)
-        gradient = first_order.l_u + np.einsum("kij,ki->kj", first_order.G, costates[1:])
-        gradient_norm = float(np.max(np.abs(gradient)))
-        defect = max(
-            float(np.max(np.abs(states[k + 1] - derivatives.step(states[k], controls[k], theta))))
-            for k in range(horizon)
-        )
+        gradient_norm = float(np.max(np.abs(reduced_gradient(first_order, costates))))
+        defect = float(np.max(np.abs(self._newton.gaps(theta, states, controls))))
         cost = self._newton.total_cost(theta, states, controls)
         if self.solver_name == "snopt":
             status = f"SNOPT info {result.get_solver_details().info}"
@@ -303,6 +299,7 @@ class MathematicalProgramOCPSolver:
             gradient_norm=gradient_norm,
             message=message,
             first_order=first_order,
+            gap_norm=defect,
         )
 
 

@@ -1,43 +1,114 @@
-"""Pontryagin Differentiable Programming: the derivative of an OCP solution with respect to theta.
+"""Pontryagin Differentiable Programming: the derivative of an OCP solution.
 
-The derivatives X_k = dx_k/dtheta and U_k = du_k/dtheta of a solved OCP solve an auxiliary LQR
-built from the Hamiltonian's second derivatives along the solution (Jin et al. 2020; the paper's
-Lemma 2, with the typeset transposes read as inverses, DESIGN section 3):
+The derivatives X_k = dx_k/dtheta and U_k = du_k/dtheta of a solved OCP solve an auxiliary LQ
+problem built from the Hamiltonian's second derivatives along the solution (Jin et al. 2020):
 
-    A = F - G Huu^-1 Hux,  B = G Huu^-1 G',  M = E - G Huu^-1 Hutheta,
-    C = Hxx - Hxu Huu^-1 Hux,  N = Hxtheta - Hxu Huu^-1 Hutheta,
-    V_N = h_xx, W_N = h_xtheta,
-    V_k = C_k + A_k' (I + V_{k+1} B_k)^-1 V_{k+1} A_k,
-    W_k = A_k' (I + V_{k+1} B_k)^-1 (W_{k+1} + V_{k+1} M_k) + N_k,
+    minimise  sum_k 1/2 [X; U]' [[H_xx, H_xu], [H_ux, H_uu]] [X; U] + [X; U]' [H_xtheta; H_utheta]
+              + 1/2 X_N' h_xx X_N + X_N' h_xtheta
+    subject to X_{k+1} = F_k X_k + G_k U_k + E_k,  X_0 = 0,
 
-and a forward pass from X_0 = 0 (the start state is data). The forward pass can stop at the one
-index the filter needs. The backward pass also yields the sensitivity as a feedback law,
-U_k = K_k X_k + k_k, whose gains serve as the warm start of the next solve.
+with F, G, E the derivatives of the discrete dynamics with respect to x, u and theta. Its
+quadratic part is exactly the Newton step's at the solution, so both are solved by the one
+Riccati recursion of :mod:`oip_drake.riccati`: the parameters are s extra right-hand-side
+columns (linear terms H_xtheta, H_utheta and forcing E) of the pass that also yields the
+solution's feedback gains K_k. The Newton solver runs that pass once at its solution
+(:func:`solution_pass`); :func:`solution_sensitivity` then only rolls the policy out.
+
+The same pass also gives the derivative with respect to the initial state, Phi_k = dx_k/dx_0:
+the closed-loop transition Phi_{k+1} = (F_k + G_k K_k) Phi_k, Phi_0 = I (a forward pass with
+initial condition I and no forcing).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from oip_drake.derivatives import ModelDerivatives
-from oip_drake.ocp import OCPSolution
+from oip_drake.derivatives import ModelDerivatives, StageFirstOrder
+from oip_drake.riccati import backward_pass, forward_pass, stage_problem
+
+if TYPE_CHECKING:
+    from oip_drake.ocp import OCPSolution
+
+
+class PDPError(RuntimeError):
+    """The auxiliary LQ problem is ill-posed (some Q_uu is not positive definite)."""
+
+
+@dataclass
+class SolutionPass:
+    """The Riccati pass at a solution: feedback gains and, optionally, the parameter columns."""
+
+    theta: np.ndarray  # the theta the solution was solved with
+    dynamics: np.ndarray  # (N, n, m + n): [G_k F_k]
+    gains: np.ndarray  # (N, m, n): K_k
+    #: (N, m, s) feedforward of each parameter column and (N, n, s) E_k; None without them.
+    parameter_feedforward: np.ndarray | None = None
+    parameter_forcing: np.ndarray | None = None
 
 
 @dataclass
 class Sensitivity:
-    """dx/dtheta and du/dtheta of an OCP solution, up to the requested index."""
+    """dx/dtheta and du/dtheta of an OCP solution up to the requested index (and dx/dx_0)."""
 
     state: np.ndarray  # (K + 1, n, s): X_0 .. X_K
     control: np.ndarray  # (K, m, s): U_0 .. U_{K-1}
-    #: The auxiliary LQR's solution as a feedback law U_k = gains[k] X_k + feedforward[k].
+    #: The auxiliary LQ problem's solution as a feedback law U_k = gains[k] X_k + feedforward[k].
     gains: np.ndarray  # (N, m, n)
     feedforward: np.ndarray  # (N, m, s)
+    #: Phi_k = dx_k/dx_0 (K + 1, n, n) and du_k/dx_0 (K, m, n), when requested.
+    initial_state: np.ndarray | None = None
+    initial_state_control: np.ndarray | None = None
 
 
-class PDPError(RuntimeError):
-    """The auxiliary LQR is ill-posed (H_uu singular or a solve failed)."""
+def parameter_columns(
+    derivatives: ModelDerivatives, states: np.ndarray, controls: np.ndarray, costates: np.ndarray, theta
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """PDP's right-hand sides along a trajectory: (H_xtheta, H_utheta, E, h_xtheta)."""
+    E, H_xtheta, H_utheta = derivatives.parameter_terms(states[:-1], controls, costates[1:], theta)
+    _, _, _, h_xtheta = derivatives.final(states[-1], theta)
+    return H_xtheta, H_utheta, E, h_xtheta
+
+
+def solution_pass(
+    derivatives: ModelDerivatives,
+    states: np.ndarray,
+    controls: np.ndarray,
+    costates: np.ndarray,
+    theta: np.ndarray,
+    first_order: StageFirstOrder | None = None,
+    parameters: bool = True,
+    hessians: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+) -> SolutionPass:
+    """The Riccati pass at a solution, with the parameter columns when ``parameters`` is true.
+
+    ``hessians`` (H_xx, H_xu, H_uu) at the solution, when already evaluated. Raises
+    :class:`PDPError` when some Q_uu is not positive definite (not a strict minimum).
+    """
+    if first_order is None:
+        first_order = derivatives.first_order(states[:-1], controls, theta)
+    horizon, n = controls.shape[0], states.shape[1]
+    if hessians is None:
+        hessians = derivatives.hessians(states[:-1], controls, costates[1:], theta)
+    h_xx = derivatives.final(states[-1], theta)[2]
+    if parameters:
+        H_xtheta, H_utheta, E, h_xtheta = parameter_columns(derivatives, states, controls, costates, theta)
+    else:
+        H_xtheta, E, h_xtheta = np.zeros((horizon, n, 0)), np.zeros((horizon, n, 0)), np.zeros((n, 0))
+        H_utheta = np.zeros((horizon, controls.shape[1], 0))
+    problem = stage_problem(first_order.F, first_order.G, hessians, H_xtheta, H_utheta, E, h_xx, h_xtheta)
+    policy = backward_pass(problem)
+    if policy is None:
+        raise PDPError("Q_uu is not positive definite along the solution")
+    return SolutionPass(
+        theta=np.array(theta, dtype=float),
+        dynamics=problem.dynamics,
+        gains=policy.gains,
+        parameter_feedforward=policy.feedforward if parameters else None,
+        parameter_forcing=E if parameters else None,
+    )
 
 
 def solution_sensitivity(
@@ -45,63 +116,40 @@ def solution_sensitivity(
     solution: OCPSolution,
     theta: np.ndarray,
     stop_index: int | None = None,
+    initial_state: bool = False,
 ) -> Sensitivity:
-    """Differentiates ``solution`` (solved with ``theta``) with respect to theta.
+    """Differentiates ``solution`` (solved with ``theta``) with respect to theta (and x_0).
 
-    ``stop_index`` (0 .. N) ends the forward pass at X_{stop_index}; None runs it to N.
+    Uses the Riccati pass the solver left at the solution when it has the parameter columns
+    for this theta, else runs that pass here. ``stop_index`` (0 .. N) ends the forward pass at
+    X_{stop_index}; None runs it to N. ``initial_state`` adds Phi_k = dx_k/dx_0.
     """
     horizon = solution.horizon
     if stop_index is None:
         stop_index = horizon
-    if not 0 <= stop_index <= horizon:
+    if not (isinstance(stop_index, (int, np.integer)) and 0 <= stop_index <= horizon):
         raise ValueError(f"stop_index: expected an integer in [0, {horizon}], got {stop_index}")
-    states, controls, costates = solution.states, solution.controls, solution.costates
-    first_order = solution.first_order
-    if first_order is None:
-        first_order = derivatives.first_order(states[:-1], controls, theta)
-    F, G = first_order.F, first_order.G
-    H_xx, H_xu, H_uu = derivatives.hessians(states[:-1], controls, costates[1:], theta)
-    E, H_xtheta, H_utheta = derivatives.parameter_terms(states[:-1], controls, costates[1:], theta)
-    _, _, h_xx, h_xtheta = derivatives.final(states[-1], theta)
-
-    try:
-        H_uu_inv = np.linalg.inv(H_uu)
-    except np.linalg.LinAlgError as error:
-        raise PDPError("H_uu is singular along the solution") from error
-    H_ux = np.transpose(H_xu, (0, 2, 1))
-    G_Huu_inv = G @ H_uu_inv
-    Hxu_Huu_inv = H_xu @ H_uu_inv
-    A = F - G_Huu_inv @ H_ux
-    B = G_Huu_inv @ np.transpose(G, (0, 2, 1))
-    M = E - G_Huu_inv @ H_utheta
-    C = H_xx - Hxu_Huu_inv @ H_ux
-    N = H_xtheta - Hxu_Huu_inv @ H_utheta
-
-    n, s = E.shape[1], E.shape[2]
-    identity = np.eye(n)
-    # T_k = (I + V_{k+1} B_k)^-1 [V_{k+1} A_k | V_{k+1} M_k + W_{k+1}]
-    solved_state = np.empty((horizon, n, n))
-    solved_parameter = np.empty((horizon, n, s))
-    V, W = h_xx, h_xtheta
-    for k in range(horizon - 1, -1, -1):
-        right_hand_side = np.concatenate([V @ A[k], V @ M[k] + W], axis=1)
-        try:
-            solved = np.linalg.solve(identity + V @ B[k], right_hand_side)
-        except np.linalg.LinAlgError as error:
-            raise PDPError(f"I + V B is singular at stage {k}") from error
-        solved_state[k] = solved[:, :n]
-        solved_parameter[k] = solved[:, n:]
-        V = C[k] + A[k].T @ solved_state[k]
-        V = 0.5 * (V + V.T)
-        W = A[k].T @ solved_parameter[k] + N[k]
-
-    G_T = np.transpose(G, (0, 2, 1))
-    gains = -H_uu_inv @ (H_ux + G_T @ solved_state)
-    feedforward = -H_uu_inv @ (H_utheta + G_T @ solved_parameter)
-
-    X = np.zeros((stop_index + 1, n, s))
-    U = np.empty((stop_index, gains.shape[1], s))
-    for k in range(stop_index):
-        U[k] = gains[k] @ X[k] + feedforward[k]
-        X[k + 1] = F[k] @ X[k] + G[k] @ U[k] + E[k]
-    return Sensitivity(state=X, control=U, gains=gains, feedforward=feedforward)
+    riccati = solution.solution_pass
+    if riccati is None or riccati.parameter_feedforward is None or not np.array_equal(riccati.theta, theta):
+        riccati = solution_pass(
+            derivatives, solution.states, solution.controls, solution.costates, theta, solution.first_order
+        )
+    feedforward, forcing = riccati.parameter_feedforward, riccati.parameter_forcing
+    n, s = forcing.shape[1], forcing.shape[2]
+    initial = np.zeros((n, s))
+    if initial_state:
+        m = feedforward.shape[1]
+        feedforward = np.concatenate([feedforward, np.zeros((horizon, m, n))], axis=2)
+        forcing = np.concatenate([forcing, np.zeros((horizon, n, n))], axis=2)
+        initial = np.concatenate([initial, np.eye(n)], axis=1)
+    X, U = forward_pass(riccati.dynamics, riccati.gains, feedforward, forcing, initial, stop_index)
+    sensitivity = Sensitivity(
+        state=X[:, :, :s],
+        control=U[:, :, :s],
+        gains=riccati.gains,
+        feedforward=riccati.parameter_feedforward,
+    )
+    if initial_state:
+        sensitivity.initial_state = X[:, :, s:]
+        sensitivity.initial_state_control = U[:, :, s:]
+    return sensitivity

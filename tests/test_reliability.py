@@ -92,7 +92,7 @@ def test_start_state_fills_unmeasured_entries_from_prediction_then_later_rows_th
     state, _ = estimator.advance(state, np.zeros(3))
     state, report = estimator.advance(state, np.zeros(3))
     assert report.status == "updated"
-    predicted = state.warm_start.policy.states[0]
+    predicted = state.warm_start.states[0]
     start = estimator.start_state(state, observations, 0, 3)
     np.testing.assert_array_equal(start[6:], predicted[6:])
     assert start.shape == (n,)

@@ -1,0 +1,169 @@
+"""The one Riccati recursion of the package: LQ subproblems in Q-function form.
+
+Both the Newton step of the OCP solver and PDP's derivative of the solution are solutions of a
+time-varying LQ problem along a trajectory of N stages,
+
+    minimise  sum_k 1/2 z_k' H_k z_k + z_k' q_k  +  1/2 x_N' H_N x_N + x_N' q_N,   z_k = (u_k, x_k),
+    subject to x_{k+1} = [G_k F_k] z_k + f_k,
+
+whose linear terms q_k and affine dynamics terms f_k come in columns: the Newton step has one
+column (the cost gradient and the dynamics gaps), PDP one per parameter (H_utheta, H_xtheta and
+E = dF/dtheta). The quadratic data (H_k, G_k, F_k) are shared, so one backward pass solves every
+column at once: each stage forms the action-value function Q_k = H_k + [G F]' [S_{k+1} | L_{k+1}]
+(with the value function's Hessian S and one linear term per column in L), solves Q_uu once for
+the policy (the feedback gain K_k and one feedforward term per column), and passes the value
+function S_k, L_k to the stage before. :func:`forward_pass` then rolls the policy out for any
+initial condition: X_0 = 0 for the parameter columns, X_0 = I for the derivative with respect to
+the initial state (the closed-loop transition of the solution).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+try:  # numpy's solve gufunc without the Python wrapper: 3x faster on the 4x4 systems of a stage.
+    from numpy.linalg import _umath_linalg
+
+    _solve = _umath_linalg.solve
+except (ImportError, AttributeError):  # pragma: no cover - other numpy builds
+    _solve = np.linalg.solve
+
+
+@dataclass
+class LQProblem:
+    """The LQ data along N stages, in the variable order z_k = (u_k, x_k)."""
+
+    dynamics: np.ndarray  # (N, n, m + n): [G_k F_k]
+    hessian: np.ndarray  # (N, m + n, m + n): [[H_uu H_ux], [H_xu H_xx]]
+    linear: np.ndarray  # (N, m + n, c): columns of [q_u; q_x]
+    forcing: np.ndarray  # (N, n, c): columns of f_k
+    final_hessian: np.ndarray  # (n, n)
+    final_linear: np.ndarray  # (n, c)
+
+    @property
+    def sizes(self) -> tuple[int, int, int, int]:
+        """(N, n, m, c)."""
+        horizon, n, nm = self.dynamics.shape
+        return horizon, n, nm - n, self.linear.shape[2]
+
+
+@dataclass
+class LQPolicy:
+    """The solution of an :class:`LQProblem`: u_k = K_k x_k + feedforward_k (one column each)."""
+
+    gains: np.ndarray  # (N, m, n)
+    feedforward: np.ndarray  # (N, m, c)
+    #: Q_uu of each stage (regularised as solved) and Q_u of each column, for expected decreases.
+    control_hessian: np.ndarray  # (N, m, m)
+    control_gradient: np.ndarray  # (N, m, c)
+    #: The value function of each stage k = 0 .. N: [S_k | L_k], its Hessian and one linear
+    #: term per column. At a solution, the Newton column's L_k is the costate lambda_k.
+    values: np.ndarray  # (N + 1, n, n + c)
+
+
+def stage_problem(
+    F: np.ndarray,
+    G: np.ndarray,
+    hessians: tuple[np.ndarray, np.ndarray, np.ndarray],
+    linear_x: np.ndarray,
+    linear_u: np.ndarray,
+    forcing: np.ndarray,
+    final_hessian: np.ndarray,
+    final_linear: np.ndarray,
+) -> LQProblem:
+    """Assembles an :class:`LQProblem` from per-stage blocks (columns in the last axis).
+
+    ``hessians`` is (H_xx, H_xu, H_uu); ``linear_x`` (N, n, c), ``linear_u`` (N, m, c),
+    ``forcing`` (N, n, c), ``final_linear`` (n, c).
+    """
+    H_xx, H_xu, H_uu = hessians
+    horizon, n, m = G.shape
+    dynamics = np.concatenate([G, F], axis=2)
+    hessian = np.empty((horizon, m + n, m + n))
+    hessian[:, :m, :m] = H_uu
+    hessian[:, :m, m:] = np.transpose(H_xu, (0, 2, 1))
+    hessian[:, m:, :m] = H_xu
+    hessian[:, m:, m:] = H_xx
+    linear = np.concatenate([linear_u, linear_x], axis=1)
+    return LQProblem(dynamics, hessian, linear, forcing, final_hessian, final_linear)
+
+
+def backward_pass(problem: LQProblem, regularisation: float = 0.0) -> LQPolicy | None:
+    """Solves ``problem`` backwards in time; None when some Q_uu is not positive definite.
+
+    ``regularisation`` is added to the diagonal of every stage's and the final Hessian (a
+    proximal term on both states and inputs, as an interior-point method's inertia correction
+    does); large enough, it makes every Q_uu positive definite.
+    Finiteness and definiteness are checked once, after the pass, not stage by stage.
+    """
+    horizon, n, m, c = problem.sizes
+    # Per stage, the product [S | L] B_k with B_k = [[G F f], [0 0 I]] gives [S G, S F, S f + L]
+    # in one multiplication; [G F]' times that plus [H | q] is [Q_zz | Q_z] for every column.
+    augmented_dynamics = np.zeros((horizon, n + c, m + n + c))
+    augmented_dynamics[:, :n, : m + n] = problem.dynamics
+    augmented_dynamics[:, :n, m + n :] = problem.forcing
+    augmented_dynamics[:, n:, m + n :] = np.eye(c)
+    hessian, final_hessian = problem.hessian, problem.final_hessian
+    if regularisation:
+        hessian = hessian + regularisation * np.eye(m + n)
+        final_hessian = final_hessian + regularisation * np.eye(n)
+    stage_terms = np.concatenate([hessian, problem.linear], axis=2)
+    dynamics_transposed = np.transpose(problem.dynamics, (0, 2, 1))
+    solutions = np.empty((horizon, m, n + c))
+    values = np.empty((horizon + 1, n, n + c))
+    control_hessian = np.empty((horizon, m, m))
+    control_gradient = np.empty((horizon, m, c))
+    value = np.concatenate([final_hessian, problem.final_linear], axis=1)
+    values[horizon] = value
+    with np.errstate(all="ignore"):
+        for k in range(horizon - 1, -1, -1):
+            Q = stage_terms[k] + dynamics_transposed[k].dot(value.dot(augmented_dynamics[k]))
+            solution = _solve(Q[:m, :m], Q[:m, m:])
+            value = Q[m:, m:] - Q[m:, :m].dot(solution)
+            values[k] = value
+            solutions[k] = solution
+            control_hessian[k] = Q[:m, :m]
+            control_gradient[k] = Q[:m, m + n :]
+        if not np.isfinite(solutions).all():
+            return None
+    try:
+        np.linalg.cholesky(control_hessian)
+    except np.linalg.LinAlgError:
+        return None
+    return LQPolicy(
+        gains=-solutions[:, :, :n],
+        feedforward=-solutions[:, :, n:],
+        control_hessian=control_hessian,
+        control_gradient=control_gradient,
+        values=values,
+    )
+
+
+def forward_pass(
+    dynamics: np.ndarray,
+    gains: np.ndarray,
+    feedforward: np.ndarray,
+    forcing: np.ndarray,
+    initial: np.ndarray,
+    stop_index: int | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Rolls out u_k = K_k x_k + feedforward_k, x_{k+1} = [G F] (u_k, x_k) + f_k for each column.
+
+    ``dynamics`` (N, n, m + n), ``gains`` (N, m, n), ``feedforward`` (N, m, c), ``forcing``
+    (N, n, c), ``initial`` (n, c). Returns X (K + 1, n, c) and U (K, m, c), K = ``stop_index``
+    (default N).
+    """
+    horizon, n, _ = dynamics.shape
+    stop = horizon if stop_index is None else stop_index
+    m, c = feedforward.shape[1], feedforward.shape[2]
+    X = np.empty((stop + 1, n, c))
+    U = np.empty((stop, m, c))
+    X[0] = initial
+    G = dynamics[:, :, :m]
+    F = dynamics[:, :, m:]
+    for k in range(stop):
+        U[k] = gains[k].dot(X[k]) + feedforward[k]
+        X[k + 1] = F[k].dot(X[k]) + G[k].dot(U[k]) + forcing[k]
+    return X, U
