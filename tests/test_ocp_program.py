@@ -63,8 +63,8 @@ def test_newton_and_snopt_agree(solved):
     assert newton_solution.converged, newton_solution.message
     assert snopt_solution.converged, snopt_solution.message
     difference = np.max(np.abs(snopt_solution.controls - newton_solution.controls))
-    assert difference <= 1e-5, f"{model.name}: max |u_snopt - u_newton| = {difference:.3e}"
-    assert np.max(np.abs(snopt_solution.states - newton_solution.states)) <= 1e-5
+    assert difference <= 1e-8, f"{model.name}: max |u_snopt - u_newton| = {difference:.3e}"
+    assert np.max(np.abs(snopt_solution.states - newton_solution.states)) <= 1e-8
     assert snopt_solution.cost == pytest.approx(newton_solution.cost, rel=1e-9, abs=1e-9)
 
 

@@ -61,3 +61,82 @@ def test_forward_pass_stops_at_requested_index(quadrotor):
     np.testing.assert_array_equal(full.state[0], 0.0)
     with pytest.raises(ValueError, match="stop_index"):
         solution_sensitivity(solver.derivatives, solution, theta, stop_index=16)
+
+
+def lemma2_sensitivity(derivatives, solution, theta):
+    """PDP by the paper's Lemma 2 (an independent recursion in the A, B, M, C, N form)."""
+    states, controls, costates = solution.states, solution.controls, solution.costates
+    fo = derivatives.first_order(states[:-1], controls, theta)
+    F, G = fo.F, fo.G
+    H_xx, H_xu, H_uu = derivatives.hessians(states[:-1], controls, costates[1:], theta)
+    E, H_xtheta, H_utheta = derivatives.parameter_terms(states[:-1], controls, costates[1:], theta)
+    _, _, h_xx, h_xtheta = derivatives.final(states[-1], theta)
+    horizon, n, s = E.shape
+    X = np.zeros((horizon + 1, n, s))
+    V, W = h_xx, h_xtheta
+    solved = []
+    for k in range(horizon - 1, -1, -1):
+        Huu_inv = np.linalg.inv(H_uu[k])
+        A = F[k] - G[k] @ Huu_inv @ H_xu[k].T
+        B = G[k] @ Huu_inv @ G[k].T
+        M = E[k] - G[k] @ Huu_inv @ H_utheta[k]
+        C = H_xx[k] - H_xu[k] @ Huu_inv @ H_xu[k].T
+        N = H_xtheta[k] - H_xu[k] @ Huu_inv @ H_utheta[k]
+        inverse = np.linalg.inv(np.eye(n) + V @ B)
+        solved.append((V, W, A, M, Huu_inv, inverse))
+        W = A.T @ inverse @ (W + V @ M) + N
+        V = C + A.T @ inverse @ V @ A
+    solved.reverse()
+    for k in range(horizon):
+        V, W, A, M, Huu_inv, inverse = solved[k]
+        U = -Huu_inv @ (H_xu[k].T @ X[k] + H_utheta[k] + G[k].T @ inverse @ (V @ A @ X[k] + V @ M + W))
+        X[k + 1] = F[k] @ X[k] + G[k] @ U + E[k]
+    return X
+
+
+def test_fused_pdp_equals_the_lemma2_recursion_and_the_separate_pass(quadrotor, monkeypatch):
+    """The parameter columns of the solver's last backward pass give PDP's derivative."""
+    import oip_drake.ocp
+
+    def no_separate_pass(*args, **kwargs):
+        raise AssertionError("the solver ran a separate PDP pass")
+
+    monkeypatch.setattr(oip_drake.ocp, "solution_pass", no_separate_pass)
+    solver = NewtonOCPSolver(quadrotor, 0.15, TIGHT)
+    theta = quadrotor.default_theta()
+    theta[11:14] = (2.0, 10.0, 1.0)
+    x0 = quadrotor.default_initial_state()
+    x0[3:6] = [0.3, -0.2, 0.1]
+    solution = solver.solve(theta, x0, 30, parameter_sensitivity=True)
+    assert solution.converged and solution.solution_pass.parameter_feedforward is not None
+    fused = solution_sensitivity(solver.derivatives, solution, theta).state
+    solution.solution_pass = None
+    separate = solution_sensitivity(solver.derivatives, solution, theta).state
+    reference = lemma2_sensitivity(solver.derivatives, solution, theta)
+    scale = np.abs(reference).max()
+    np.testing.assert_allclose(fused, separate, rtol=0, atol=1e-10 * scale)
+    assert np.abs(fused - reference).max() <= 1e-6 * scale
+
+
+def test_initial_state_sensitivity_matches_finite_differences(quadrotor):
+    """Phi_k = dx_k/dx_0, the closed-loop transition of the solution, against re-solved problems."""
+    solver = NewtonOCPSolver(quadrotor, 0.15, TIGHT)
+    theta = quadrotor.default_theta()
+    theta[11:14] = (2.0, 10.0, 1.0)
+    x0 = quadrotor.default_initial_state()
+    x0[3:6] = [0.3, -0.2, 0.1]
+    horizon = 20
+    base = solver.solve(theta, x0, horizon, parameter_sensitivity=True)
+    Phi = solution_sensitivity(solver.derivatives, base, theta, initial_state=True).initial_state
+    assert Phi.shape == (horizon + 1, 13, 13)
+    np.testing.assert_array_equal(Phi[0], np.eye(13))
+    for j in range(13):
+        h = 1e-6
+        plus, minus = x0.copy(), x0.copy()
+        plus[j] += h
+        minus[j] -= h
+        x_plus = solver.solve(theta, plus, horizon, initial_controls=base.controls).states
+        x_minus = solver.solve(theta, minus, horizon, initial_controls=base.controls).states
+        fd = (x_plus - x_minus) / (2 * h)
+        error = np.abs(fd - Phi[:, :, j]).max() / max(1.0, np.abs(Phi[:, :, j]).max())
+        assert error <= 1e-6, (j, error)
