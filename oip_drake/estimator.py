@@ -30,7 +30,7 @@ from oip_drake.ekf import apply_floor, kalman_update
 from oip_drake.measurement import measurement_indices
 from oip_drake.model import ControlModel
 from oip_drake.ocp import NewtonOCPSolver, NewtonOptions
-from oip_drake.pdp import PDPError, solution_sensitivity
+from oip_drake.pdp import PDPError, SolutionPass, predicted_solution, solution_sensitivity
 from oip_drake.validation import finite_vector, positive_number
 
 RESIDUAL_CONVENTIONS = ("paper", "reference-code")
@@ -91,20 +91,18 @@ class FilterSettings:
 
 @dataclass
 class WarmStart:
-    """What the next solve starts from: the last solution and its derivative in theta.
+    """What the next solve starts from: the last solution and its Riccati pass.
 
     The next solve's initial guess is this solution shifted to the new window start and moved
-    to first order in the theta correction (the PDP predictor), with no fresh rollout: the
-    multiple-shooting solver takes it as it is, including the gap at the new start state.
+    to first order in the theta correction and the new start state (the PDP predictor, one
+    closed-loop rollout of the deviations); the multiple-shooting solver takes it as it is.
     """
 
     window_start: int
     states: np.ndarray  # (N + 1, n)
     controls: np.ndarray  # (N, m)
     costates: np.ndarray  # (N + 1, n)
-    state_sensitivity: np.ndarray  # (N + 1, n, s): dx/dtheta
-    control_sensitivity: np.ndarray  # (N, m, s): du/dtheta
-    theta: np.ndarray  # the theta the solution was solved with
+    riccati: SolutionPass  # gains and parameter columns at the solution, with its theta
 
     @property
     def policy_states(self) -> np.ndarray:
@@ -279,7 +277,7 @@ class ShiftingHorizonEstimator:
         theta = state.theta
 
         tic = time.perf_counter()
-        guess_states, guess_controls, guess_costates = self._warm_guess(state, window_start)
+        guess_states, guess_controls, guess_costates = self._warm_guess(state, window_start, start_state)
         try:
             solution = self.solver.solve(
                 theta,
@@ -308,7 +306,7 @@ class ShiftingHorizonEstimator:
 
         tic = time.perf_counter()
         try:
-            sensitivity = solution_sensitivity(self.solver.derivatives, solution, theta)
+            sensitivity = solution_sensitivity(self.solver.derivatives, solution, theta, stop_index=index)
         except PDPError:
             return finish(STATUS_SKIPPED_SOLVER, **solved)
         timings["pdp"] = time.perf_counter() - tic
@@ -345,9 +343,7 @@ class ShiftingHorizonEstimator:
             states=solution.states,
             controls=solution.controls,
             costates=solution.costates,
-            state_sensitivity=sensitivity.state,
-            control_sensitivity=sensitivity.control,
-            theta=theta,
+            riccati=solution.solution_pass,
         )
         return finish(STATUS_UPDATED, predicted_states=solution.states, innovation=innovation, **solved)
 
@@ -416,17 +412,21 @@ class ShiftingHorizonEstimator:
             elif np.isfinite(start[position]) and np.isfinite(before[position]):
                 start[velocity] = (start[position] - before[position]) / self.dt
 
-    def _warm_guess(self, state: EstimatorState, window_start: int) -> tuple[np.ndarray | None, ...]:
+    def _warm_guess(
+        self, state: EstimatorState, window_start: int, start_state: np.ndarray
+    ) -> tuple[np.ndarray | None, ...]:
         """The last solution (states, controls, costates) shifted to ``window_start``, states and
-        controls plus the PDP predictor; (None, None, None) for a cold start."""
+        controls moved by the PDP predictor; (None, None, None) for a cold start."""
         warm = state.warm_start
         if warm is None or warm.window_start > window_start:
             return None, None, None
         offset = window_start - warm.window_start
-        change = state.theta - warm.theta
-        states = warm.states[offset:] + warm.state_sensitivity[offset:] @ change
-        controls = warm.controls[offset:] + warm.control_sensitivity[offset:] @ change
-        return states, controls, warm.costates[offset:]
+        guess = predicted_solution(
+            warm.riccati, warm.states, warm.controls, warm.costates, offset, state.theta, start_state
+        )
+        if not all(np.isfinite(part).all() for part in guess):
+            return None, None, None
+        return guess
 
     def _report(self, step: int, status: str, state: EstimatorState) -> UpdateReport:
         goal = state.theta[self.model.parameter_layout.goal_slice].copy()

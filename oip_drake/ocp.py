@@ -430,6 +430,8 @@ class NewtonOCPSolver:
                     gains=policy.gains,
                     parameter_feedforward=policy.feedforward[:, :, 1:],
                     parameter_forcing=columns[2],
+                    value_hessian=policy.values[:, :, :n],
+                    parameter_value_gradient=policy.values[:, :, n + 1 :],
                 )
             elif parameter_sensitivity:
                 try:
@@ -439,7 +441,12 @@ class NewtonOCPSolver:
                 except PDPError as error:
                     message = f"converged, but {error}"
             else:
-                final_pass = SolutionPass(np.array(theta, dtype=float), problem.dynamics, policy.gains)
+                final_pass = SolutionPass(
+                    np.array(theta, dtype=float),
+                    problem.dynamics,
+                    policy.gains,
+                    value_hessian=policy.values[:, :, :n],
+                )
         return OCPSolution(
             states=iterate.states,
             controls=iterate.controls,

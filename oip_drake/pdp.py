@@ -47,6 +47,10 @@ class SolutionPass:
     #: (N, m, s) feedforward of each parameter column and (N, n, s) E_k; None without them.
     parameter_feedforward: np.ndarray | None = None
     parameter_forcing: np.ndarray | None = None
+    #: The value function's Hessian S_k = d lambda_k / d x_k (N + 1, n, n) and, with the
+    #: parameter columns, W_k = d lambda_k / d theta (N + 1, n, s).
+    value_hessian: np.ndarray | None = None
+    parameter_value_gradient: np.ndarray | None = None
 
 
 @dataclass
@@ -108,6 +112,8 @@ def solution_pass(
         gains=policy.gains,
         parameter_feedforward=policy.feedforward if parameters else None,
         parameter_forcing=E if parameters else None,
+        value_hessian=policy.values[:, :, :n],
+        parameter_value_gradient=policy.values[:, :, n:] if parameters else None,
     )
 
 
@@ -153,3 +159,35 @@ def solution_sensitivity(
         sensitivity.initial_state = X[:, :, s:]
         sensitivity.initial_state_control = U[:, :, s:]
     return sensitivity
+
+
+def predicted_solution(
+    riccati: SolutionPass,
+    states: np.ndarray,
+    controls: np.ndarray,
+    costates: np.ndarray,
+    offset: int,
+    theta: np.ndarray,
+    start_state: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The solution of the OCP's tail from stage ``offset``, to first order in the changes.
+
+    ``states``, ``controls``, ``costates`` are the solution the pass ``riccati`` was computed
+    at. The tail's problem starts at ``start_state`` instead of ``states[offset]`` and has
+    ``theta`` instead of ``riccati.theta``; by the principle of optimality the tail of the
+    solution solves it for no change, and one closed-loop rollout of the deviations
+    (dx_{k+1} = F dx + G du + E dtheta, du = K dx + k_theta dtheta) gives the first-order
+    correction; the costates move by S_k dx_k + W_k dtheta. Returns the tail's (states,
+    controls, costates): with the costates predicted too, the Newton step from this guess
+    converges quadratically (stale costates made its first step only linear).
+    """
+    change = theta - riccati.theta
+    feedforward = np.einsum("kis,s->ki", riccati.parameter_feedforward[offset:], change)[:, :, None]
+    forcing = np.einsum("kis,s->ki", riccati.parameter_forcing[offset:], change)[:, :, None]
+    deviation = (start_state - states[offset])[:, None]
+    dX, dU = forward_pass(riccati.dynamics[offset:], riccati.gains[offset:], feedforward, forcing, deviation)
+    dx = dX[:, :, 0]
+    dlambda = np.einsum("kij,kj->ki", riccati.value_hessian[offset:], dx) + np.einsum(
+        "kis,s->ki", riccati.parameter_value_gradient[offset:], change
+    )
+    return states[offset:] + dx, controls[offset:] + dU[:, :, 0], costates[offset:] + dlambda
