@@ -34,6 +34,10 @@ from oip_drake.pdp import PDPError, SolutionPass, predicted_solution, solution_s
 from oip_drake.validation import finite_vector, positive_number
 
 RESIDUAL_CONVENTIONS = ("paper", "reference-code")
+#: Where each OCP starts: "estimated", the filter's estimate of the agent's state at the window
+#: start (estimated jointly with theta), or "observed", the observation there (the paper's
+#: Algorithm 1 as printed; the reference-code convention always uses it).
+START_STATES = ("estimated", "observed")
 
 #: The estimator's Newton settings: warm-started solves of the reference scenarios converge in
 #: at most 13 iterations, so a warm solve still unconverged after 30 is counted as failed (the
@@ -59,6 +63,15 @@ class FilterSettings:
     measurement_covariance: np.ndarray  # R (size of the measurement, square)
     process_covariance: np.ndarray | None = None  # Q (s x s); None means 0
     floor: float = 1e-8
+    #: With an estimated start state: the variance of its prior on the entries the observation
+    #: does not measure (filled by the fill rules), and Q_xi (n x n), added at each window shift
+    #: so that the start state can follow an agent that re-planned; None means 0.
+    unmeasured_start_variance: float = 1.0
+    start_process_covariance: np.ndarray | None = None
+    #: At each window shift, the observation at the new window start is also fused into xi,
+    #: with R multiplied by this factor (a second use of that observation, hence the
+    #: inflation); None: xi is only propagated along the solution.
+    reanchor_inflation: float | None = 2.0
 
     @classmethod
     def from_scalars(
@@ -70,10 +83,14 @@ class FilterSettings:
         Q: float = 0.0,
         floor: float = 1e-8,
         measurement_size: int | None = None,
+        Q_start: float | None = None,
     ) -> FilterSettings:
         """P0 = P0 I with ``P0_goal_position`` on the goal's position entries, R = R I, Q = Q I.
 
         R has ``measurement_size`` rows (default: the state size, a full-state measurement).
+        ``Q_start`` sets Q_xi = Q_start I for an estimated start state (default: R). Measured on
+        R2 and R4: Q_xi = 0 leaves the start state on the old plan after a switch (final err13
+        0.53 and 7.2 at noise 0), Q_xi = R ends at 0.0076 and 0.013.
         """
         s = model.parameter_size
         n = model.state_size if measurement_size is None else int(measurement_size)
@@ -86,7 +103,38 @@ class FilterSettings:
             measurement_covariance=float(R) * np.eye(n),
             process_covariance=None if Q == 0.0 else float(Q) * np.eye(s),
             floor=float(floor),
+            start_process_covariance=(float(R) if Q_start is None else float(Q_start))
+            * np.eye(model.state_size),
         )
+
+    @classmethod
+    def from_noise(
+        cls,
+        model: ControlModel,
+        sigma: float | Sequence[float],
+        measurement: str | Sequence[int] | None = None,
+        P0: float = 1e-4,
+        P0_goal_position: float | None = 10.0,
+        Q: float = 0.0,
+        floor: float = 1e-8,
+    ) -> FilterSettings:
+        """Settings from the noise standard deviation of each measured entry: R = diag(sigma^2).
+
+        ``sigma`` is one number or one per measured entry (``measurement`` as for the
+        estimator). Defaults: P0 = 1e-4 on the dynamics parameters and weights (they are roughly
+        known), 10 on the goal's position entries (a goal within a few metres), Q = 0 (theta is
+        constant between switches), Q_xi = R (the start state may drift by a measurement's noise
+        per window shift).
+        """
+        size = len(measurement_indices(model, measurement))
+        sigmas = np.broadcast_to(np.asarray(sigma, dtype=float), (size,))
+        if not (np.all(np.isfinite(sigmas)) and np.all(sigmas > 0)):
+            raise ValueError(f"sigma: expected positive numbers, got {sigma!r}")
+        settings = cls.from_scalars(model, P0, P0_goal_position, 1.0, Q, floor, measurement_size=size)
+        R = np.diag(sigmas**2)
+        Q_start = np.eye(model.state_size) * float(np.mean(sigmas**2))
+        Q_start[np.ix_(measurement_indices(model, measurement), measurement_indices(model, measurement))] = R
+        return replace(settings, measurement_covariance=R, start_process_covariance=Q_start)
 
 
 @dataclass
@@ -119,6 +167,10 @@ class EstimatorState:
     covariance: np.ndarray
     observations: np.ndarray  # (T + 1, measurement size), rows 0..step filled
     warm_start: WarmStart | None = None
+    #: With an estimated start state: xi, the estimate of the agent's state at window start
+    #: ``start_window``; ``covariance`` is then the joint covariance of [theta; xi].
+    start_estimate: np.ndarray | None = None
+    start_window: int = -1
 
 
 @dataclass
@@ -138,6 +190,11 @@ class UpdateReport:
     normalised_innovation: float = float("nan")
     solver_iterations: int = 0
     converged: bool = True
+    #: The filtered estimate of the agent's state now (x_hat_t corrected by this update) and its
+    #: covariance, and the estimate of the state at the window start that the OCP started from.
+    state_estimate: np.ndarray | None = None
+    state_covariance: np.ndarray | None = None
+    start_state: np.ndarray | None = None
     timings: dict[str, float] = field(default_factory=lambda: dict(ocp=0.0, pdp=0.0, filter=0.0, total=0.0))
 
     @property
@@ -182,6 +239,7 @@ class ShiftingHorizonEstimator:
         solver_options: NewtonOptions | None = None,
         measurement: str | Sequence[int] | None = None,
         innovation_gate: float | None = None,
+        start_state: str = "estimated",
     ):
         if not isinstance(model, ControlModel):
             raise TypeError(f"model: expected a ControlModel, got {type(model).__name__}")
@@ -201,6 +259,9 @@ class ShiftingHorizonEstimator:
         self.horizon = int(horizon)
         self.memory = None if memory is None else int(memory)
         self.residual_convention = residual_convention
+        if start_state not in START_STATES:
+            raise ValueError(f"start_state: expected one of {START_STATES}, got {start_state!r}")
+        self.start_state = start_state
         self.measurement = measurement_indices(model, measurement)
         if innovation_gate is not None and not (
             isinstance(innovation_gate, numbers.Real)
@@ -212,7 +273,7 @@ class ShiftingHorizonEstimator:
         self.innovation_gate = None if innovation_gate is None else float(innovation_gate)
         s = model.parameter_size
         self.initial_theta = finite_vector(initial_theta, s, "initial_theta")
-        self.filter_settings = _validated_filter(filter_settings, s, self.measurement_size)
+        self.filter_settings = _validated_filter(filter_settings, s, self.measurement_size, model.state_size)
         self.solver = NewtonOCPSolver(model, self.dt, solver_options or ESTIMATOR_SOLVER_OPTIONS)
         self._non_goal = model.parameter_layout.non_goal_mask
         self.state = self.initial_state()
@@ -273,8 +334,19 @@ class ShiftingHorizonEstimator:
         if step >= self.horizon:
             return finish(STATUS_HORIZON_ENDED)
         window_start, index = self.window(step)
-        start_state = self.start_state(state, observations, window_start, step)
+        estimated = self.estimates_start_state
+        if estimated and (state.start_estimate is None or state.start_window != window_start):
+            # The first window, or a window the last update could not move the estimate to (a
+            # failed solve): (re-)anchor the start state at the observations.
+            state = self._anchored(state, observations, window_start, step)
+            new_state = replace(new_state, covariance=state.covariance, start_estimate=state.start_estimate,
+                                start_window=window_start)  # fmt: skip
+        if estimated:
+            start_state = state.start_estimate
+        else:
+            start_state = self.observed_start_state(state, observations, window_start, step)
         theta = state.theta
+        s = self.model.parameter_size
 
         tic = time.perf_counter()
         guess_states, guess_controls, guess_costates = self._warm_guess(state, window_start, start_state)
@@ -305,8 +377,16 @@ class ShiftingHorizonEstimator:
             return finish(STATUS_SKIPPED_SOLVER, **solved)
 
         tic = time.perf_counter()
+        next_start = self.window(step + 1)[0] if step + 1 < self.horizon else window_start
+        shift = next_start - window_start
         try:
-            sensitivity = solution_sensitivity(self.solver.derivatives, solution, theta, stop_index=index)
+            sensitivity = solution_sensitivity(
+                self.solver.derivatives,
+                solution,
+                theta,
+                stop_index=max(index, shift),
+                initial_state=estimated,
+            )
         except PDPError:
             return finish(STATUS_SKIPPED_SOLVER, **solved)
         timings["pdp"] = time.perf_counter() - tic
@@ -315,18 +395,28 @@ class ShiftingHorizonEstimator:
         measured = list(self.measurement)
         innovation = observation - solution.states[index][measured]
         settings = self.filter_settings
+        # The filter's vector: theta, and with an estimated start state also xi (the agent's
+        # state at the window start); the prediction's derivative is [X_i, Phi_i].
+        derivative = sensitivity.state[index]
+        vector = theta
+        process = settings.process_covariance
+        if estimated:
+            derivative = np.concatenate([derivative, sensitivity.initial_state[index]], axis=1)
+            vector = np.concatenate([theta, start_state])
+            if process is not None:
+                process = _block_diagonal(process, np.zeros((self.model.state_size,) * 2))
         try:
             update = kalman_update(
-                theta,
+                vector,
                 state.covariance,
-                sensitivity.state[index][measured],
+                derivative[measured],
                 innovation,
                 settings.measurement_covariance,
-                settings.process_covariance,
+                process,
             )
         except np.linalg.LinAlgError:
             return finish(STATUS_SKIPPED_UPDATE, **solved)
-        new_theta = apply_floor(update.theta, self._non_goal, settings.floor)
+        new_theta = apply_floor(update.theta[:s], self._non_goal, settings.floor)
         timings["filter"] = time.perf_counter() - tic
         solved["normalised_innovation"] = update.normalised_innovation
         if self.innovation_gate is not None and not update.normalised_innovation <= self.innovation_gate:
@@ -336,8 +426,36 @@ class ShiftingHorizonEstimator:
         if not (_is_finite(new_theta) and _is_finite(update.covariance) and _is_psd(update.covariance)):
             return finish(STATUS_SKIPPED_UPDATE, **solved)
 
+        covariance = update.covariance
+        reported_start = start_state
+        if estimated:
+            new_start = reported_start = self.model.normalised_state(update.theta[s:])
+            change = np.concatenate([new_theta - theta, new_start - start_state])
+            tracked = sensitivity.state[index] @ change[:s] + sensitivity.initial_state[index] @ change[s:]
+            state_estimate = solution.states[index] + tracked
+            transition = derivative
+            if shift:
+                # Move xi to the next window start along the solution, corrected to first order
+                # by this update; its observation was this update's target at that step, so it
+                # is not fused again. P' = J P J' + Q_xi, J = [[I, 0], [X_o, Phi_o]].
+                jump = np.concatenate([sensitivity.state[shift], sensitivity.initial_state[shift]], axis=1)
+                new_start = self.model.normalised_state(solution.states[shift] + jump @ change)
+                J = np.eye(s + self.model.state_size)
+                J[s:] = jump
+                covariance = J @ covariance @ J.T
+                covariance[s:, s:] += settings.start_process_covariance
+                anchor = observations[next_start]
+                if settings.reanchor_inflation is not None and np.isfinite(anchor).all():
+                    new_start, covariance = self._reanchor(new_start, new_theta, covariance, anchor)
+            new_state.start_estimate = new_start
+            new_state.start_window = next_start
+        else:
+            transition = derivative
+            state_estimate = solution.states[index] + derivative @ (new_theta - theta)
+        state_covariance = transition @ update.covariance @ transition.T
+
         new_state.theta = new_theta
-        new_state.covariance = update.covariance
+        new_state.covariance = covariance
         new_state.warm_start = WarmStart(
             window_start=window_start,
             states=solution.states,
@@ -345,7 +463,11 @@ class ShiftingHorizonEstimator:
             costates=solution.costates,
             riccati=solution.solution_pass,
         )
-        return finish(STATUS_UPDATED, predicted_states=solution.states, innovation=innovation, **solved)
+        return finish(
+            STATUS_UPDATED, predicted_states=solution.states, innovation=innovation,
+            state_estimate=state_estimate, state_covariance=0.5 * (state_covariance + state_covariance.T),
+            start_state=reported_start, **solved,
+        )  # fmt: skip
 
     # --- the stateful convenience -----------------------------------------------------------
 
@@ -357,7 +479,9 @@ class ShiftingHorizonEstimator:
         self.state, report = self.advance(self.state, observation)
         return report
 
-    def start_state(self, state: EstimatorState, observations: np.ndarray, window_start: int, step: int):
+    def observed_start_state(
+        self, state: EstimatorState, observations: np.ndarray, window_start: int, step: int
+    ) -> np.ndarray:
         """The OCP's start state for the window starting at ``window_start`` (see the module doc).
 
         Measured, finite entries come from the observation at the window start; unmeasured
@@ -430,9 +554,59 @@ class ShiftingHorizonEstimator:
 
     def _report(self, step: int, status: str, state: EstimatorState) -> UpdateReport:
         goal = state.theta[self.model.parameter_layout.goal_slice].copy()
+        s = self.model.parameter_size
         return UpdateReport(
-            step=step, status=status, theta=state.theta.copy(), covariance=state.covariance.copy(), goal=goal
+            step=step,
+            status=status,
+            theta=state.theta.copy(),
+            covariance=state.covariance[:s, :s].copy(),
+            goal=goal,
         )
+
+    def _anchored(self, state: EstimatorState, observations: np.ndarray, window_start: int, step: int):
+        """``state`` with xi taken from the observations at ``window_start`` (the fill rules for
+        unmeasured entries) and its prior covariance: R on the measured entries, the settings'
+        unmeasured variance elsewhere, no correlation with theta."""
+        n, s = self.model.state_size, self.model.parameter_size
+        start = self.model.normalised_state(
+            self.observed_start_state(state, observations, window_start, step)
+        )
+        settings = self.filter_settings
+        prior = np.diag(np.full(n, settings.unmeasured_start_variance))
+        measured = np.array(self.measurement)
+        prior[np.ix_(measured, measured)] = settings.measurement_covariance
+        covariance = np.zeros((s + n, s + n))
+        covariance[:s, :s] = state.covariance[:s, :s]
+        covariance[s:, s:] = prior
+        return replace(state, start_estimate=start, start_window=window_start, covariance=covariance)
+
+    def _reanchor(self, start, theta, covariance, observation):
+        """Fuses ``observation`` of the state at the new window start into xi (inflated R)."""
+        s, n = self.model.parameter_size, self.model.state_size
+        measured = list(self.measurement)
+        H = np.zeros((len(measured), s + n))
+        H[np.arange(len(measured)), [s + i for i in measured]] = 1.0
+        settings = self.filter_settings
+        try:
+            update = kalman_update(
+                np.concatenate([theta, start]), covariance, H, observation - start[measured],
+                settings.reanchor_inflation * settings.measurement_covariance,
+            )  # fmt: skip
+        except np.linalg.LinAlgError:
+            return start, covariance
+        return self.model.normalised_state(update.theta[s:]), update.covariance
+
+    @property
+    def estimates_start_state(self) -> bool:
+        """Whether the filter estimates the window's start state (see ``start_state``)."""
+        return self.start_state == "estimated" and self.residual_convention == "paper"
+
+
+def _block_diagonal(first: np.ndarray, second: np.ndarray) -> np.ndarray:
+    out = np.zeros((first.shape[0] + second.shape[0],) * 2)
+    out[: first.shape[0], : first.shape[0]] = first
+    out[first.shape[0] :, first.shape[0] :] = second
+    return out
 
 
 def _is_finite(array: np.ndarray) -> bool:
@@ -464,13 +638,25 @@ def _psd_matrix(value, size: int, name: str, positive_definite: bool) -> np.ndar
     return matrix
 
 
-def _validated_filter(settings: FilterSettings, s: int, measurement_size: int) -> FilterSettings:
+def _validated_filter(
+    settings: FilterSettings, s: int, measurement_size: int, start_size: int | None = None
+) -> FilterSettings:
     if not isinstance(settings, FilterSettings):
         raise TypeError(f"filter_settings: expected FilterSettings, got {type(settings).__name__}")
     floor = settings.floor
     if not (isinstance(floor, (int, float)) and np.isfinite(floor) and floor >= 0):
         raise ValueError(f"floor: expected a non-negative number, got {floor!r}")
     Q = settings.process_covariance
+    n = measurement_size if start_size is None else start_size
+    Q_xi = settings.start_process_covariance
+    inflation = settings.reanchor_inflation
+    if inflation is not None and not (
+        isinstance(inflation, (int, float)) and np.isfinite(inflation) and inflation >= 1
+    ):
+        raise ValueError(f"reanchor_inflation: expected None or a number >= 1, got {inflation!r}")
+    variance = settings.unmeasured_start_variance
+    if not (isinstance(variance, (int, float)) and np.isfinite(variance) and variance > 0):
+        raise ValueError(f"unmeasured_start_variance: expected a positive number, got {variance!r}")
     return FilterSettings(
         initial_covariance=_psd_matrix(settings.initial_covariance, s, "P0", positive_definite=False),
         measurement_covariance=_psd_matrix(
@@ -478,4 +664,9 @@ def _validated_filter(settings: FilterSettings, s: int, measurement_size: int) -
         ),
         process_covariance=None if Q is None else _psd_matrix(Q, s, "Q", positive_definite=False),
         floor=float(floor),
+        unmeasured_start_variance=float(variance),
+        reanchor_inflation=None if inflation is None else float(inflation),
+        start_process_covariance=np.zeros((n, n))
+        if Q_xi is None
+        else _psd_matrix(Q_xi, n, "start_process_covariance", positive_definite=False),
     )

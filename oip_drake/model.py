@@ -152,6 +152,10 @@ class ControlModel(abc.ABC):
     def default_initial_state(self) -> np.ndarray:
         """The start state of the reference scenarios."""
 
+    def normalised_state(self, x: np.ndarray) -> np.ndarray:
+        """``x`` projected onto the model's state manifold (e.g. a unit quaternion); default: x."""
+        return np.array(x, dtype=float)
+
     def nominal_input(self, theta: np.ndarray) -> np.ndarray:
         """An input that makes a sensible cold start for the OCP solver (default: zeros)."""
         return np.zeros(self.input_size)

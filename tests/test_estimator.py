@@ -11,11 +11,11 @@ R2_REFERENCE = {10: 70.4, 19: 11.3, 20: 78.0, 49: 1.98, 59: 0.934, 60: 26.4, 79:
 R4_REFERENCE = {49: 0.80, 79: 1.62, 100: 4.27, 119: 0.54}
 
 
-def run(model, states, horizon, memory, convention, settings=None, theta0=None):
+def run(model, states, horizon, memory, convention, settings=None, theta0=None, start_state="estimated"):
     estimator = ShiftingHorizonEstimator(
         model, 0.15, horizon, memory,
         default_guess(model) if theta0 is None else theta0,
-        settings or FilterSettings.from_scalars(model), convention,
+        settings or FilterSettings.from_scalars(model), convention, start_state=start_state,
     )  # fmt: skip
     return [estimator.update(states[k]) for k in range(horizon)]
 
@@ -46,7 +46,7 @@ def test_r3_full_horizon_matches_reference_until_the_ocp_turns_stiff(quadrotor, 
 
 
 def test_r2_paper_convention_converges_on_each_goal(quadrotor, r2_states):
-    reports = run(quadrotor, r2_states, 100, 10, "paper")
+    reports = run(quadrotor, r2_states, 100, 10, "paper", start_state="observed")
     _, err3 = goal_errors(quadrotor, reports, R2_SCHEDULE)
     # Each goal segment (k = 1-19, 20-59, 60-99) ends with at most a quarter of its starting error
     # (measured: 105 -> 25.2, 80.1 -> 3.79, 34.8 -> 0.001), and the last goal is found within 5 cm.
@@ -74,14 +74,22 @@ def test_point_mass_estimator_converges_from_wrong_guess(point_mass):
 
 def test_report_contents_and_window(quadrotor, r2_states):
     settings = FilterSettings.from_scalars(quadrotor)
-    estimator = ShiftingHorizonEstimator(quadrotor, 0.15, 100, 10, default_guess(quadrotor), settings)
+    estimator = ShiftingHorizonEstimator(
+        quadrotor, 0.15, 100, 10, default_guess(quadrotor), settings, start_state="observed"
+    )
+    estimated = ShiftingHorizonEstimator(quadrotor, 0.15, 100, 10, default_guess(quadrotor), settings)
     first = estimator.update(r2_states[0])
+    estimated.update(r2_states[0])
     assert first.status == "initial" and first.skipped
     for k in range(1, 15):
         report = estimator.update(r2_states[k])
+        estimated_report = estimated.update(r2_states[k])
     assert report.step == 14 and report.window_start == 4 and report.prediction_index == 10
     assert report.predicted_states.shape == (100 - 4 + 1, 13)
     np.testing.assert_array_equal(report.predicted_states[0], r2_states[4])
+    # The estimated start state follows the (noise-free) agent closely.
+    assert np.abs(estimated_report.predicted_states[0] - r2_states[4]).max() < 1e-2
+    assert estimated_report.state_estimate.shape == (13,) and estimated_report.start_state.shape == (13,)
     assert set(report.timings) == {"ocp", "pdp", "filter", "total"}
     assert report.timings["total"] >= report.timings["ocp"] > 0
     assert report.covariance.shape == (24, 24) and report.solver_iterations >= 1

@@ -65,7 +65,7 @@ def test_non_finite_first_observation_uses_the_next_one_as_start_state(quadrotor
     assert all(r.status == "updated" for r in reports[1:]), [r.status for r in reports]
     assert all_finite(reports)
     # Update 1's window starts at 0; its start state falls back to the observation at 1.
-    start = estimator.start_state(estimator.state, estimator.state.observations, 0, 1)
+    start = estimator.observed_start_state(estimator.state, estimator.state.observations, 0, 1)
     np.testing.assert_array_equal(start, r2_states[1])
 
 
@@ -76,24 +76,24 @@ def test_start_state_fills_unmeasured_entries_from_prediction_then_later_rows_th
     observations = np.full((101, 3), np.nan)
     observations[2] = (1.0, 2.0, 3.0)
     observations[3] = (4.0, 5.0, 6.0)
-    start = estimator.start_state(state, observations, 2, 3)
+    start = estimator.observed_start_state(state, observations, 2, 3)
     expected = quadrotor.default_initial_state().copy()
     expected[:3] = (1.0, 2.0, 3.0)
     expected[3:6] = 3.0 / 0.15  # forward differences of the positions (no row 1)
     np.testing.assert_allclose(start, expected, rtol=1e-12)
     observations[1] = (0.0, 0.0, 0.0)  # central differences once the row before exists
-    start = estimator.start_state(state, observations, 2, 3)
+    start = estimator.observed_start_state(state, observations, 2, 3)
     np.testing.assert_allclose(start[3:6], np.array([4.0, 5.0, 6.0]) / 0.3, rtol=1e-12)
     # Non-finite at the window start: the first later row with the entry.
     observations[2, 1] = np.nan
-    start = estimator.start_state(state, observations, 2, 3)
+    start = estimator.observed_start_state(state, observations, 2, 3)
     np.testing.assert_array_equal(start[:3], (1.0, 5.0, 3.0))
     # A prediction of the start state wins over later rows and the default.
     state, _ = estimator.advance(state, np.zeros(3))
     state, report = estimator.advance(state, np.zeros(3))
     assert report.status == "updated"
     predicted = state.warm_start.states[0]
-    start = estimator.start_state(state, observations, 0, 3)
+    start = estimator.observed_start_state(state, observations, 0, 3)
     np.testing.assert_array_equal(start[6:], predicted[6:])
     assert start.shape == (n,)
 
@@ -154,7 +154,7 @@ def test_position_measurement_uses_the_selected_rows_of_the_sensitivity(quadroto
     state = estimator.initial_state()
     state, _ = estimator.advance(state, r2_states[0, :3])
     new_state, report = estimator.advance(state, r2_states[1, :3])
-    start = estimator.start_state(state, new_state.observations, 0, 1)
+    start = estimator.observed_start_state(state, new_state.observations, 0, 1)
     solution = estimator.solver.solve(state.theta, start, 100)
     sensitivity = solution_sensitivity(estimator.solver.derivatives, solution, state.theta, stop_index=1)
     S = selection_matrix(indices, 13)

@@ -116,6 +116,14 @@ class Quadrotor(ControlModel):
         x0[6] = 1.0
         return x0
 
+    def normalised_state(self, x: np.ndarray) -> np.ndarray:
+        """The state with its quaternion (entries 6..9) scaled to unit norm."""
+        out = np.array(x, dtype=float)
+        norm = np.linalg.norm(out[6:10])
+        if norm > 0:
+            out[6:10] /= norm
+        return out
+
     def nominal_input(self, theta: np.ndarray) -> np.ndarray:
         mass = theta[3]
         return np.full(4, mass * self.gravity / 4)

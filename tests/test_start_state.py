@@ -1,0 +1,73 @@
+"""The estimated start state: the joint filter on [theta; xi] against the observed start state."""
+
+import numpy as np
+import pytest
+from conftest import R2_SCHEDULE, R3_SCHEDULE, default_guess, goal_errors
+
+from oip_drake.estimator import FilterSettings, ShiftingHorizonEstimator
+
+
+def run(model, observations, horizon, start_state, settings=None, convention="paper", memory=10):
+    estimator = ShiftingHorizonEstimator(
+        model, 0.15, horizon, memory, default_guess(model),
+        settings or FilterSettings.from_scalars(model), convention, start_state=start_state,
+    )  # fmt: skip
+    return [estimator.update(observations[k]) for k in range(horizon)]
+
+
+@pytest.mark.parametrize("scenario", ["R2", "R4"])
+def test_noise_free_runs_end_within_twice_the_observed_start(quadrotor, r2_states, r3_states, scenario):
+    states, horizon, schedule = (
+        (r2_states, 100, R2_SCHEDULE) if scenario == "R2" else (r3_states, 120, R3_SCHEDULE)
+    )
+    observed = goal_errors(quadrotor, run(quadrotor, states, horizon, "observed"), schedule)[0]
+    reports = run(quadrotor, states, horizon, "estimated")
+    estimated = goal_errors(quadrotor, reports, schedule)[0]
+    assert all(r.status == "updated" for r in reports[1:])
+    # Measured: R2 0.0076 against 0.068, R4 0.013 against 0.20.
+    assert estimated[-1] <= 2.0 * observed[-1], (estimated[-1], observed[-1])
+
+
+def test_noisy_observations_find_the_goal_only_with_the_estimated_start(quadrotor, r2_states):
+    """Normal noise 0.05 on all 13 entries: the observed start biases every prediction."""
+    noisy = r2_states + np.random.default_rng(7).normal(0.0, 0.05, r2_states.shape)
+    settings = FilterSettings.from_noise(quadrotor, 0.05)
+    estimated = run(quadrotor, noisy, 100, "estimated", settings)
+    observed = run(quadrotor, noisy, 100, "observed", settings)
+    err_estimated = goal_errors(quadrotor, estimated, R2_SCHEDULE)[0]
+    err_observed = goal_errors(quadrotor, observed, R2_SCHEDULE)[0]
+    assert sum(r.status != "updated" for r in estimated[1:]) == 0
+    # Measured: 0.016 (estimated) against 51 (observed, 33 updates skipped).
+    assert err_estimated[-1] < 0.1, err_estimated[-1]
+    assert err_observed[-1] > 10 * err_estimated[-1]
+    last = estimated[-1]
+    assert abs(np.linalg.norm(last.start_state[6:10]) - 1.0) < 1e-12
+    # The filtered current state is closer to the truth than the observation's noise.
+    errors = [np.linalg.norm(r.state_estimate[:3] - r2_states[r.step, :3]) for r in estimated[30:]]
+    assert np.median(errors) < 0.05 * np.sqrt(3), np.median(errors)
+    assert last.state_covariance.shape == (13, 13)
+    assert np.linalg.eigvalsh(last.state_covariance).min() > -1e-12
+
+
+def test_reference_code_convention_always_observes_the_start(quadrotor, r2_states):
+    a = run(quadrotor, r2_states[:30], 30, "estimated", convention="reference-code")
+    b = run(quadrotor, r2_states[:30], 30, "observed", convention="reference-code")
+    for x, y in zip(a, b, strict=True):
+        np.testing.assert_array_equal(x.theta, y.theta)
+
+
+def test_bad_start_state_options_are_rejected(quadrotor):
+    with pytest.raises(ValueError, match="start_state"):
+        ShiftingHorizonEstimator(
+            quadrotor, 0.15, 20, 5, default_guess(quadrotor), FilterSettings.from_scalars(quadrotor),
+            start_state="true",
+        )  # fmt: skip
+    with pytest.raises(ValueError, match="sigma"):
+        FilterSettings.from_noise(quadrotor, -1.0)
+    from dataclasses import replace
+
+    with pytest.raises(ValueError, match="reanchor_inflation"):
+        ShiftingHorizonEstimator(
+            quadrotor, 0.15, 20, 5, default_guess(quadrotor),
+            replace(FilterSettings.from_scalars(quadrotor), reanchor_inflation=0.5),
+        )  # fmt: skip
