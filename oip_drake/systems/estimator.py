@@ -148,7 +148,9 @@ class IntentionEstimator(LeafSystem):
         output.SetFromVector(self.get_memory(context).state.theta)
 
     def _calc_parameter_covariance(self, context, output) -> None:
-        output.SetFromVector(self.get_memory(context).state.covariance.reshape(-1))
+        # The theta block: with an estimated start state the filter's covariance also has xi.
+        s = self.model.parameter_size
+        output.SetFromVector(self.get_memory(context).state.covariance[:s, :s].reshape(-1))
 
     def _calc_predicted_trajectory(self, context, output) -> None:
         output.set_value(self.get_memory(context).predicted_trajectory)
