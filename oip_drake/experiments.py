@@ -48,10 +48,11 @@ SAMPLE_PERIOD = 0.15
 #: T_m of the shifting horizon in every study.
 SHIFTING_MEMORY = 10
 
-#: Newton iterations per estimator update in the studies (the library default is 100). A
-#: warm-started update converges in 1-4 iterations; the cap bounds the cost of the updates that
-#: do not converge (they are skipped either way).
-SOLVER_MAX_ITERATIONS = 20
+#: Newton iterations per estimator update in the studies: a warm-started update converges in
+#: 1-4 iterations, so the warm cap bounds the cost of the updates that do not converge (they are
+#: skipped either way); the first, cold solve of a noisy trial may need up to about 80.
+SOLVER_MAX_ITERATIONS = 100
+SOLVER_WARM_MAX_ITERATIONS = 20
 
 _THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 
@@ -96,15 +97,41 @@ def _filter(P0: float, goal_factor: float, R: float) -> dict:
     return {"P0": P0, "P0_goal_position": P0 * goal_factor, "R": R, "Q": 0.0, "floor": 1e-8}
 
 
-#: Noise levels of the fixed-goal study with the reference code's filter settings (DESIGN 6).
-NOISE_LEVELS: dict[str, tuple[str, float, dict]] = {
-    "normal-0": ("normal", 0.0, _filter(1e-7, 1e3, 1e-9)),
-    "normal-0.2": ("normal", 0.2, _filter(0.01, 1e3, 0.2)),
-    "normal-0.5": ("normal", 0.5, {"P0": 0.0, "P0_goal_position": 10.0, "R": 0.5, "Q": 0.0, "floor": 1e-8}),
-    "uniform-0.1": ("uniform", 0.1, _filter(1e-8, 1e4, 1e-7)),
-    "uniform-0.5": ("uniform", 0.5, _filter(1e-9, 1e4, 1e-7)),
-    "uniform-1.0": ("uniform", 1.0, _filter(1e-11, 1e5, 1e-7)),
+#: The reference code's filter settings per noise level of its fixed-goal study (kept for
+#: reproductions; the study itself uses :func:`noise_filter`).
+REFERENCE_NOISE_FILTERS: dict[str, dict] = {
+    "normal-0": _filter(1e-7, 1e3, 1e-9),
+    "normal-0.2": _filter(0.01, 1e3, 0.2),
+    "normal-0.5": {"P0": 0.0, "P0_goal_position": 10.0, "R": 0.5, "Q": 0.0, "floor": 1e-8},
+    "uniform-0.1": _filter(1e-8, 1e4, 1e-7),
+    "uniform-0.5": _filter(1e-9, 1e4, 1e-7),
+    "uniform-1.0": _filter(1e-11, 1e5, 1e-7),
 }
+
+#: Noise levels of the fixed-goal study: (kind, level); uniform noise of level a is on [-a, a].
+NOISE_LEVELS: dict[str, tuple[str, float]] = {
+    "normal-0": ("normal", 0.0),
+    "normal-0.2": ("normal", 0.2),
+    "normal-0.5": ("normal", 0.5),
+    "uniform-0.1": ("uniform", 0.1),
+    "uniform-0.5": ("uniform", 0.5),
+    "uniform-1.0": ("uniform", 1.0),
+}
+NOISE_METHODS = ("ocil", "shifting")
+
+
+def noise_filter(kind: str, level: float) -> dict:
+    """The study's filter at a noise level: R the true noise variance (level^2 for normal noise,
+    level^2 / 3 for uniform noise on [-level, level]), P0 = 1e-4 on the parameters and weights
+    and 10 on the goal position (FilterSettings.from_noise's defaults); noise 0 keeps the
+    reference code's settings (R = 1e-9). Measured on single trials: P0 = 0.01 or 1e-3 on the
+    non-goal entries lets the filter drive the thrust weight or the arm length towards the
+    floor, after which the OCP has no minimum and 30-100 % of the updates are skipped."""
+    if level == 0:
+        return dict(REFERENCE_NOISE_FILTERS["normal-0"])
+    variance = level**2 if kind == "normal" else level**2 / 3
+    return {"P0": 1e-4, "P0_goal_position": 10.0, "R": variance, "Q": 0.0, "floor": 1e-8}
+
 
 #: The switching studies: noise 0 with the switching-run filter (DESIGN 6), +-25 % guesses.
 SWITCHING_FILTER = _filter(1e-7, 1e3, 1e-7)
@@ -192,7 +219,9 @@ def run_trial(spec: TrialSpec) -> dict:
     scenario = experiment.scenario(spec)
     keep = spec.index < experiment.trajectory_trials
     snapshots = experiment.snapshot_steps(scenario) if keep else ()
-    options = NewtonOptions(max_iterations=SOLVER_MAX_ITERATIONS)
+    options = NewtonOptions(
+        max_iterations=SOLVER_MAX_ITERATIONS, warm_max_iterations=SOLVER_WARM_MAX_ITERATIONS
+    )
     results = simulate(scenario, snapshot_steps=snapshots, solver_options=options)
     record = compact_record(spec, results, trajectory=keep)
     record["timing"]["wall_seconds"] = time.perf_counter() - start
@@ -298,12 +327,12 @@ class Experiment:
 class NoiseExperiment(Experiment):
     name = "noise"
     description = (
-        "fixed goal, T = 80, random goals and start velocities, +-25 % non-goal guesses, shifting "
-        "horizon T_m = 10, six noise levels with the reference code's filter settings"
+        "fixed goal, T = 80, random goals and start velocities, +-25 % non-goal guesses, OCIL (full "
+        "horizon) and the shifting horizon T_m = 10, six noise levels, R = the true noise variance"
     )
 
     def settings(self, quick: bool) -> tuple[str, ...]:
-        return tuple(NOISE_LEVELS)
+        return tuple(f"{level}/{method}" for level in NOISE_LEVELS for method in NOISE_METHODS)
 
     def scenario(self, spec: TrialSpec) -> Scenario:
         noise_seed, guess_seed, rng = case_seeds(spec.base_seed, spec.index)
@@ -314,16 +343,17 @@ class NoiseExperiment(Experiment):
             rng.uniform(0, 2),
         ]
         velocity = rng.uniform(-1, 1, 3)
-        kind, sigma, settings = NOISE_LEVELS[spec.setting]
+        level, method = spec.setting.split("/")
+        kind, sigma = NOISE_LEVELS[level]
         return Scenario(
-            name=f"noise-{spec.setting}",
+            name=f"noise-{level}-{method}",
             horizon=20 if spec.quick else 80,
-            memory=SHIFTING_MEMORY,
+            memory=_method_memory(method),
             initial_state=_hover_with_velocity(velocity),
             goal_schedule=[{"step": 0, "goal": goal}],
             noise={"kind": kind, "sigma": sigma, "seed": noise_seed},
             initial_guess={"relative_spread": RELATIVE_SPREAD, "seed": guess_seed},
-            filter=settings,
+            filter=noise_filter(kind, sigma),
         )
 
     def snapshot_steps(self, scenario: Scenario) -> tuple[int, ...]:
@@ -334,47 +364,61 @@ class NoiseExperiment(Experiment):
         from oip_drake import plotting
 
         summary = Summary()
-        rows, panels = [], []
+        rows, panels = [], {}
+        checkpoints = (5, 10, 19) if quick else (10, 40, 79)
         for setting, trials in records.items():
+            level, method = setting.split("/")
             errors = _series(trials)
-            final = errors[:, -1]
-            position_final = _series(trials, "goal_position_error")[:, -1]
+            position = _series(trials, "goal_position_error")
             skipped, attempted = _skipped(trials)
+            medians = [float(np.nanmedian(position[:, k])) for k in checkpoints]
             rows.append([
-                setting, len(trials), _fmt(np.nanmean(final)), _fmt(np.nanstd(final)),
-                _fmt(np.nanmedian(final)), _fmt(np.nanmedian(position_final)),
-                f"{100 * skipped / max(attempted, 1):.1f} %", _non_finite_trials(trials),
+                level, method, len(trials), _fmt(np.nanmedian(errors[:, -1])),
+                _fmt(np.nanmedian(position[:, -1])), *(_fmt(v) for v in medians),
+                f"{100 * skipped / max(attempted, 1):.2f} %", _non_finite_trials(trials),
             ])  # fmt: skip
             mean, std = np.nanmean(errors, axis=0), np.nanstd(errors, axis=0)
-            panels.append({
-                "title": setting,
-                "series": [{"label": "mean err13", "steps": np.arange(errors.shape[1]), "center": mean,
-                            "low": mean - 3 * std, "high": mean + 3 * std}],
-            })  # fmt: skip
-            summary.numbers[setting] = {"final_err13_mean": float(np.nanmean(final))}
+            panels.setdefault(level, {"title": level.replace("-", " "), "series": []})["series"].append(
+                {"label": f"{_label(method)}: mean err13, band +-3 std", "steps": np.arange(errors.shape[1]),
+                 "center": mean, "low": mean - 3 * std, "high": mean + 3 * std}
+            )  # fmt: skip
+            summary.numbers[setting] = {
+                "final_err3_median": float(np.nanmedian(position[:, -1])),
+                "final_err13_median": float(np.nanmedian(errors[:, -1])),
+                "final_err13_mean": float(np.nanmean(errors[:, -1])),
+                "err3_median_at": {str(k): v for k, v in zip(checkpoints, medians, strict=True)},
+                "skipped_fraction": skipped / max(attempted, 1),
+                "nan_trials": _non_finite_trials(trials),
+                "trials": len(trials),
+            }
         summary.tables.append((
-            "Final goal error after the update at k = T - 1 (err13; err3 = position entries only)",
-            ["noise", "trials", "mean err13", "std err13", "median err13", "median err3",
-             "skipped updates", "trials with NaN"],
+            "Goal error after the update at k (err13; err3 = position entries only), medians over trials",
+            ["noise", "method", "trials", "final err13", "final err3",
+             *(f"err3 at k = {k}" for k in checkpoints), "skipped updates", "trials with NaN"],
             rows,
         ))  # fmt: skip
         summary.figures.append(
             plotting.plot_band_panels(
-                panels, out_dir / "noise_err13.png", ylabel="err13 (mean, +-3 std)", ncols=3,
-                suptitle="Fixed goal: err13 over time per noise level",
+                list(panels.values()), out_dir / "noise_err13.png", ylabel="err13 (m^2)", ncols=3,
+                suptitle="Fixed goal: goal error over time per noise level (mean, +-3 std)",
             )
         )  # fmt: skip
-        trajectory = next((r for r in records.get("normal-0.5", []) if "trajectory" in r), None)
+        trajectory = next((r for r in records.get("normal-0.5/shifting", []) if "trajectory" in r), None)
         if trajectory is not None:
             summary.figures.append(
                 plotting.plot_top_view_panels(
-                    [_top_view_panel("normal 0.5, trial 0", {"shifting": trajectory}, None)],
+                    [
+                        _top_view_panel(
+                            "normal 0.5, shifting horizon, trial 0", {"shifting": trajectory}, None
+                        )
+                    ],
                     out_dir / "noise_trajectory.png",
                 )
             )
         summary.notes.append(
             "Uniform noise of level a is uniform on [-a, a]; normal noise of level s has standard "
-            "deviation s; noise is added to all 13 observed state entries."
+            "deviation s; noise is added to all 13 observed state entries. The estimator estimates "
+            "the window's start state jointly with theta (start_state = estimated)."
         )
         return summary
 

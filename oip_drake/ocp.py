@@ -72,7 +72,7 @@ class NewtonOptions:
     regularisation_growth: float = 10.0
     max_regularisation: float = 1e10
     #: The exact-Hessian step gives way to Gauss-Newton beyond this regularisation.
-    max_exact_regularisation: float = 1e-2
+    max_exact_regularisation: float = 0.0
     #: The state guess of a cold solve, one of :data:`COLD_STATE_GUESSES`.
     cold_state_guess: str = "hold"
 
