@@ -93,6 +93,10 @@ class ControlModel(abc.ABC):
     #: order), or () when the state has none. With positions measured and these not, the
     #: estimator fills them by finite differences of the measured positions.
     velocity_state_indices: tuple[int, ...] = ()
+    #: The sample periods (s) a scenario may use, [low, high]: below ``low`` a horizon of useful
+    #: length needs an absurd number of steps, above ``high`` the forward-Euler step no longer
+    #: approximates the continuous dynamics. Models override it.
+    dt_range: tuple[float, float] = (1e-3, 1.0)
 
     @property
     def state_size(self) -> int:

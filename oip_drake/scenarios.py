@@ -44,6 +44,13 @@ DEFAULT_R = 1e-7
 DEFAULT_Q = 0.0
 DEFAULT_FLOOR = 1e-8
 
+#: The largest magnitude accepted for states, goals, parameters, noise levels and covariance
+#: entries: far beyond any physical value in these models, and small enough that squares and
+#: products of such numbers stay finite in double precision.
+MAX_MAGNITUDE = 1e6
+#: Memory a run may plan for, as a fraction of the memory available when the scenario is checked.
+MEMORY_FRACTION = 0.5
+
 
 class ScenarioError(ValueError):
     """An invalid scenario; the message starts with the path of the offending field."""
@@ -84,9 +91,16 @@ def _is_integer(value: Any) -> bool:
 
 
 def _number(
-    value: Any, path: str, *, minimum: float | None = None, positive: bool = False, below: float | None = None
+    value: Any,
+    path: str,
+    *,
+    minimum: float | None = None,
+    positive: bool = False,
+    below: float | None = None,
+    largest: float | None = None,
 ) -> float:
-    """A finite float; ``minimum`` is inclusive, ``positive`` means > 0, ``below`` is exclusive."""
+    """A finite float; ``minimum`` is inclusive, ``positive`` means > 0, ``below`` is exclusive,
+    ``largest`` bounds the magnitude (inclusive)."""
     if positive:
         requirement = "a number > 0"
     elif minimum is not None and below is not None:
@@ -109,6 +123,8 @@ def _number(
         or (below is not None and number >= below)
     ):
         raise _fail(path, f"expected {requirement}, got {_describe(value)}")
+    if largest is not None and abs(number) > largest:
+        raise _fail(path, f"expected a magnitude <= {largest:g}, got {_describe(value)}")
     return number
 
 
@@ -135,8 +151,10 @@ def _vector(
     *,
     minimum: float | None = None,
     positive: bool = False,
+    largest: float | None = MAX_MAGNITUDE,
 ) -> tuple[float, ...]:
-    """A tuple of finite floats whose length is one of ``sizes`` (any length if None)."""
+    """A tuple of finite floats of magnitude <= ``largest`` whose length is one of ``sizes`` (any
+    length if None)."""
     if sizes is None:
         what = "a list of numbers"
     else:
@@ -145,7 +163,8 @@ def _vector(
     if sizes is not None and len(entries) not in sizes:
         raise _fail(path, f"expected {what}, got {len(entries)}")
     return tuple(
-        _number(entry, f"{path}[{i}]", minimum=minimum, positive=positive) for i, entry in enumerate(entries)
+        _number(entry, f"{path}[{i}]", minimum=minimum, positive=positive, largest=largest)
+        for i, entry in enumerate(entries)
     )
 
 
@@ -188,7 +207,7 @@ class NoiseSpec:
 
     def __post_init__(self) -> None:
         _set(self, "kind", _choice(self.kind, "noise.kind", NOISE_KINDS))
-        _set(self, "sigma", _number(self.sigma, "noise.sigma", minimum=0.0))
+        _set(self, "sigma", _number(self.sigma, "noise.sigma", minimum=0.0, largest=MAX_MAGNITUDE))
         _set(self, "seed", _integer(self.seed, "noise.seed", 0))
 
     @classmethod
@@ -250,7 +269,7 @@ class InitialGuessSpec:
 def _scalar_or_vector(value: Any, path: str, *, positive: bool) -> float | tuple[float, ...]:
     if isinstance(value, (list, tuple, np.ndarray)):
         return _vector(value, path, minimum=None if positive else 0.0, positive=positive)
-    return _number(value, path, minimum=None if positive else 0.0, positive=positive)
+    return _number(value, path, minimum=None if positive else 0.0, positive=positive, largest=MAX_MAGNITUDE)
 
 
 @dataclass(frozen=True)
@@ -283,10 +302,10 @@ class FilterSpec:
             _set(
                 self,
                 "P0_goal_position",
-                _number(self.P0_goal_position, "filter.P0_goal_position", minimum=0.0),
+                _number(self.P0_goal_position, "filter.P0_goal_position", minimum=0.0, largest=MAX_MAGNITUDE),
             )
         _set(self, "R", _scalar_or_vector(self.R, "filter.R", positive=True))
-        _set(self, "Q", _number(self.Q, "filter.Q", minimum=0.0))
+        _set(self, "Q", _number(self.Q, "filter.Q", minimum=0.0, largest=MAX_MAGNITUDE))
         _set(self, "floor", _number(self.floor, "filter.floor", minimum=0.0))
 
     @classmethod
@@ -373,8 +392,9 @@ class Scenario:
         model = self._get_model(self.model)
         n, s = model.state_size, model.parameter_size
         goal_sizes = _goal_sizes(model)
-        _set(self, "dt", _number(self.dt, "dt", positive=True))
+        _set(self, "dt", _dt(self.dt, model))
         _set(self, "horizon", _integer(self.horizon, "horizon", 2))
+        _check_memory(model, self.horizon)
         if self.memory is not None:
             _set(self, "memory", _integer(self.memory, "memory", 1))
         if self.initial_state is not None:
@@ -577,6 +597,53 @@ def _measurement(value: Any, model: ControlModel) -> str | tuple[int, ...]:
             message if message.startswith("measurement") else f"measurement: {message}"
         ) from None
     return indices
+
+
+def _dt(value: Any, model: ControlModel) -> float:
+    """The sample period, within the model's ``dt_range``."""
+    low, high = model.dt_range
+    dt = _number(value, "dt", positive=True)
+    if not low <= dt <= high:
+        raise _fail("dt", f"expected a number in [{low:g}, {high:g}] s for model {model.name!r}, got {dt:g}")
+    return dt
+
+
+def estimated_run_bytes(model: ControlModel, horizon: int) -> int:
+    """A generous estimate of the memory one run of ``horizon`` steps needs (bytes).
+
+    The solvers and PDP keep, per step, the derivative matrices of the dynamics and of the
+    Hamiltonian with respect to state, input and theta, and the results keep the estimate, its
+    variance and the trajectories: a few dozen (n + m) x (n + m + s) float64 blocks per step.
+    """
+    n, m, s = model.state_size, model.input_size, model.parameter_size
+    return int(horizon) * 8 * 8 * (n + m) * (n + m + s)
+
+
+def available_memory_bytes() -> int | None:
+    """The memory available to new allocations (Linux ``MemAvailable``), or None where unknown."""
+    try:
+        with open("/proc/meminfo", encoding="ascii") as meminfo:
+            for line in meminfo:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return int(os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
+    except (AttributeError, OSError, ValueError):
+        return None
+
+
+def _check_memory(model: ControlModel, horizon: int) -> None:
+    """Fails on a horizon whose run would need more than MEMORY_FRACTION of the free memory."""
+    available = available_memory_bytes()
+    needed = estimated_run_bytes(model, horizon)
+    if available is not None and needed > MEMORY_FRACTION * available:
+        raise _fail(
+            "horizon",
+            f"{horizon} steps would need about {needed / 2**30:.3g} GiB of memory, more than "
+            f"{MEMORY_FRACTION:.0%} of the {available / 2**30:.3g} GiB available",
+        )
 
 
 def _goal_sizes(model: ControlModel) -> tuple[int, ...]:

@@ -44,3 +44,36 @@ def test_committed_diagrams_match_the_builders(name):
     committed = json.loads((ROOT / "diagrams" / f"{name}.structure.json").read_text())
     assert diagram_structure(canonical_diagrams()[name]) == committed
     assert (ROOT / "diagrams" / f"{name}.dot").read_text().startswith("digraph")
+
+
+NEW_USER_MISTAKES = [
+    ("horizon", 10**9),
+    ("goal", 1e300),
+    ("dt", 1e-300),
+    ("dt", 100),
+    ("P0", 1e300),
+]
+
+
+@pytest.mark.parametrize("field, value", NEW_USER_MISTAKES, ids=[f"{f}={v!r}" for f, v in NEW_USER_MISTAKES])
+def test_absurd_scenario_values_fail_before_the_run(field, value, tmp_path, capsys):
+    scenario = {
+        "name": "absurd",
+        "horizon": 20,
+        "memory": 5,
+        "goal_schedule": [{"step": 0, "goal": [1, 2, 1]}],
+    }
+    if field == "goal":
+        scenario["goal_schedule"][0]["goal"] = [value, 2, 1]
+    elif field == "P0":
+        scenario["filter"] = {"P0": value}
+    else:
+        scenario[field] = value
+    path = tmp_path / "absurd.json"
+    path.write_text(json.dumps(scenario))
+    assert main(["simulate", str(path), "--out", str(tmp_path / "out"), "--no-plots"]) == 2
+    error = capsys.readouterr().err.strip().splitlines()
+    assert len(error) == 1 and "Traceback" not in error[0], error
+    assert error[0].startswith("oip-drake simulate: error: "), error
+    assert ("goal_schedule[0].goal[0]" if field == "goal" else field) in error[0], error
+    assert not (tmp_path / "out").exists()

@@ -1,4 +1,4 @@
-"""Scenario files: the reference scenarios, JSON round trips and validation (DESIGN sections 6, 8)."""
+"""Scenario files: the reference scenarios, JSON round trips and validation."""
 
 from __future__ import annotations
 
@@ -273,6 +273,23 @@ BAD_INPUTS = [
     ("filter.floor", math.nan, "filter.floor:"),
     ("residual_convention", "ref", "residual_convention:"),
     ("residual_convention", None, "residual_convention:"),
+    # values a new user mistyped: each fails before the run, naming the field
+    ("horizon", 10**9, "horizon: 1000000000 steps would need about"),
+    ("dt", 1e-300, "dt: expected a number in [0.001, 0.5] s for model 'quadrotor', got 1e-300"),
+    ("dt", 100, "dt: expected a number in [0.001, 0.5] s for model 'quadrotor', got 100"),
+    (
+        "goal_schedule[0].goal",
+        [1e300, 0, 0],
+        "goal_schedule[0].goal[0]: expected a magnitude <= 1e+06, got 1e+300",
+    ),
+    ("initial_state", [1e300] + [0.0] * 12, "initial_state[0]:"),
+    ("true_theta", [1e300] + [1.0] * 23, "true_theta[0]:"),
+    ("initial_guess.goal", [0, 0, -1e300], "initial_guess.goal[2]:"),
+    ("filter.P0", 1e300, "filter.P0: expected a magnitude <= 1e+06, got 1e+300"),
+    ("filter.P0_goal_position", 1e300, "filter.P0_goal_position:"),
+    ("filter.R", 1e300, "filter.R:"),
+    ("filter.Q", 1e300, "filter.Q:"),
+    ("noise.sigma", 1e300, "noise.sigma:"),
 ]
 
 
@@ -359,7 +376,7 @@ def scenarios(draw):
     return Scenario(
         name=draw(st.text(max_size=20)),
         model=model_name,
-        dt=draw(positive),
+        dt=draw(st.floats(min_value=model.dt_range[0], max_value=model.dt_range[1])),
         horizon=horizon,
         memory=draw(st.none() | st.integers(min_value=1, max_value=400)),
         initial_state=draw(vector(n)),

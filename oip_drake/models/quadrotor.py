@@ -1,4 +1,4 @@
-"""The quadrotor of the paper and of the reference code (DESIGN section 4)."""
+"""The quadrotor of the paper and of the authors' reference code: 13 states, four rotor thrusts."""
 
 from __future__ import annotations
 
@@ -71,6 +71,8 @@ class Quadrotor(ControlModel):
     goal_position_indices = (0, 1, 2)
     position_state_indices = (0, 1, 2)
     velocity_state_indices = (3, 4, 5)
+    #: The sample periods this model is meant for (the reference scenarios use 0.15 s).
+    dt_range = (1e-3, 0.5)
 
     def __init__(self, gravity: float = GRAVITY):
         self.gravity = positive_number(gravity, "gravity")
