@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import argparse
 import os
+import shutil
 import sys
+from importlib import metadata
 from pathlib import Path
 
 
@@ -22,39 +24,79 @@ def _memory(value: str):
     return memory
 
 
+def package_version() -> str:
+    """The installed package's version (from its metadata), or "unknown" when not installed."""
+    try:
+        return metadata.version("oip-drake")
+    except metadata.PackageNotFoundError:
+        return "unknown"
+
+
+def _command(commands, name: str, summary: str, description: str) -> argparse.ArgumentParser:
+    """A subcommand with a one-line ``summary`` (in ``oip-drake -h``) and a ``description``."""
+    return commands.add_parser(name, help=summary, description=description)
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog="oip-drake", description="Online intention prediction of optimal-control agents with Drake."
+        prog="oip-drake",
+        description="Online intention prediction of optimal-control agents with Drake: estimate an "
+        "agent's goal from observations of its state. Run 'oip-drake COMMAND -h' for a command's options.",
     )
-    commands = parser.add_subparsers(dest="command", required=True)
+    parser.add_argument("--version", action="version", version=f"%(prog)s {package_version()}")
+    commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    simulate = commands.add_parser(
-        "simulate", help="simulate a scenario file or reference scenario (r2, r3, r4)"
-    )
+    simulate = _command(
+        commands, "simulate", "simulate a scenario file or reference scenario (r2, r3, r4)",
+        "Run one scenario through the Drake simulation diagram (agent, plant, observation noise, "
+        "estimator) and write results.json and two figures (goal error, top view).",
+    )  # fmt: skip
     simulate.add_argument("scenario", help="path of a scenario JSON file, or r2 / r3 / r4")
     simulate.add_argument("--out", default=None, help="output folder (default: out/<scenario name>)")
-    simulate.add_argument("--no-plots", action="store_true", help="write results.json only")
-    simulate.add_argument("--memory", type=_memory, default=argparse.SUPPRESS, help="T_m, or 'none' for OCIL")
-    simulate.add_argument("--residual-convention", choices=("paper", "reference-code"), default=None)
-    simulate.add_argument("--seed", type=int, default=None, help="override the noise seed")
+    simulate.add_argument("--no-plots", action="store_true", help="write results.json only (default: off)")
+    simulate.add_argument(
+        "--memory", type=_memory, default=argparse.SUPPRESS,
+        help="memory T_m in steps, or 'none' for the full horizon (default: the scenario's)",
+    )  # fmt: skip
+    simulate.add_argument(
+        "--residual-convention", choices=("paper", "reference-code"), default=None,
+        help="which prediction the observation is compared with (default: the scenario's)",
+    )  # fmt: skip
+    simulate.add_argument(
+        "--seed", type=int, default=None, help="noise seed (default: the scenario's noise.seed)"
+    )
 
-    demo = commands.add_parser("demo", help="run scenario R2 and write its results and figures")
+    demo = _command(
+        commands, "demo", "run scenario R2 and write its results and figures",
+        "Simulate the reference scenario R2 (two goal switches) and write results.json, "
+        "goal_error.png and top_view.png.",
+    )  # fmt: skip
     demo.add_argument("--out", default="out/demo", help="output folder (default: out/demo)")
 
-    bench = commands.add_parser("bench", help="time the estimator and the OCP solvers (single-threaded)")
-    bench.add_argument("--no-snopt", action="store_true", help="skip the Newton-vs-SNOPT comparison")
+    bench = _command(
+        commands, "bench", "time the estimator and the OCP solvers (single-threaded)",
+        "Time the estimator's updates on R2 and R4 and the cold OCP solve (Newton against SNOPT); "
+        "optionally run scenarios in a row and report the process's memory.",
+    )  # fmt: skip
+    bench.add_argument(
+        "--no-snopt", action="store_true", help="skip the Newton-vs-SNOPT comparison (default: off)"
+    )
     bench.add_argument(
         "--memory-soak",
         type=int,
         default=0,
         metavar="N",
-        help="also run N scenarios in a row and report memory",
+        help="also run N scenarios in a row and report memory (default: 0, none)",
     )
 
     _add_replay_parser(commands)
     _add_experiment_parser(commands)
 
-    diagram = commands.add_parser("diagram", help="write the DOT (and SVG) of each canonical diagram")
+    diagram = _command(
+        commands, "diagram", "write the DOT (and SVG) of each canonical diagram",
+        "Write NAME.dot, NAME.structure.json and, where Graphviz's dot program is installed, NAME.svg "
+        "for the simulation and the replay diagrams. The DOT text is deterministic.",
+    )  # fmt: skip
     diagram.add_argument("--out", default="diagrams", help="output folder (default: diagrams/)")
     return parser
 
@@ -106,16 +148,20 @@ def _numbers(value: str) -> list[float]:
 
 
 def _add_experiment_parser(commands) -> None:
-    experiment = commands.add_parser(
-        "experiment", help="run a Monte-Carlo study of the paper (noise, two-switches, ..., timing)"
-    )
+    experiment = _command(
+        commands, "experiment", "run a Monte-Carlo study of the paper (noise, two-switches, ..., timing)",
+        "Run --trials random cases of every setting of a study in worker processes, writing each "
+        "finished trial to OUT/trials/; then write summary.md, summary.json and the study's figures.",
+    )  # fmt: skip
     experiment.add_argument(
         "name", help="noise | two-switches | three-switches | switch-interval | memory | timing"
     )
     experiment.add_argument("--trials", type=int, default=100, help="random cases per setting (default 100)")
     experiment.add_argument("--out", default=None, help="output folder (default: out/experiments/NAME)")
     experiment.add_argument("--workers", type=int, default=None, help="worker processes (default: all cores)")
-    experiment.add_argument("--resume", action="store_true", help="keep finished trials, run the rest")
+    experiment.add_argument(
+        "--resume", action="store_true", help="keep finished trials, run the rest (default: off)"
+    )
     experiment.add_argument("--seed", type=int, default=0, help="base seed of the trials (default 0)")
     experiment.add_argument("--quick", action="store_true", help=argparse.SUPPRESS)
 
@@ -144,9 +190,11 @@ def _experiment(arguments) -> Path:
 
 
 def _add_replay_parser(commands) -> None:
-    replay = commands.add_parser(
-        "replay", help="replay a recorded motion-capture CSV through the estimator (headless)"
-    )
+    replay = _command(
+        commands, "replay", "replay a recorded motion-capture CSV through the estimator (headless)",
+        "Read a recording, crop and resample it at the estimator's period, play it through the "
+        "replay diagram and write results.json and three figures.",
+    )  # fmt: skip
     replay.add_argument("csv", help="recording: time,x,y,z,roll,pitch,yaw per row (header optional)")
     replay.add_argument(
         "--model", required=True, help="registered model, e.g. quadrotor-hardware, ground-robot"
@@ -157,31 +205,46 @@ def _add_replay_parser(commands) -> None:
         type=float,
         metavar=("T0", "T1"),
         default=None,
-        help="crop to [T0, T1] s after the first sample",
+        help="crop to [T0, T1] s after the first sample (default: the whole recording)",
     )
     replay.add_argument("--dt", type=float, default=None, help="estimator period (default: the model's)")
     replay.add_argument("--measure", default="xy", help="full | position | xy | i,j,.. (default: xy)")
-    replay.add_argument("--true-goal", type=_numbers, default=None, help="known goal, e.g. 2,0,0.6")
-    replay.add_argument("--initial-goal", type=_numbers, default=None, help="initial goal guess")
+    replay.add_argument(
+        "--true-goal", type=_numbers, default=None, help="known goal, e.g. 2,0,0.6 (default: none)"
+    )
+    replay.add_argument(
+        "--initial-goal", type=_numbers, default=None, help="initial goal guess (default: the model's)"
+    )
     replay.add_argument("--out", default=None, help="output folder (default: out/replay-<csv name>)")
     replay.add_argument(
         "--horizon", type=int, default=None, help="T in steps (default: the resampled steps of the window)"
     )
     # Default: oip_drake.replay.DEFAULT_MEMORY (not imported here: it would load pydrake to parse).
     replay.add_argument(
-        "--memory", type=_memory, default=argparse.SUPPRESS, help="T_m, or 'none' for OCIL (default 10)"
+        "--memory",
+        type=_memory,
+        default=argparse.SUPPRESS,
+        help="memory T_m in steps, or 'none' for the full horizon (default: 10)",
     )
-    replay.add_argument("--interpolation", choices=("nearest", "linear"), default="nearest")
-    replay.add_argument("--velocities", action="store_true", help="finite-difference velocities and rates")
+    replay.add_argument(
+        "--interpolation", choices=("nearest", "linear"), default="nearest",
+        help="how samples are resampled at the period (default: nearest)",
+    )  # fmt: skip
+    replay.add_argument(
+        "--velocities", action="store_true", help="finite-difference velocities and rates (default: off)"
+    )
     replay.add_argument(
         "--columns",
         default=None,
-        help="column map for other layouts, e.g. time=0,x=2,y=3,yaw=7 (header names work too)",
+        help="column map for other layouts, e.g. time=0,x=2,y=3,yaw=7 (header names work too; "
+        "default: time,x,y,z,roll,pitch,yaw)",
     )
-    replay.add_argument("--P0", type=float, default=None, help="P0 on the non-goal entries")
-    replay.add_argument("--P0-goal", type=float, default=None, help="P0 on the goal's position entries")
-    replay.add_argument("--R", type=float, default=None, help="measurement variance (R = R I)")
-    replay.add_argument("--no-plots", action="store_true", help="write results.json only")
+    replay.add_argument("--P0", type=float, default=None, help="P0 on the non-goal entries (default: 1e-7)")
+    replay.add_argument(
+        "--P0-goal", type=float, default=None, help="P0 on the goal's position entries (default: 0.01)"
+    )
+    replay.add_argument("--R", type=float, default=None, help="measurement variance, R = R I (default: 1e-4)")
+    replay.add_argument("--no-plots", action="store_true", help="write results.json only (default: off)")
 
 
 def _column_map(text: str | None) -> dict | None:
@@ -257,6 +320,10 @@ def _diagram(out: str) -> None:
 
     for path in write_diagram_files(Path(out)):
         print(path)
+    if shutil.which("dot") is None:
+        print("oip-drake diagram: Graphviz's 'dot' program was not found: wrote the DOT and structure "
+              "files only, no SVG (install Graphviz, e.g. 'apt install graphviz', and run again)",
+              file=sys.stderr)  # fmt: skip
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,6 +1,8 @@
 """The command line: simulate, error messages, diagrams; everything headless."""
 
+import argparse
 import json
+from importlib import metadata
 from pathlib import Path
 
 import matplotlib
@@ -77,3 +79,41 @@ def test_absurd_scenario_values_fail_before_the_run(field, value, tmp_path, caps
     assert error[0].startswith("oip-drake simulate: error: "), error
     assert ("goal_schedule[0].goal[0]" if field == "goal" else field) in error[0], error
     assert not (tmp_path / "out").exists()
+
+
+def _subcommands():
+    from oip_drake.cli import _parser
+
+    parser = _parser()
+    (action,) = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+    return action.choices
+
+
+def test_version_comes_from_the_package_metadata(capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        main(["--version"])
+    assert exit_info.value.code == 0
+    assert capsys.readouterr().out.strip() == f"oip-drake {metadata.version('oip-drake')}"
+
+
+@pytest.mark.parametrize("name", sorted(_subcommands()))
+def test_every_subcommand_has_a_description_and_every_option_its_default(name):
+    command = _subcommands()[name]
+    assert command.description and len(command.description) > 40
+    for action in command._actions:
+        if isinstance(action, argparse._HelpAction) or not action.option_strings:
+            continue
+        assert action.help, (name, action.option_strings)
+        if action.help is not argparse.SUPPRESS and not action.required:
+            assert "default" in action.help, (name, action.option_strings, action.help)
+
+
+def test_diagram_without_graphviz_says_so_and_writes_the_same_dot(tmp_path, monkeypatch, capsys):
+    import shutil
+
+    monkeypatch.setattr(shutil, "which", lambda program: None)
+    assert main(["diagram", "--out", str(tmp_path)]) == 0
+    assert "'dot' program was not found" in capsys.readouterr().err
+    assert not list(tmp_path.glob("*.svg"))
+    for name in ("simulation", "replay"):
+        assert (tmp_path / f"{name}.dot").read_text() == (ROOT / "diagrams" / f"{name}.dot").read_text()
