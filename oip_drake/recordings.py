@@ -4,6 +4,9 @@ The default file layout is the common 7-column export, one row per sample::
 
     time, x, y, z, roll, pitch, yaw        # s, m, m, m, rad, rad, rad; the header row is optional
 
+Without a column map, a header must hold these seven names (in any order and case; extra
+columns are ignored): a missing name or an unknown one (a typo) is an error naming it.
+
 Other layouts are read with a column map, e.g. ``{"time": 0, "x": 2, "y": 3, "yaw": 7}`` (0-based
 column numbers) or ``{"time": "t", "x": "px", ...}`` (header names). Channels left out of the map
 are not recorded (their state entries are NaN and cannot be measured).
@@ -431,8 +434,15 @@ def read_recording(
 ) -> Recording:
     """Reads a motion-capture log (default layout :data:`CHANNELS`, header optional).
 
-    ``columns`` maps channel names to 0-based column numbers or header names; ``delimiter`` None
-    means a comma when the line has one, else whitespace. Lines starting with ``#`` are comments.
+    Args:
+        path: the CSV file.
+        columns: channel name -> 0-based column number or header name, for other layouts; None
+            for the default layout (by header names where there is a header).
+        delimiter: the column separator; None means a comma when the line has one, else
+            whitespace. Lines starting with ``#`` are comments.
+
+    Returns:
+        The :class:`Recording`. Raises ValueError naming the file, the line and the column.
     """
     path = Path(path)
     try:
@@ -448,7 +458,8 @@ def parse_recording(
     delimiter: str | None = None,
     source: str = "recording",
 ) -> Recording:
-    """The :class:`Recording` in ``text`` (see :func:`read_recording`)."""
+    """The :class:`Recording` in ``text``; the arguments are those of :func:`read_recording`, and
+    ``source`` names the text in error messages."""
     rows = []
     for number, line in enumerate(text.splitlines(), start=1):
         stripped = line.strip()
@@ -554,14 +565,20 @@ def _column_map(
     """Channel -> 0-based column; by header names where the header has them, else by position."""
     lowered = [_header_name(name) for name in header] if header else []
     if columns is None:
-        if header and all(channel in lowered for channel in CHANNELS):
+        if header is None:
+            return {channel: i for i, channel in enumerate(CHANNELS)}
+        missing = [channel for channel in CHANNELS if channel not in lowered]
+        if not missing:
             return {channel: lowered.index(channel) for channel in CHANNELS}
-        if header is not None and len(header) < len(CHANNELS):
-            raise ValueError(
-                f"{source}: missing columns: the header has {len(header)} columns, the default layout "
-                f"needs {len(CHANNELS)} ({', '.join(CHANNELS)}); give a column map for other layouts"
+        unknown = [name.strip() for name in header if _header_name(name) not in CHANNELS]
+        message = f"{source}: header: missing column{'s' if len(missing) > 1 else ''} {', '.join(missing)}"
+        if unknown:
+            message += f"; unknown column name{'s' if len(unknown) > 1 else ''} " + ", ".join(
+                repr(name) for name in unknown
             )
-        return {channel: i for i, channel in enumerate(CHANNELS)}
+        raise ValueError(
+            f"{message} (the default layout is {','.join(CHANNELS)}; give a column map for other layouts)"
+        )
     result = {}
     for channel, column in columns.items():
         if channel not in CHANNELS:

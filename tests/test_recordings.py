@@ -83,7 +83,15 @@ def test_default_layout_with_and_without_header_and_column_map(tmp_path):
         ("", "empty recording: no data rows"),
         (f"{HEADER}\n", r"empty recording: a header \(line 1\) but no data rows"),
         (f"{HEADER}\n0,0,0,0,0,0,0\n0.01,0,0,0,0\n", r"line 3: missing columns: expected at least 7"),
-        ("t,x,y\n0,0,0\n0.01,1,1\n", "missing columns: the header has 3 columns"),
+        (
+            "t,x,y\n0,0,0\n0.01,1,1\n",
+            "header: missing columns time, z, roll, pitch, yaw; unknown column name 't'",
+        ),
+        (
+            "time,x,y,z,roll,pitch,yw\n0,0,0,0,0,0,0\n0.01,1,1,0,0,0,0\n",
+            "header: missing column yaw; unknown column name 'yw'",
+        ),
+        ("time,x,y,z,roll,pitch\n0,0,0,0,0,0\n0.01,1,1,0,0,0\n", r"header: missing column yaw \(the default"),
         (
             f"{HEADER}\n0,0,0,0,0,0,0\n0.02,0,0,0,0,0,0\n0.01,0,0,0,0,0,0\n",
             r"line 4: time stamps not increasing",
@@ -268,11 +276,13 @@ def test_header_rows_and_names_match_case_insensitively():
     for header in (
         HEADER,
         "Time, X, Y, Z, Roll, Pitch, Yaw",
-        "frame,t,u,v,w,a,b",
         "time,x,y,z,roll,pitch,yaw,1",
     ):
         recording = parse_recording(f"{header}\n{rows}")
         assert recording.times.size == 3 and recording.lines[0] == 2
+    # A header of other names is not read by position: the default layout needs its names.
+    with pytest.raises(ValueError, match="header: missing columns time, x, y, z, roll, pitch, yaw; unknown"):
+        parse_recording(f"frame,t,u,v,w,a,b\n{rows}")
     text = "frame;T;Heading;PX;PY;2\n" + "\n".join(
         f"{i};{t};0;{t};{-t};0" for i, t in enumerate([0, 0.1, 0.2])
     )
