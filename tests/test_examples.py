@@ -1,0 +1,42 @@
+"""The examples run as documented: each prints its result on the last line."""
+
+import importlib.util
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _run(script: str, *arguments: str, cwd: Path) -> list[str]:
+    environment = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
+    completed = subprocess.run(
+        [sys.executable, str(ROOT / "examples" / script), *arguments],
+        cwd=cwd, env=environment, capture_output=True, text=True, timeout=300, check=False,
+    )  # fmt: skip
+    assert completed.returncode == 0, completed.stderr
+    return completed.stdout.strip().splitlines()
+
+
+def test_own_diagram_prints_the_final_goal_error_last(tmp_path):
+    lines = _run("own_diagram.py", cwd=tmp_path)
+    assert lines[-1].startswith("final goal error ")
+    assert float(lines[-1].split()[-1]) < 1.0  # err13 over the 13 goal entries (0.50 measured)
+    assert lines[-2] == "59 of 59 updates made (none skipped)"
+
+
+def test_replay_csv_writes_a_recording_and_finds_its_goal(tmp_path):
+    lines = _run("replay_csv.py", cwd=tmp_path)
+    assert lines[-1].startswith("final distance to the true goal ")
+    assert float(lines[-1].split()[-2]) < 0.1  # m (0.036 measured)
+    assert (tmp_path / "out" / "replay-example" / "flight.csv").exists()
+    assert (tmp_path / "out" / "replay-example" / "results.json").exists()
+
+
+@pytest.mark.skipif(importlib.util.find_spec("dask") is not None, reason="dask is installed")
+def test_dask_example_without_dask_says_how_to_install_it(tmp_path):
+    lines = _run("monte_carlo_dask.py", cwd=tmp_path)
+    assert lines == ['monte_carlo_dask: dask is not installed; install it with: pip install -e ".[dask]"']

@@ -1,0 +1,100 @@
+"""docs/scenario.schema.json against the shipped scenario files and the loader."""
+
+import copy
+import json
+from pathlib import Path
+
+import jsonschema
+import pytest
+from hypothesis import HealthCheck, given, settings
+from test_scenarios import BAD_INPUTS, DELETE, _set_path, _valid_dict, scenarios
+
+from oip_drake.scenarios import REFERENCE_SCENARIOS, Scenario, ScenarioError, load_scenario
+
+ROOT = Path(__file__).resolve().parents[1]
+SCHEMA = json.loads((ROOT / "docs" / "scenario.schema.json").read_text())
+VALIDATOR = jsonschema.Draft202012Validator(SCHEMA)
+SHIPPED = sorted((ROOT / "examples" / "scenarios").glob("*.json"))
+
+#: Rejections of the loader that a schema cannot express (sizes that depend on the model, the
+#: order of the steps, the horizon, exclusive keys, the free memory). Every other bad input of the
+#: scenario table must be rejected by the schema too.
+SCHEMA_CANNOT_SEE = {
+    ("model", "helicopter"),
+    ("horizon", 100.0),  # JSON Schema counts 100.0 as an integer; the loader wants 100
+    ("initial_state", "12 numbers"),
+    ("true_theta", "23 numbers"),
+    ("goal_schedule[0].step", 1),
+    ("goal_schedule[1].step", 0),
+    ("goal_schedule[2].step", 20),
+    ("goal_schedule[2].step", 100),
+    ("goal_schedule[1].goal", "2 numbers"),
+    ("initial_guess.goal", "4 numbers"),
+    ("initial_guess", "23 numbers"),
+    ("filter", "23 numbers"),
+    ("filter.R", "12 numbers"),
+    ("horizon", 10**9),
+}
+
+
+def _key(path, value):
+    """The case's entry in SCHEMA_CANNOT_SEE: lists (also inside an object) by their length."""
+    if isinstance(value, dict):
+        lists = [item for item in value.values() if isinstance(item, list)]
+        value = lists[0] if lists else None
+    return (path, f"{len(value)} numbers") if isinstance(value, list) else (path, value)
+
+
+def test_the_schema_is_a_valid_draft_2020_12_schema():
+    jsonschema.Draft202012Validator.check_schema(SCHEMA)
+
+
+@pytest.mark.parametrize("path", SHIPPED, ids=[path.name for path in SHIPPED])
+def test_every_shipped_scenario_file_is_valid_and_loads(path):
+    VALIDATOR.validate(json.loads(path.read_text()))
+    assert load_scenario(path).horizon >= 2
+
+
+def test_the_examples_ship_r2_r3_r4_and_a_noisy_scenario():
+    assert {path.stem for path in SHIPPED} >= {"r2", "r3", "r4", "r2_noisy"}
+    for name in ("r2", "r3", "r4"):
+        assert load_scenario(ROOT / "examples" / "scenarios" / f"{name}.json") == REFERENCE_SCENARIOS[name]
+    noisy = load_scenario(ROOT / "examples" / "scenarios" / "r2_noisy.json")
+    assert noisy.noise.sigma > 0 and noisy.measurement == "position"
+
+
+@pytest.mark.parametrize("name", sorted(REFERENCE_SCENARIOS))
+def test_reference_scenarios_are_valid(name):
+    VALIDATOR.validate(REFERENCE_SCENARIOS[name].to_dict())
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(scenarios())
+def test_every_document_the_loader_writes_is_valid(scenario):
+    VALIDATOR.validate(json.loads(scenario.to_json()))
+
+
+@pytest.mark.parametrize(
+    ("path", "value", "expected"), BAD_INPUTS, ids=[f"{p}={v!r}"[:40] for p, v, _ in BAD_INPUTS]
+)
+def test_the_schema_rejects_what_the_loader_rejects_where_a_schema_can(path, value, expected):
+    data = _valid_dict()
+    VALIDATOR.validate(copy.deepcopy(data))
+    _set_path(data, path, value)
+    with pytest.raises(ScenarioError):
+        Scenario.from_dict(data)
+    if not _is_strict_json(data):
+        return  # NaN or Infinity: not JSON, though Python's parser reads them; the loader rejects them
+    schema_rejects = not VALIDATOR.is_valid(data)
+    if value is not DELETE and _key(path, value) in SCHEMA_CANNOT_SEE:
+        assert not schema_rejects, "the schema now sees this case: drop it from SCHEMA_CANNOT_SEE"
+    else:
+        assert schema_rejects, f"the schema accepts {path} = {value!r}, which the loader rejects"
+
+
+def _is_strict_json(data) -> bool:
+    try:
+        json.dumps(data, allow_nan=False)
+    except ValueError:
+        return False
+    return True
