@@ -347,7 +347,7 @@ class NoiseExperiment(Experiment):
             ])  # fmt: skip
             mean, std = np.nanmean(errors, axis=0), np.nanstd(errors, axis=0)
             panels.append({
-                "title": setting,
+                "title": f"{setting}: mean, band +-3 std",
                 "series": [{"label": "mean err13", "steps": np.arange(errors.shape[1]), "center": mean,
                             "low": mean - 3 * std, "high": mean + 3 * std}],
             })  # fmt: skip
@@ -360,7 +360,8 @@ class NoiseExperiment(Experiment):
         ))  # fmt: skip
         summary.figures.append(
             plotting.plot_band_panels(
-                panels, out_dir / "noise_err13.png", ylabel="err13 (mean, +-3 std)", ncols=3,
+                panels, out_dir / "noise_err13.png", ylabel=f"err13, mean ({plotting.GOAL_ERROR_UNITS})",
+                ncols=3, dt=SAMPLE_PERIOD,
                 suptitle="Fixed goal: err13 over time per noise level",
             )
         )  # fmt: skip
@@ -487,7 +488,8 @@ class SwitchingExperiment(Experiment):
             plotting.plot_band_panels(
                 [{"title": f"{self.name}: err13 (median, 10-90 % band)", "series": series,
                   "vlines": switches}],
-                out_dir / f"{figure_name}_err13.png", ylabel="err13", ncols=1,
+                out_dir / f"{figure_name}_err13.png", ylabel=f"err13 ({plotting.GOAL_ERROR_UNITS})", ncols=1,
+                dt=SAMPLE_PERIOD,
             )
         )  # fmt: skip
         with_trajectory = {m: next((r for r in t if "trajectory" in r), None) for m, t in records.items()}
@@ -691,7 +693,8 @@ class SwitchIntervalExperiment(Experiment):
         summary.figures.append(
             plotting.plot_xy_lines(
                 list(deltas), {_label(m): v for m, v in means.items()}, out_dir / "switch_interval_error.png",
-                xlabel="switch interval Delta (steps)", ylabel="mean after-switch err13",
+                xlabel="switch interval Delta (steps)",
+                ylabel=f"mean after-switch err13 ({plotting.GOAL_ERROR_UNITS})",
                 title="Mean err13 over the Delta steps after each switch",
             )
         )  # fmt: skip
@@ -706,7 +709,13 @@ class SwitchIntervalExperiment(Experiment):
                            "vlines": switch_steps(delta, horizon, first)})  # fmt: skip
         if panels:
             summary.figures.append(
-                plotting.plot_band_panels(panels, out_dir / "switch_interval_err13.png", "err13", ncols=1)
+                plotting.plot_band_panels(
+                    panels,
+                    out_dir / "switch_interval_err13.png",
+                    f"err13 ({plotting.GOAL_ERROR_UNITS})",
+                    ncols=1,
+                    dt=SAMPLE_PERIOD,
+                )
             )
         counts = ", ".join(f"{d}: {len(switch_steps(d, horizon, first))}" for d in deltas)
         summary.notes.append(
@@ -772,7 +781,10 @@ class MemoryExperiment(Experiment):
                 s
                 for s, _ in self.scenario(TrialSpec(self.name, f"{case}-tm5", 0, 0, quick)).goal_schedule[1:]
             ]
-            panels.append({"title": title, "series": series, "vlines": vlines if case == "r2" else []})
+            panels.append({
+                "title": f"{title}: median, 10-90 % band", "series": series,
+                "vlines": vlines if case == "r2" else [],
+            })  # fmt: skip
         summary.tables.append((
             "err13 after the last update (mean, median over trials), mean err13 over the second half "
             "(k >= T/2), err3 at the end",
@@ -782,7 +794,11 @@ class MemoryExperiment(Experiment):
         ))  # fmt: skip
         summary.figures.append(
             plotting.plot_band_panels(
-                panels, out_dir / "memory_err13.png", "err13 (median, 10-90 %)", ncols=2
+                panels,
+                out_dir / "memory_err13.png",
+                f"err13, median ({plotting.GOAL_ERROR_UNITS})",
+                ncols=2,
+                dt=SAMPLE_PERIOD,
             )
         )
         summary.notes.append(

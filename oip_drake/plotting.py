@@ -1,10 +1,13 @@
-"""Figures of one simulation run, drawn from its results dict (DESIGN section 8 plus plot keys).
+"""Figures of one simulation run, drawn from its results dict (the keys of ``results.json``).
 
 Besides the keys of ``results.json`` the plots read ``true_state``, ``observation``,
 ``switch_steps``, ``dt``, ``position_state_indices``, ``goal_position_indices`` and, optionally,
 ``predicted_trajectories`` ({str(step): [[n numbers]...]}). Any value may be ``None`` where the
 run produced a non-finite number; such values are drawn as gaps. Only the Agg backend is used, so
 the module works headless, and every figure is closed after saving.
+
+Every figure is saved at >= 100 dpi with no text smaller than 8 pt, every axis states its unit,
+and every line style drawn has a legend entry.
 """
 
 from __future__ import annotations
@@ -22,6 +25,12 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 DPI = 120
+#: The smallest text (legends, annotations), in points at the saved size.
+SMALL_FONT = 8.0
+#: Units of the squared goal errors: err13 sums the squared errors of all goal entries (for the
+#: quadrotor m, m/s, the unitless quaternion and rad/s), err3 those of the position entries.
+GOAL_ERROR_UNITS = "sum of squares, mixed units"
+POSITION_ERROR_UNITS = "m²"
 GOAL_ERROR_SIZE = (7.0, 4.0)
 TOP_VIEW_SIZE = (7.0, 6.0)
 #: Errors are clipped to this before the log plot, so an exact zero stays visible.
@@ -65,6 +74,11 @@ def _dt(results: Mapping[str, Any]) -> float | None:
     return None if dt is None else float(dt)
 
 
+def _step_label(dt: float | None) -> str:
+    """The step axis label: steps are counts; with the period known, their length in seconds."""
+    return "step k (count)" if dt is None else f"step k (one step = {dt:g} s)"
+
+
 def _xy(indices: Sequence[int] | None) -> tuple[int, int]:
     """The first two position indices (x, y); (0, 1) when none are given."""
     indices = list(indices) if indices is not None else [0, 1]
@@ -83,7 +97,7 @@ def _png_figure(path: str | Path, size: tuple[float, float]) -> Iterator[tuple[p
     try:
         yield fig, ax
         if ax.get_legend_handles_labels()[0]:
-            ax.legend(loc="best", fontsize="small")
+            ax.legend(loc="best", fontsize=SMALL_FONT)
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         fig.savefig(path, dpi=DPI, format="png")
@@ -101,8 +115,8 @@ def plot_goal_error(results: Mapping[str, Any], path: str | Path) -> Path:
     with _png_figure(path, GOAL_ERROR_SIZE) as (_, ax):
         finite = []
         for values, label, style in (
-            (err_full, "goal error (all entries)", "-"),
-            (err_position, "goal position error", "-."),
+            (err_full, f"goal error, all entries ({GOAL_ERROR_UNITS})", "-"),
+            (err_position, f"goal position error ({POSITION_ERROR_UNITS})", "-."),
         ):
             if values.size:
                 clipped = np.clip(values, LOG_FLOOR, None)
@@ -115,9 +129,8 @@ def plot_goal_error(results: Mapping[str, Any], path: str | Path) -> Path:
             ax.axvline(
                 step, color="0.4", linestyle="--", linewidth=1.0, label="goal switch" if i == 0 else None
             )
-        dt = _dt(results)
-        ax.set_xlabel("step k" if dt is None else f"step k (dt = {dt:g} s)")
-        ax.set_ylabel("squared error")
+        ax.set_xlabel(_step_label(_dt(results)))
+        ax.set_ylabel("squared goal error (see legend)")
         ax.set_title(_title(results))
         ax.grid(True, which="major", alpha=0.3)
     return Path(path)
@@ -172,7 +185,10 @@ def plot_top_view(results: Mapping[str, Any], path: str | Path) -> Path:
 
         if estimate.size:
             steps = _steps(results, estimate.shape[0])
-            ax.plot(estimate[:, gx], estimate[:, gy], "-", color="tab:blue", linewidth=0.7, alpha=0.5)
+            ax.plot(
+                estimate[:, gx], estimate[:, gy], "-", color="tab:blue", linewidth=0.7, alpha=0.5,
+                label="estimate track",
+            )  # fmt: skip
             track = ax.scatter(
                 estimate[:, gx],
                 estimate[:, gy],
@@ -182,7 +198,7 @@ def plot_top_view(results: Mapping[str, Any], path: str | Path) -> Path:
                 zorder=3,
                 label="estimated goal",
             )
-            fig.colorbar(track, ax=ax, label="step k of the estimate", shrink=0.8)
+            fig.colorbar(track, ax=ax, label="step k of the estimate (count)", shrink=0.8)
             finite = np.flatnonzero(np.isfinite(estimate[:, gx]) & np.isfinite(estimate[:, gy]))
             if finite.size:
                 last = finite[-1]
@@ -214,12 +230,12 @@ def plot_top_view(results: Mapping[str, Any], path: str | Path) -> Path:
                     (goal[gx], goal[gy]),
                     xytext=(8, 8),
                     textcoords="offset points",
-                    fontsize="small",
+                    fontsize=SMALL_FONT,
                 )
 
         ax.set_aspect("equal", adjustable="datalim")
-        ax.set_xlabel("x")
-        ax.set_ylabel("y")
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m)")
         ax.set_title(f"{_title(results)}: top view")
         ax.grid(True, alpha=0.3)
     return Path(path)
@@ -291,7 +307,10 @@ def plot_replay_top_view(results: Mapping[str, Any], path: str | Path, ellipses:
             ax.plot(state[:, sx], state[:, sy], ".", color="k", markersize=3, label="resampled samples")
         if estimate.size:
             steps = _steps(results, estimate.shape[0])
-            ax.plot(estimate[:, gx], estimate[:, gy], "-", color="tab:blue", linewidth=0.7, alpha=0.5)
+            ax.plot(
+                estimate[:, gx], estimate[:, gy], "-", color="tab:blue", linewidth=0.7, alpha=0.5,
+                label="estimate track",
+            )  # fmt: skip
             track = ax.scatter(
                 estimate[:, gx],
                 estimate[:, gy],
@@ -301,7 +320,7 @@ def plot_replay_top_view(results: Mapping[str, Any], path: str | Path, ellipses:
                 zorder=3,
                 label="goal estimate",
             )
-            fig.colorbar(track, ax=ax, label="step k of the estimate", shrink=0.8)
+            fig.colorbar(track, ax=ax, label="step k of the estimate (count)", shrink=0.8)
             if covariance.size:
                 chosen = np.unique(np.linspace(1, estimate.shape[0] - 1, ellipses).round().astype(int))
                 for i, k in enumerate(chosen):
@@ -375,7 +394,7 @@ def plot_replay_predictions(results: Mapping[str, Any], path: str | Path) -> Pat
             ax.set_xlabel("x (m)")
             ax.set_ylabel("y (m)")
             ax.grid(True, alpha=0.3)
-        axes[0][0].legend(loc="best", fontsize="small")
+        axes[0][0].legend(loc="best", fontsize=SMALL_FONT)
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         fig.savefig(path, dpi=DPI, format="png")
@@ -404,8 +423,7 @@ def plot_replay_distance(results: Mapping[str, Any], path: str | Path) -> Path:
                 label="skipped update" if i == 0 else None,
             )
         ax.set_yscale("log")
-        dt = _dt(results)
-        ax.set_xlabel("step k" if dt is None else f"step k (dt = {dt:g} s)")
+        ax.set_xlabel(_step_label(_dt(results)))
         ax.set_ylabel("distance of the goal estimate (m)")
         ax.grid(True, which="major", alpha=0.3)
     return Path(path)
@@ -424,7 +442,7 @@ def save_replay_figures(results: Mapping[str, Any], out_dir: str | Path) -> list
 
 # --- Monte-Carlo study figures (oip_drake.experiments) --------------------------------------------
 
-STUDY_DPI = 80
+STUDY_DPI = 100
 
 
 @contextmanager
@@ -459,11 +477,22 @@ def plot_band_panels(
     ylabel: str,
     ncols: int = 2,
     suptitle: str | None = None,
+    dt: float | None = None,
 ) -> Path:
     """Log-scale panels of per-step statistics with bands.
 
-    Each panel is ``{"title", "series": [{"label", "steps", "center", "low", "high"}...],
-    "vlines": [steps]}``; the band is drawn between ``low`` and ``high`` (clipped to the log floor).
+    Args:
+        panels: ``{"title", "series": [{"label", "steps", "center", "low", "high"}...],
+            "vlines": [steps]}`` each; the band is drawn between ``low`` and ``high`` (clipped to
+            the log floor) and the panel title says what it spans.
+        path: the PNG to write.
+        ylabel: the y axis label, with its unit.
+        ncols: panels per row.
+        suptitle: a title over all panels.
+        dt: the sample period (s), for the step axis label.
+
+    Returns:
+        ``path``.
     """
     colours = plt.get_cmap("tab10")
     with _png_panels(path, len(panels), ncols, (5.0, 3.2)) as (fig, axes):
@@ -482,11 +511,13 @@ def plot_band_panels(
                 )
             ax.set_yscale("log")
             ax.set_ylim(*_band_limits(panel["series"]))
+            if any(series.get("low") is not None for series in panel["series"]):
+                ax.fill_between([], [], [], color="0.5", alpha=0.3, linewidth=0, label="band (see title)")
             ax.set_title(panel.get("title", ""), fontsize="medium")
-            ax.set_xlabel("step k")
+            ax.set_xlabel(_step_label(dt))
             ax.set_ylabel(ylabel)
             ax.grid(True, which="major", alpha=0.3)
-            ax.legend(loc="best", fontsize="x-small")
+            ax.legend(loc="best", fontsize=SMALL_FONT)
         if suptitle:
             fig.suptitle(suptitle)
     return Path(path)
@@ -526,7 +557,8 @@ def plot_top_view_panels(panels: Sequence[Mapping[str, Any]], path: str | Path) 
             for i, (label, estimate, track) in enumerate(panel.get("estimates", [])):
                 track = np.asarray(track, dtype=float)
                 colour = colours.get(i, "tab:orange")
-                ax.plot(track[:, 0], track[:, 1], ":", color=colour, linewidth=0.8, alpha=0.7)
+                ax.plot(track[:, 0], track[:, 1], ":", color=colour, linewidth=0.8, alpha=0.7,
+                        label=f"{label}: estimate track")  # fmt: skip
                 ax.plot(estimate[0], estimate[1], "X", color=colour, markersize=10, markeredgecolor="k",
                         zorder=5, label=f"{label}: goal estimate")  # fmt: skip
             goal = panel.get("goal")
@@ -535,10 +567,10 @@ def plot_top_view_panels(panels: Sequence[Mapping[str, Any]], path: str | Path) 
                         label="true goal")  # fmt: skip
             ax.set_aspect("equal", adjustable="datalim")
             ax.set_title(panel.get("title", ""), fontsize="medium")
-            ax.set_xlabel("x")
-            ax.set_ylabel("y")
+            ax.set_xlabel("x (m)")
+            ax.set_ylabel("y (m)")
             ax.grid(True, alpha=0.3)
-        axes[0].legend(loc="best", fontsize="x-small")
+        axes[0].legend(loc="best", fontsize=SMALL_FONT)
     return Path(path)
 
 
@@ -562,7 +594,7 @@ def plot_xy_lines(
         ax.set_ylabel(ylabel)
         ax.set_title(title, fontsize="medium")
         ax.grid(True, which="both", alpha=0.3)
-        ax.legend(loc="best", fontsize="small")
+        ax.legend(loc="best", fontsize=SMALL_FONT)
     return Path(path)
 
 
@@ -585,15 +617,15 @@ def plot_timing(
             axes[0].hist(np.clip(values, low, None), bins=bins, alpha=0.55, color=colours(i), label=label)
         axes[0].axvline(period, color="k", linestyle="--", linewidth=1.0, label=f"sample period {period:g} s")
         axes[0].set_xscale("log")
-        axes[0].set_xlabel("seconds per update")
-        axes[0].set_ylabel("updates")
+        axes[0].set_xlabel("time per update (s)")
+        axes[0].set_ylabel("updates (count)")
         axes[0].set_title("per-update time, all updates", fontsize="medium")
         for i, (label, (steps, median)) in enumerate(per_step.items()):
             axes[1].plot(steps, median, color=colours(i), label=label)
         axes[1].axhline(period, color="k", linestyle="--", linewidth=1.0, label=f"sample period {period:g} s")
         axes[1].set_yscale("log")
-        axes[1].set_xlabel("step k")
-        axes[1].set_ylabel("median seconds per update")
+        axes[1].set_xlabel(_step_label(period))
+        axes[1].set_ylabel("median time per update (s)")
         axes[1].set_title("median over trials per step", fontsize="medium")
         if split:
             methods = list(split)
@@ -603,10 +635,11 @@ def plot_timing(
                 values = np.array([split[m][part] for m in methods], dtype=float)
                 axes[2].bar(range(len(methods)), values, bottom=bottom, color=colours(j + 3), label=part)
                 bottom += values
-            axes[2].set_xticks(range(len(methods)), [m.split(" (")[0] for m in methods], fontsize="small")
-            axes[2].set_ylabel("mean ms per update")
+            axes[2].set_xticks(range(len(methods)), [m.split(" (")[0] for m in methods], fontsize=SMALL_FONT)
+            axes[2].set_xlabel("method")
+            axes[2].set_ylabel("mean time per update (ms)")
             axes[2].set_title("mean split of an update", fontsize="medium")
         for ax in axes:
             ax.grid(True, which="major", alpha=0.3)
-            ax.legend(loc="best", fontsize="x-small")
+            ax.legend(loc="best", fontsize=SMALL_FONT)
     return Path(path)

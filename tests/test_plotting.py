@@ -4,8 +4,11 @@ from __future__ import annotations
 
 import math
 
+import matplotlib
+import matplotlib.figure
 import matplotlib.image as mpimg
 import matplotlib.pyplot as plt
+import matplotlib.text
 import numpy as np
 import pytest
 
@@ -119,3 +122,106 @@ def test_too_few_position_indices_raises_and_closes(results, tmp_path):
     with pytest.raises(ValueError, match="two position indices"):
         plotting.plot_top_view(results, tmp_path / "top.png")
     assert len(plt.get_fignums()) == 0
+
+
+# --- the figure standards: >= 100 dpi, text >= 8 pt, units on every axis, every style in a legend --
+
+#: Axis labels of categories, which have no unit.
+CATEGORY_LABELS = {"method"}
+
+
+def _check_standards(figure, dpi) -> None:
+    assert dpi >= 100
+    for text in figure.findobj(matplotlib.text.Text):
+        if text.get_visible() and text.get_text().strip():
+            assert text.get_fontsize() >= 8.0, (text.get_text(), text.get_fontsize())
+    legends = [item for ax in figure.axes if (item := ax.get_legend()) is not None]
+    labels = {text.get_text() for legend in legends for text in legend.get_texts()}
+    for ax in figure.axes:
+        if not ax.get_visible():
+            continue
+        colorbar = hasattr(ax, "_colorbar")
+        for label in ([] if colorbar else [ax.get_xlabel()]) + [ax.get_ylabel()]:
+            assert label in CATEGORY_LABELS or ("(" in label and label.endswith(")")), label
+        styles: dict[tuple, bool] = {}
+        for line in ax.get_lines():
+            if len(line.get_xdata()) == 0:
+                continue
+            style = (line.get_linestyle(), line.get_marker(), str(line.get_color()))
+            styles[style] = styles.get(style, False) or line.get_label() in labels
+        assert all(styles.values()), [style for style, shown in styles.items() if not shown]
+
+
+@pytest.fixture
+def checked(monkeypatch):
+    """Checks the standards of every figure saved while the test runs; yields the count."""
+    saved = []
+    original = matplotlib.figure.Figure.savefig
+
+    def savefig(self, *arguments, **options):
+        _check_standards(self, options.get("dpi", 0))
+        saved.append(self)
+        return original(self, *arguments, **options)
+
+    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", savefig)
+    return saved
+
+
+def _replay_results() -> dict:
+    steps = np.arange(T)
+    path = np.column_stack([0.1 * steps, 0.05 * steps, 0.6 + 0 * steps])
+    estimate = np.column_stack([2 - np.exp(-0.1 * steps), 1.5 - np.exp(-0.1 * steps), 0.6 + 0 * steps])
+    covariance = np.tile(np.diag([0.04, 0.01, 0.01]).reshape(1, -1), (T, 1))
+    distance = np.linalg.norm(estimate - [2.0, 1.5, 0.6], axis=1)
+    return {
+        "source": "flight.csv",
+        "dt": 0.1,
+        "steps": steps.tolist(),
+        "position_state_indices": [0, 1, 2],
+        "goal_position_indices": [0, 1, 2],
+        "recorded_path": path.tolist(),
+        "recorded_state": np.column_stack([path, np.zeros((T, 10))]).tolist(),
+        "goal_estimate": estimate.tolist(),
+        "goal_position_covariance": covariance.tolist(),
+        "true_goal": [2.0, 1.5, 0.6],
+        "last_recorded_position": path[-1].tolist(),
+        "predicted_trajectories": {
+            str(k): np.column_stack([path[k:], np.zeros((T - k, 10))]).tolist() for k in (5, 15, 25)
+        },
+        "goal_distance": distance.tolist(),
+        "planar_goal_distance": distance.tolist(),
+        "distance_to_last_position": np.linalg.norm(estimate - path[-1], axis=1).tolist(),
+        "skipped_steps": [{"step": 7}, {"step": 8}],
+    }
+
+
+def test_run_and_replay_figures_meet_the_standards(results, checked, tmp_path):
+    plotting.save_figures(results, tmp_path)
+    plotting.save_replay_figures(_replay_results(), tmp_path)
+    assert len(checked) == 5
+
+
+def test_study_figures_meet_the_standards(checked, tmp_path):
+    steps = np.arange(T)
+    series = [{"label": name, "steps": steps, "center": np.exp(-0.1 * steps) + shift,
+               "low": 0.5 * np.exp(-0.1 * steps), "high": 2 * np.exp(-0.1 * steps) + shift}
+              for name, shift in (("shifting horizon", 0.0), ("OCIL", 0.1))]  # fmt: skip
+    panels = [{"title": "median, 10-90 % band", "series": series, "vlines": [10, 20]}] * 2
+    plotting.plot_band_panels(panels, tmp_path / "band.png", "err13 (mixed units)", dt=0.15)
+    route = np.column_stack([0.3 * steps, 0.2 * steps])
+    view = {
+        "title": "k = 20",
+        "path": route,
+        "observations": route + 0.01,
+        "path_until": 20,
+        "goal": (9, 6),
+        "predictions": [("shifting", route[20:])],
+        "estimates": [("shifting", (8, 6), route[:21])],
+    }
+    plotting.plot_top_view_panels([view, view], tmp_path / "views.png")
+    plotting.plot_xy_lines([10, 20, 30], {"a": [3, 2, 1]}, tmp_path / "xy.png", "Delta (steps)", "err13 (m²)")
+    samples = {"shifting": np.full(50, 0.01), "OCIL": np.full(50, 0.05)}
+    per_step = {name: (steps, np.full(T, values[0])) for name, values in samples.items()}
+    split = {"shifting": {"ocp": 7.0, "pdp": 3.0}, "OCIL": {"ocp": 40.0, "pdp": 4.0}}
+    plotting.plot_timing(samples, per_step, 0.15, tmp_path / "timing.png", split)
+    assert len(checked) == 4
