@@ -156,13 +156,13 @@ def _add_experiment_parser(commands) -> None:
     experiment.add_argument(
         "name", help="noise | two-switches | three-switches | switch-interval | memory | timing"
     )
-    experiment.add_argument("--trials", type=int, default=100, help="random cases per setting (default 100)")
+    experiment.add_argument("--trials", type=int, default=100, help="random cases per setting (default: 100)")
     experiment.add_argument("--out", default=None, help="output folder (default: out/experiments/NAME)")
     experiment.add_argument("--workers", type=int, default=None, help="worker processes (default: all cores)")
     experiment.add_argument(
         "--resume", action="store_true", help="keep finished trials, run the rest (default: off)"
     )
-    experiment.add_argument("--seed", type=int, default=0, help="base seed of the trials (default 0)")
+    experiment.add_argument("--seed", type=int, default=0, help="base seed of the trials (default: 0)")
     experiment.add_argument("--quick", action="store_true", help=argparse.SUPPRESS)
 
 

@@ -28,8 +28,8 @@ def noise_sample(kind: str, level: float, seed: int, step: int, size: int) -> np
 class ObservationNoise(LeafSystem):
     """Adds noise to a state, sampled once per period: observation = state + v[k].
 
-    Seeding: ``RandomSource`` cannot be seeded from Python (DESIGN section 5), so the sample of
-    period k is drawn from numpy's generator seeded with (seed, k). The seed is a numeric
+    Seeding: pydrake's ``RandomSource`` has no seed setter in Python, so the sample of period k is
+    drawn from numpy's generator seeded with (seed, k). The seed is a numeric
     parameter of the Context (``set_seed``), so each context (e.g. each Monte-Carlo trial) has its
     own stream, and a sample does not depend on how often or in what order outputs are evaluated.
 
