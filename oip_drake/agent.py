@@ -19,9 +19,11 @@ AGENT_SOLVER_OPTIONS = NewtonOptions(gradient_tolerance=1e-10, max_iterations=30
 
 
 def normalise_goal_schedule(model: ControlModel, schedule: Sequence) -> list[tuple[int, np.ndarray]]:
-    """[(step, goal), ...] sorted, each goal expanded to the full goal vector.
+    """[(step, goal), ...] sorted, each goal expanded to the full goal vector of ``model``.
 
-    A goal may be given by its position entries only (e.g. 3 numbers for the quadrotor).
+    ``schedule`` is a sequence of (step, goal); the first step must be 0 and steps must
+    increase. A goal may be given by its position entries only (e.g. 3 numbers for the
+    quadrotor). Raises ValueError naming the entry.
     """
     entries = []
     for position, entry in enumerate(schedule):
@@ -48,7 +50,7 @@ def normalise_goal_schedule(model: ControlModel, schedule: Sequence) -> list[tup
 
 
 def goal_at(schedule: list[tuple[int, np.ndarray]], step: int) -> np.ndarray:
-    """The goal in force at ``step``."""
+    """The goal in force at ``step`` in a normalised ``schedule`` (see :func:`normalise_goal_schedule`)."""
     current = schedule[0][1]
     for switch_step, goal in schedule:
         if switch_step <= step:
@@ -59,7 +61,8 @@ def goal_at(schedule: list[tuple[int, np.ndarray]], step: int) -> np.ndarray:
 def plan(
     solver: NewtonOCPSolver, true_theta: np.ndarray, goal: np.ndarray, state: np.ndarray, remaining: int
 ) -> OCPSolution:
-    """The agent's optimal plan from ``state`` over ``remaining`` steps to ``goal``."""
+    """The agent's optimal plan from ``state`` over ``remaining`` steps to ``goal``, solved by
+    ``solver`` with ``true_theta`` (its goal block replaced by ``goal``)."""
     theta = np.array(true_theta, dtype=float)
     theta[solver.model.parameter_layout.goal_slice] = goal
     return solver.solve(theta, state, remaining)
@@ -73,7 +76,17 @@ def simulate_agent(
     goal_schedule: Sequence,
     initial_state: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """The agent's true states (T + 1, n) and inputs (T, m) over the whole horizon."""
+    """The agent's true states (T + 1, n) and inputs (T, m) over the whole horizon, without Drake.
+
+    Args:
+        model: the agent's model.
+        dt: the sample period (s).
+        horizon: T, the final time in steps.
+        true_theta: the agent's true theta (its goal block is ignored).
+        goal_schedule: (step, goal) pairs as for :func:`normalise_goal_schedule`; the agent
+            re-plans from its current state at each switch.
+        initial_state: the start state; None for the model's default.
+    """
     schedule = normalise_goal_schedule(model, goal_schedule)
     solver = NewtonOCPSolver(model, dt, AGENT_SOLVER_OPTIONS)
     state = model.default_initial_state() if initial_state is None else np.array(initial_state, dtype=float)

@@ -327,6 +327,7 @@ def _diagram(out: str) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Runs the ``oip-drake`` command with ``argv`` (default: ``sys.argv[1:]``); returns the exit status."""
     argv = sys.argv[1:] if argv is None else argv
     arguments = _parser().parse_args(argv)
     try:

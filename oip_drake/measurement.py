@@ -17,8 +17,9 @@ MEASUREMENT_NAMES = ("full", "position", "xy")
 
 
 def measurement_indices(model: ControlModel, spec: str | Sequence[int] | None) -> tuple[int, ...]:
-    """The state indices measured by ``spec``: a name of :data:`MEASUREMENT_NAMES`, a sequence
-    of distinct state indices, a comma-separated string of them ("0,1,2"), or None (full state)."""
+    """The state indices of ``model`` measured by ``spec``: a name of :data:`MEASUREMENT_NAMES`,
+    a sequence of distinct state indices, a comma-separated string of them ("0,1,2"), or None
+    (the full state). Raises ValueError naming ``measurement``."""
     n = model.state_size
     if spec is None or (isinstance(spec, str) and spec == "full"):
         return tuple(range(n))

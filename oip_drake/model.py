@@ -21,7 +21,12 @@ BLOCK_KINDS = ("dynamics", "running_weights", "final_weights", "goal")
 
 @dataclass(frozen=True)
 class ParameterBlock:
-    """One named block of theta."""
+    """One named block of theta.
+
+    Args:
+        kind: one of :data:`BLOCK_KINDS`.
+        labels: the names of the block's entries, in order.
+    """
 
     kind: str
     labels: tuple[str, ...]
@@ -32,11 +37,22 @@ class ParameterBlock:
 
     @property
     def size(self) -> int:
+        """The number of entries."""
         return len(self.labels)
 
 
 class ParameterLayout:
-    """The layout of theta: the four blocks of :data:`BLOCK_KINDS`, in order."""
+    """The layout of theta: the four blocks of :data:`BLOCK_KINDS`, in order.
+
+    Args:
+        blocks: one :class:`ParameterBlock` per kind, in the order of :data:`BLOCK_KINDS` (a
+            block may be empty, e.g. a model without dynamics parameters).
+
+    Attributes:
+        slices: block kind -> the slice of theta it occupies.
+        size: s, the length of theta.
+        labels: the names of all entries of theta, in order.
+    """
 
     def __init__(self, blocks: Sequence[ParameterBlock]):
         kinds = tuple(block.kind for block in blocks)
@@ -52,14 +68,16 @@ class ParameterLayout:
         self.labels = tuple(label for block in self.blocks for label in block.labels)
 
     def block(self, kind: str) -> ParameterBlock:
+        """The block of ``kind`` (one of :data:`BLOCK_KINDS`)."""
         return self.blocks[BLOCK_KINDS.index(kind)]
 
     def split(self, theta):
-        """Returns (p, w_r, w_f, goal) as views of ``theta``."""
+        """Returns (p, w_r, w_f, goal) as views of ``theta`` (an array of size s)."""
         return tuple(theta[self.slices[kind]] for kind in BLOCK_KINDS)
 
     @property
     def goal_slice(self) -> slice:
+        """The slice of theta that holds the goal."""
         return self.slices["goal"]
 
     @property
@@ -100,50 +118,73 @@ class ControlModel(abc.ABC):
 
     @property
     def state_size(self) -> int:
+        """n, the size of the state."""
         return len(self.state_names)
 
     @property
     def input_size(self) -> int:
+        """m, the size of the input."""
         return len(self.input_names)
 
     @property
     def parameter_size(self) -> int:
+        """s, the size of theta."""
         return self.parameter_layout.size
 
     @property
     def goal_size(self) -> int:
+        """The size of the goal block of theta."""
         return self.parameter_layout.block("goal").size
 
     # --- equations, written once ------------------------------------------------------------
 
     @abc.abstractmethod
     def continuous_dynamics(self, x, u, p):
-        """Returns xdot = f(x, u; p)."""
+        """Returns xdot = f(x, u; p).
+
+        Args:
+            x: the state (n,).
+            u: the input (m,).
+            p: the dynamics block of theta.
+        """
 
     @abc.abstractmethod
     def running_features(self, x, u, goal):
-        """Returns c_r(x, u, x_g), one entry per running weight."""
+        """Returns c_r(x, u, x_g), one entry per running weight.
+
+        Args:
+            x: the state (n,).
+            u: the input (m,).
+            goal: the goal block of theta.
+        """
 
     @abc.abstractmethod
     def final_features(self, x, goal):
-        """Returns c_f(x_N, x_g), one entry per final weight."""
+        """Returns c_f(x_N, x_g), one entry per final weight.
+
+        Args:
+            x: the final state x_N (n,).
+            goal: the goal block of theta.
+        """
 
     def running_cost(self, x, u, theta):
-        """Returns w_r . c_r(x, u, x_g); override for costs with fixed terms."""
+        """Returns w_r . c_r(x, u, x_g) for state ``x``, input ``u`` and the whole ``theta``;
+        override for costs with fixed terms."""
         _, w_r, _, goal = self.parameter_layout.split(theta)
         return _dot(w_r, self.running_features(x, u, goal))
 
     def final_cost(self, x, theta):
-        """Returns w_f . c_f(x_N, x_g)."""
+        """Returns w_f . c_f(x_N, x_g) for the final state ``x`` and the whole ``theta``."""
         _, _, w_f, goal = self.parameter_layout.split(theta)
         return _dot(w_f, self.final_features(x, goal))
 
     def euler_step(self, x, u, p, dt: float):
-        """The forward-Euler step x + dt f(x, u; p) (the reference code's discretisation)."""
+        """The forward-Euler step x + dt f(x, u; p) of state ``x``, input ``u``, dynamics
+        parameters ``p`` and period ``dt`` (the reference code's discretisation)."""
         return x + dt * self.continuous_dynamics(x, u, p)
 
     def discrete_dynamics(self, x, u, theta, dt: float):
-        """The discrete map F(x, u; theta) that the agent and the estimator use."""
+        """The discrete map F(x, u; theta) that the agent and the estimator use, at period ``dt``."""
         return self.euler_step(x, u, theta[self.parameter_layout.slices["dynamics"]], dt)
 
     # --- defaults ---------------------------------------------------------------------------
@@ -157,7 +198,8 @@ class ControlModel(abc.ABC):
         """The start state of the reference scenarios."""
 
     def nominal_input(self, theta: np.ndarray) -> np.ndarray:
-        """An input that makes a sensible cold start for the OCP solver (default: zeros)."""
+        """An input that makes a sensible cold start for the OCP solver, given ``theta``
+        (default: zeros)."""
         return np.zeros(self.input_size)
 
     def default_goal_guess(self) -> np.ndarray:
@@ -165,7 +207,8 @@ class ControlModel(abc.ABC):
         return np.zeros(self.goal_size)
 
     def goal_from_position(self, position: Sequence[float]) -> np.ndarray:
-        """The full goal vector for a goal given by its position entries only."""
+        """The full goal vector for a goal given by its ``position`` entries only (the other
+        entries from :meth:`default_theta`)."""
         goal = self.default_theta()[self.parameter_layout.goal_slice].copy()
         goal[list(self.goal_position_indices)] = position
         return goal

@@ -19,7 +19,7 @@ def finite_vector(value, size: int, name: str) -> np.ndarray:
 
 
 def positive_number(value, name: str, allow_zero: bool = False) -> float:
-    """``value`` as a finite float > 0 (or >= 0), else a ValueError naming ``name``."""
+    """``value`` as a finite float > 0 (>= 0 with ``allow_zero``), else a ValueError naming ``name``."""
     expected = "a number >= 0" if allow_zero else "a positive number"
     if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
         raise ValueError(f"{name}: expected {expected}, got {value!r}")

@@ -1,4 +1,4 @@
-"""Registered control models, by name."""
+"""Registered control models, by name: ``get_model("quadrotor")``, and :func:`register_model` for yours."""
 
 from __future__ import annotations
 
@@ -19,16 +19,22 @@ _REGISTRY: dict[str, Callable[[], ControlModel]] = {
 
 
 def register_model(name: str, factory: Callable[[], ControlModel]) -> None:
-    """Makes ``factory()`` available as ``get_model(name)`` (and in scenario files)."""
+    """Makes ``factory()`` available as ``get_model(name)`` (and in scenario files).
+
+    Args:
+        name: the registry name (replaces a model registered under it before).
+        factory: a callable without arguments that returns a new model, e.g. the model class.
+    """
     _REGISTRY[name] = factory
 
 
 def model_names() -> list[str]:
+    """The registered model names, sorted."""
     return sorted(_REGISTRY)
 
 
 def get_model(name: str) -> ControlModel:
-    """Returns a new instance of the registered model ``name``."""
+    """Returns a new instance of the registered model ``name``; ValueError for an unknown name."""
     try:
         factory = _REGISTRY[name]
     except KeyError:

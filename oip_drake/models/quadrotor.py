@@ -16,7 +16,8 @@ INPUT_NAMES = ("f1", "f2", "f3", "f4")
 
 
 def rotation_matrix(q):
-    """Body-to-inertial rotation of the Hamilton quaternion q = [w, x, y, z] (unit form)."""
+    """Body-to-inertial rotation matrix (3 x 3) of the Hamilton quaternion ``q`` = [w, x, y, z]
+    (the unit-quaternion formula, used as is for non-unit q)."""
     w, x, y, z = q
     return np.array(
         [
@@ -28,7 +29,7 @@ def rotation_matrix(q):
 
 
 def quaternion_rate(q, w):
-    """q' = 1/2 Omega(w) q."""
+    """q' = 1/2 Omega(w) q for the quaternion ``q`` and the body rate ``w``."""
     wx, wy, wz = w
     omega = np.array(
         [
@@ -42,11 +43,12 @@ def quaternion_rate(q, w):
 
 
 def attitude_error(q, q_goal):
-    """3 - trace(R(q_g)' R(q)): zero when the attitudes agree."""
+    """3 - trace(R(q_g)' R(q)) of the quaternions ``q`` and ``q_goal``: zero when they agree."""
     return 3 - np.trace(rotation_matrix(q_goal).T.dot(rotation_matrix(q)))
 
 
 def squared_norm(v):
+    """v . v, for any scalar type."""
     return v.dot(v)
 
 
@@ -55,6 +57,9 @@ class Quadrotor(ControlModel):
 
     State [r, v, q, w] (13), input [f1..f4], theta = [Jx, Jy, Jz, mass, l, c, w_thrust,
     w_r, w_v, w_q, w_w, r_g, v_g, q_g, w_g] (24). Gravity is a constant of the model.
+
+    Args:
+        gravity: g in m/s^2 (default 10, the paper's and the reference code's).
     """
 
     name = "quadrotor"

@@ -1,9 +1,9 @@
 """The quadrotor of the paper's hardware experiment (the recorded motion-capture flight).
 
-The rigid body of :class:`~oip_drake.models.quadrotor.Quadrotor` (DESIGN section 4, same
-equations, reused here) with g = 9.81 and the torque coefficient c = 0.02 fixed, a running cost
-with an altitude hold and a weak repulsion from the point (0, 5) (written with a minus sign, as in
-the authors' code; the paper prints a plus), and a goal that is a position only.
+The rigid body of :class:`~oip_drake.models.quadrotor.Quadrotor` (same equations, reused here)
+with g = 9.81 and the torque coefficient c = 0.02 fixed, a running cost with an altitude hold and
+a weak repulsion from the point (0, 5) (written with a minus sign, as in the authors' code; the
+paper prints a plus), and a goal that is a position only.
 """
 
 from __future__ import annotations
@@ -29,6 +29,9 @@ class QuadrotorHardware(Quadrotor):
     Running cost 0.1 ||u||^2 + 100 (z - 0.6)^2 - w_d ||r_xy - (0, 5)||^2; final cost
     w_r ||r - r_g||^2 + w_v ||v||^2 + w_q (3 - trace R(q)) + w_w ||w||^2.
     theta (13) = [Jx, Jy, Jz, mass, l, w_d, w_r, w_v, w_q, w_w, r_g (3)].
+
+    Args:
+        torque_coefficient: the rotor torque coefficient c, fixed (default 0.02).
     """
 
     name = "quadrotor-hardware"
@@ -55,15 +58,18 @@ class QuadrotorHardware(Quadrotor):
         return super().continuous_dynamics(x, u, np.append(np.asarray(p), self.torque_coefficient))
 
     def running_features(self, x, u, goal):
-        """The repulsion feature, -||r_xy - (0, 5)||^2 (weighted by w_d)."""
+        """The repulsion feature of state ``x``, -||r_xy - (0, 5)||^2 (weighted by w_d); the input
+        ``u`` and the ``goal`` enter only the fixed terms and the final cost."""
         offset = x[0:2] - np.array(REPULSION_POINT)
         return np.array([-squared_norm(offset)])
 
     def running_cost(self, x, u, theta):
+        """0.1 ||u||^2 + 100 (z - 0.6)^2 plus the weighted repulsion, for ``x``, ``u`` and ``theta``."""
         fixed = INPUT_WEIGHT * squared_norm(u) + ALTITUDE_WEIGHT * (x[2] - ALTITUDE) ** 2
         return fixed + super().running_cost(x, u, theta)
 
     def final_features(self, x, goal):
+        """[||r - r_g||^2, ||v||^2, 3 - trace R(q), ||w||^2] of the final state ``x``; ``goal`` is r_g."""
         return np.array(
             [
                 squared_norm(x[0:3] - goal),

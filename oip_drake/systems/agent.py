@@ -18,7 +18,8 @@ from oip_drake.validation import positive_number
 
 @dataclass(frozen=True)
 class AgentPlan:
-    """The agent's run-time state: the current step and the plan in force."""
+    """The agent's run-time state: the current ``step``, the plan in force (its ``controls``
+    from step ``plan_start`` on) and the ``goal`` it plans to."""
 
     step: int
     plan_start: int
@@ -34,6 +35,13 @@ class GoalSwitchingAgent(LeafSystem):
     horizon T - k. Its plan is abstract state in the Context. The re-planning event fires half a
     period before each sample time, once the plant has reached x[k], so that the plant's update
     at k dt already uses the new plan.
+
+    Args:
+        model: the agent's model.
+        dt: the sample period (s).
+        horizon: T, the final time in steps.
+        true_theta: the agent's true theta (its goal block is replaced by the schedule's goals).
+        goal_schedule: (step, goal) pairs; a goal may be its position entries only.
 
     .. pydrake_system::
 
@@ -84,6 +92,7 @@ class GoalSwitchingAgent(LeafSystem):
         self.DeclarePeriodicUnrestrictedUpdateEvent(self.dt, 0.5 * self.dt, weak_method(self._advance))
 
     def get_plan(self, context) -> AgentPlan:
+        """The plan in force in ``context``."""
         return context.get_abstract_state(self._plan_index).get_value()
 
     def _plan_from(self, context, step: int) -> AgentPlan:

@@ -13,9 +13,9 @@ NOISE_KINDS = ("normal", "uniform")
 
 
 def noise_sample(kind: str, level: float, seed: int, step: int, size: int) -> np.ndarray:
-    """The noise added at sample ``step``: a pure function of (seed, step).
+    """The noise (``size`` entries) added at sample ``step``: a pure function of (seed, step).
 
-    normal: N(0, level^2) per entry; uniform: U(-level, level) per entry.
+    ``kind`` normal: N(0, level^2) per entry; uniform: U(-level, level) per entry.
     """
     if level == 0.0:
         return np.zeros(size)
@@ -32,6 +32,13 @@ class ObservationNoise(LeafSystem):
     drawn from numpy's generator seeded with (seed, k). The seed is a numeric
     parameter of the Context (``set_seed``), so each context (e.g. each Monte-Carlo trial) has its
     own stream, and a sample does not depend on how often or in what order outputs are evaluated.
+
+    Args:
+        size: the number of entries of the state (the observation has the same size).
+        dt: the sample period (s).
+        kind: "normal" or "uniform".
+        level: the standard deviation (normal) or the half-width (uniform).
+        seed: the default seed, an integer in [0, 2**52).
 
     .. pydrake_system::
 
@@ -62,12 +69,15 @@ class ObservationNoise(LeafSystem):
         self.DeclareVectorOutputPort("observation", size, weak_method(self._calc_observation))
 
     def sample_index(self, time: float) -> int:
+        """The sample k whose period holds ``time`` (s)."""
         return math.floor(time / self.dt + 1e-6)
 
     def get_seed(self, context) -> int:
+        """The seed of ``context``."""
         return int(context.get_numeric_parameter(self._seed_index).GetAtIndex(0))
 
     def set_seed(self, context, seed: int) -> None:
+        """Sets the ``seed`` of ``context`` (an integer in [0, 2**52))."""
         _check_seed(seed)
         context.get_mutable_numeric_parameter(self._seed_index).SetAtIndex(0, float(seed))
 
