@@ -15,7 +15,7 @@
   program before it is solved, so input bounds, obstacles or other constraints can be added to it
   and the result solved with :meth:`MathematicalProgramOCPSolver.solve_program`.
 
-It is far too slow to re-solve the OCP at every estimator update (DESIGN section 5): about 0.1 s at
+It is far too slow to re-solve the OCP at every estimator update: about 0.1 s at
 N = 20 and 1 s at N = 50 on the quadrotor with SNOPT, against a few milliseconds for Newton.
 
 Formulation (multiple shooting): decision variables x_0..x_N and u_0..u_{N-1}; x_0 is fixed by a
@@ -63,6 +63,13 @@ class OCPProgram:
 
     ``states`` is an (N + 1, n) and ``controls`` an (N, m) array of ``symbolic.Variable``.
     Constraints and costs may be added to ``prog`` before :meth:`MathematicalProgramOCPSolver.solve_program`.
+
+    Args:
+        prog: the program.
+        states: the state variables (N + 1, n).
+        controls: the input variables (N, m).
+        theta: the parameters it was built with (s,).
+        initial_state: the fixed start state x_0 (n,).
     """
 
     prog: MathematicalProgram
@@ -73,6 +80,7 @@ class OCPProgram:
 
     @property
     def horizon(self) -> int:
+        """N, the number of stages."""
         return self.controls.shape[0]
 
 
@@ -154,7 +162,7 @@ class MathematicalProgramOCPSolver:
         horizon: int,
         initial_controls: np.ndarray | None = None,
     ) -> OCPSolution:
-        """Solves the OCP from ``initial_state`` over ``horizon`` stages.
+        """Solves the OCP with parameters ``theta`` from ``initial_state`` over ``horizon`` stages.
 
         The initial guess is the rollout of ``initial_controls`` (N, m), by default the model's
         nominal input at every stage.
@@ -168,7 +176,11 @@ class MathematicalProgramOCPSolver:
         horizon: int,
         initial_controls: np.ndarray | None = None,
     ) -> OCPProgram:
-        """Builds the multiple-shooting program, with its initial guess set, without solving it."""
+        """Builds the multiple-shooting program, with its initial guess set, without solving it.
+
+        The arguments are those of :meth:`solve`: ``theta`` (s,), ``initial_state`` (n,), the
+        ``horizon`` N and optional ``initial_controls`` (N, m) for the initial guess.
+        """
         model = self.model
         n, m = model.state_size, model.input_size
         theta = finite_vector(theta, model.parameter_size, "theta")

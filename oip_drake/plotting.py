@@ -106,7 +106,15 @@ def _png_figure(path: str | Path, size: tuple[float, float]) -> Iterator[tuple[p
 
 
 def plot_goal_error(results: Mapping[str, Any], path: str | Path) -> Path:
-    """Plot err13 and err3 against the step on a log scale, with the goal switches marked."""
+    """Plots err13 and err3 against the step on a log scale, with the goal switches marked.
+
+    Args:
+        results: a results dict (``SimulationResults.to_json_dict()`` or a parsed results.json).
+        path: the PNG to write.
+
+    Returns:
+        ``path`` as a Path.
+    """
     err_full = _float_array(results.get("goal_error"), 1)
     err_position = _float_array(results.get("goal_position_error"), 1)
     count = max(err_full.size, err_position.size)
@@ -148,7 +156,10 @@ def _goal_segments(true_goal: np.ndarray, steps: np.ndarray) -> list[tuple[float
 
 
 def plot_top_view(results: Mapping[str, Any], path: str | Path) -> Path:
-    """Draw the x-y top view: trajectory, observations, true and estimated goals, predictions."""
+    """Draws the x-y top view: trajectory, observations, true and estimated goals, predictions.
+
+    ``results`` and ``path`` as for :func:`plot_goal_error`; returns ``path`` as a Path.
+    """
     sx, sy = _xy(results.get("position_state_indices"))
     gx, gy = _xy(results.get("goal_position_indices"))
     true_state = _float_array(results.get("true_state"), 2)
@@ -242,7 +253,8 @@ def plot_top_view(results: Mapping[str, Any], path: str | Path) -> Path:
 
 
 def save_figures(results: Mapping[str, Any], out_dir: str | Path) -> list[Path]:
-    """Write ``goal_error.png`` and ``top_view.png`` into ``out_dir`` (created if needed)."""
+    """Writes ``goal_error.png`` and ``top_view.png`` of ``results`` into ``out_dir`` (created if
+    needed); returns their paths."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     return [
@@ -298,7 +310,10 @@ def _draw_goals(ax, results: Mapping[str, Any], sx: int, sy: int) -> None:
 
 
 def plot_replay_top_view(results: Mapping[str, Any], path: str | Path, ellipses: int = 4) -> Path:
-    """Top view of a replay: recorded path, goal estimate track, 2-sigma ellipses at a few steps."""
+    """Top view of a replay: recorded path, goal estimate track, 2-sigma ellipses at ``ellipses`` steps.
+
+    ``results`` is ``ReplayResults.to_json_dict()``; returns ``path`` as a Path.
+    """
     sx, sy, gx, gy, recorded, state, estimate, covariance = _replay_common(results)
     with _png_figure(path, TOP_VIEW_SIZE) as (fig, ax):
         if recorded.size:
@@ -346,7 +361,10 @@ def plot_replay_top_view(results: Mapping[str, Any], path: str | Path, ellipses:
 
 
 def plot_replay_predictions(results: Mapping[str, Any], path: str | Path) -> Path:
-    """The predicted trajectory at (up to) three steps, each over the path recorded so far."""
+    """The predicted trajectory at (up to) three steps, each over the path recorded so far.
+
+    ``results`` is ``ReplayResults.to_json_dict()``; returns ``path`` as a Path.
+    """
     sx, sy, gx, gy, recorded, state, estimate, covariance = _replay_common(results)
     predictions = results.get("predicted_trajectories") or {}
     keys = sorted(predictions, key=lambda key: int(float(key)))[:3]
@@ -404,7 +422,10 @@ def plot_replay_predictions(results: Mapping[str, Any], path: str | Path) -> Pat
 
 
 def plot_replay_distance(results: Mapping[str, Any], path: str | Path) -> Path:
-    """Distance of the goal estimate to the true goal (if known) and to the last recorded position."""
+    """Distance of the goal estimate to the true goal (if known) and to the last recorded position.
+
+    ``results`` is ``ReplayResults.to_json_dict()``; writes ``path`` and returns it as a Path.
+    """
     with _png_figure(path, GOAL_ERROR_SIZE) as (_, ax):
         for key, label, style in (
             ("goal_distance", "to the true goal", "-"),
@@ -430,7 +451,8 @@ def plot_replay_distance(results: Mapping[str, Any], path: str | Path) -> Path:
 
 
 def save_replay_figures(results: Mapping[str, Any], out_dir: str | Path) -> list[Path]:
-    """Write ``replay_top_view.png``, ``replay_predictions.png`` and ``replay_distance.png``."""
+    """Writes ``replay_top_view.png``, ``replay_predictions.png`` and ``replay_distance.png`` of
+    ``results`` (``ReplayResults.to_json_dict()``) into ``out_dir``; returns their paths."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     return [
@@ -535,9 +557,12 @@ def _band_limits(series: Sequence[Mapping[str, Any]]) -> tuple[float, float]:
 
 
 def plot_top_view_panels(panels: Sequence[Mapping[str, Any]], path: str | Path) -> Path:
-    """Top views (x-y), one per panel: ``{"title", "path" (K, 2+), "observations" (K, 2+),
-    "path_until": k, "goal": (2+,), "predictions": [(label, (N, 2+))], "estimates":
-    [(label, goal estimate (2+,), estimate track (k + 1, 2+))]}``."""
+    """Top views (x-y), one per panel, written to ``path`` (returned as a Path).
+
+    ``panels`` holds ``{"title", "path" (K, 2+), "observations" (K, 2+), "path_until": k,
+    "goal": (2+,), "predictions": [(label, (N, 2+))], "estimates": [(label, goal estimate (2+,),
+    estimate track (k + 1, 2+))]}`` each.
+    """
     colours = {0: "tab:blue", 1: "tab:red", 2: "tab:green", 3: "tab:purple"}
     with _png_panels(path, len(panels), 3, (4.3, 4.0)) as (_, axes):
         for ax, panel in zip(axes, panels, strict=True):
@@ -583,7 +608,11 @@ def plot_xy_lines(
     title: str = "",
     log: bool = True,
 ) -> Path:
-    """One line with markers per entry of ``series`` against ``x``."""
+    """One line with markers per entry of ``series`` (label -> values) against ``x``.
+
+    Writes ``path`` with the axis labels ``xlabel`` and ``ylabel`` (with units), the ``title``,
+    and a log y axis when ``log``; returns ``path`` as a Path.
+    """
     with _png_panels(path, 1, 1, (5.5, 3.6)) as (_, axes):
         ax = axes[0]
         for label, values in series.items():
@@ -606,7 +635,18 @@ def plot_timing(
     split: Mapping[str, Mapping[str, float]] | None = None,
 ) -> Path:
     """Histogram of per-update seconds per method (log x), the median per step against the period,
-    and (``split``: {method: {part: mean ms}}) the mean time of each part of an update."""
+    and (``split``: {method: {part: mean ms}}) the mean time of each part of an update.
+
+    Args:
+        samples: method -> every per-update time (s).
+        per_step: method -> (steps, the median time per step (s)).
+        period: the sample period (s), drawn as the real-time limit.
+        path: the PNG to write.
+        split: method -> {part: mean ms}, or None for two panels only.
+
+    Returns:
+        ``path`` as a Path.
+    """
     colours = plt.get_cmap("tab10")
     with _png_panels(path, 3 if split else 2, 3 if split else 2, (4.6, 3.4)) as (_, axes):
         finite = [np.asarray(v, dtype=float) for v in samples.values() if len(v)]

@@ -45,7 +45,7 @@ SLOW_LOG_TOLERANCE = 0.01
 
 
 def gap_threshold(median_period: float, dt: float | None = None) -> float:
-    """The longest sample interval that is no gap: max(dt, 1.5 median sample periods) (s).
+    """The longest sample interval that is no gap: max(dt, 1.5 ``median_period``) (s).
 
     Timing jitter makes about half of the intervals of a log sampled at the estimator's period
     longer than dt; 1.5 median periods tells those from missing samples.
@@ -80,7 +80,7 @@ def quaternion_from_euler(roll, pitch, yaw) -> np.ndarray:
 
 
 def euler_from_quaternion(q) -> np.ndarray:
-    """(roll, pitch, yaw) (..., 3) of quaternions [w, x, y, z] (normalised first)."""
+    """(roll, pitch, yaw) (..., 3) of the quaternions ``q`` [w, x, y, z] (..., 4), normalised first."""
     q = np.asarray(q, dtype=float)
     w, x, y, z = np.moveaxis(q / np.linalg.norm(q, axis=-1, keepdims=True), -1, 0)
     roll = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
@@ -103,7 +103,8 @@ def _continuous_sign(quaternions: np.ndarray) -> np.ndarray:
 
 
 def body_rates(quaternions: np.ndarray, dt: float) -> np.ndarray:
-    """Body angular rates w from q' = 1/2 q (x) [0, w] by central differences (one-sided at the ends)."""
+    """Body angular rates w (K, 3) from q' = 1/2 q (x) [0, w], by central differences of the
+    ``quaternions`` (K, 4) sampled every ``dt`` s (one-sided at the ends)."""
     q_dot = np.gradient(quaternions, dt, axis=0)
     w, x, y, z = quaternions.T
     dw, dx, dy, dz = q_dot.T
@@ -123,8 +124,13 @@ def body_rates(quaternions: np.ndarray, dt: float) -> np.ndarray:
 
 @dataclass(frozen=True)
 class Gap:
-    """An interval between consecutive samples longer than the gap threshold (times after the first
-    sample), see :func:`gap_threshold`."""
+    """An interval between consecutive samples longer than the gap threshold, see :func:`gap_threshold`.
+
+    Args:
+        start: the time of the sample before the gap (s after the first sample).
+        end: the time of the sample after it (s after the first sample).
+        line: the file line of the sample that ends the gap.
+    """
 
     start: float
     end: float
@@ -132,13 +138,25 @@ class Gap:
 
     @property
     def duration(self) -> float:
+        """end - start (s)."""
         return self.end - self.start
 
 
 @dataclass(frozen=True)
 class TimingReport:
     """Sample-time statistics of a recording: nominal period, jitter, and gaps longer than ``period``
-    (the gap threshold, max(dt, 1.5 median periods), see :func:`gap_threshold`)."""
+    (the gap threshold, max(dt, 1.5 median periods), see :func:`gap_threshold`).
+
+    Args:
+        samples: the number of samples.
+        duration: the time from the first to the last sample (s).
+        median_period: the median sample interval (s).
+        jitter_std: the standard deviation of the sample intervals (s).
+        jitter_max: the largest |interval - median interval| (s).
+        period: the gap threshold (s).
+        gaps: the gaps, in order.
+        dt: the resampling period (s), if any.
+    """
 
     samples: int
     duration: float
@@ -161,6 +179,7 @@ class TimingReport:
         )
 
     def to_dict(self) -> dict:
+        """Plain JSON (the ``timing`` entry of a replay's results.json)."""
         return {
             "samples": self.samples,
             "duration": self.duration,
@@ -177,6 +196,7 @@ class TimingReport:
         }
 
     def summary(self) -> str:
+        """One line (two with a warning): samples, duration, rate, jitter and gaps."""
         rate = 1.0 / self.median_period if self.median_period > 0 else float("nan")
         text = (
             f"{self.samples} samples over {self.duration:.3f} s, {rate:.1f} Hz, "
@@ -204,6 +224,14 @@ class Recording:
 
     ``positions`` (K, 3) and ``angles`` (K, 3, roll pitch yaw) hold NaN in the columns of channels
     that were not recorded (``channels`` lists those that were); ``lines`` the file line of each row.
+
+    Args:
+        times: time stamps (K,), s, increasing.
+        positions: x, y, z (K, 3), m.
+        angles: roll, pitch, yaw (K, 3), rad.
+        lines: the 1-based file line of each sample (K,).
+        channels: the channels the file had.
+        source: names the recording in messages (the file path).
     """
 
     times: np.ndarray
@@ -215,6 +243,7 @@ class Recording:
 
     @property
     def duration(self) -> float:
+        """The time from the first to the last sample (s)."""
         return float(self.times[-1] - self.times[0])
 
     @property
@@ -341,6 +370,21 @@ class SampledRecording:
 
     ``angles`` are unwrapped along time (yaw may leave (-pi, pi]); ``missing`` marks steps inside
     a gap (all channels NaN there).
+
+    Args:
+        dt: the period (s).
+        times: step times (K,), s after the window's first sample.
+        positions: x, y, z per step (K, 3), m.
+        angles: unwrapped roll, pitch, yaw per step (K, 3), rad.
+        missing: True for the steps inside a gap (K,).
+        channels: the recorded channels.
+        interpolation: "nearest" or "linear".
+        velocities: whether velocities and body rates were added by finite differences.
+        timing: the sample-time report of the resampled window.
+        start_time: the window's first sample time (s after the recording's first sample).
+        source: names the recording in messages.
+        recorded_times: the raw sample times of the window (s), for plots.
+        recorded_positions: the raw positions of the window, for plots.
     """
 
     dt: float
@@ -359,6 +403,7 @@ class SampledRecording:
 
     @property
     def steps(self) -> int:
+        """K, the number of steps."""
         return int(self.times.size)
 
     def head(self, steps: int) -> SampledRecording:
@@ -411,7 +456,8 @@ class SampledRecording:
         return states
 
     def observations(self, model: ControlModel, indices: Sequence[int]) -> np.ndarray:
-        """(K, len(indices)): the measured entries of :meth:`states`; every one must be recorded."""
+        """(K, len(indices)): the entries ``indices`` of :meth:`states` for ``model``; every one
+        must be recorded (ValueError otherwise)."""
         values = self.channel_values()
         for i in indices:
             name = model.state_names[i]
@@ -458,8 +504,8 @@ def parse_recording(
     delimiter: str | None = None,
     source: str = "recording",
 ) -> Recording:
-    """The :class:`Recording` in ``text``; the arguments are those of :func:`read_recording`, and
-    ``source`` names the text in error messages."""
+    """The :class:`Recording` in ``text``; ``columns`` and ``delimiter`` are those of
+    :func:`read_recording`, and ``source`` names the text in error messages."""
     rows = []
     for number, line in enumerate(text.splitlines(), start=1):
         stripped = line.strip()
@@ -601,7 +647,18 @@ def _column_map(
 
 
 def write_recording(path: str | os.PathLike, times, positions, angles, header: bool = True) -> Path:
-    """Writes the default 7-column layout (time, x, y, z, roll, pitch, yaw), one row per sample."""
+    """Writes the default 7-column layout (time, x, y, z, roll, pitch, yaw), one row per sample.
+
+    Args:
+        path: the CSV file to write.
+        times: time stamps (K,), s.
+        positions: x, y, z (K, 3), m.
+        angles: roll, pitch, yaw (K, 3), rad.
+        header: whether to write the header row.
+
+    Returns:
+        ``path`` as a Path.
+    """
     times = np.asarray(times, dtype=float).reshape(-1)
     positions = np.asarray(positions, dtype=float)
     angles = np.asarray(angles, dtype=float)

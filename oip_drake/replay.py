@@ -44,7 +44,24 @@ class ReplaySettings:
     where it has none). ``None`` for ``horizon`` puts the final time T at the last resampled step
     of the window (T = steps - 1: the recorded agent arrives at the end of the data); a given
     ``horizon`` shorter than that replays only T steps. ``window`` is (start, end) in s after the
-    first sample."""
+    first sample.
+
+    Args:
+        dt: the estimator's period (s), or None.
+        window: (start, end) s after the first sample (end None: to the end), or None for all.
+        measurement: "full", "position", "xy" or state indices: what the estimator observes.
+        interpolation: "nearest" or "linear" resampling.
+        velocities: add finite-difference velocities and body rates to the resampled states.
+        horizon: T in steps, or None.
+        memory: T_m in steps, or None for the full horizon.
+        P0: the initial variance of the non-goal entries of theta.
+        P0_goal_position: the initial variance of the goal's position entries.
+        R: the measurement variance (R I).
+        initial_goal: the initial goal guess (position entries or the full goal), or None for the
+            model's default.
+        true_goal: the known goal (position entries or the full goal), or None.
+        residual_convention: "paper" or "reference-code".
+    """
 
     dt: float | None = None
     window: tuple[float, float | None] | None = None
@@ -63,7 +80,25 @@ class ReplaySettings:
 
 @dataclass
 class ReplayResults:
-    """Per-step arrays of one replay (step k = 0 .. steps - 1, estimates after the update at k)."""
+    """Per-step arrays of one replay (step k = 0 .. steps - 1, estimates after the update at k).
+
+    Args:
+        model: the model replayed.
+        settings: the settings used.
+        sampled: the resampled recording played.
+        measurement: the measured state indices.
+        horizon: T.
+        goal_estimate: (steps, goal size).
+        theta: (steps, s).
+        covariance: (steps, s, s), P after each update.
+        status: each step's outcome.
+        update_seconds: wall time of each update (s).
+        solver_iterations: Newton iterations of each update.
+        observation: what the estimator saw (steps, measured entries).
+        recorded_state: the resampled states (steps, n), NaN where not recorded.
+        predicted_trajectories: step -> the predicted trajectory at that step.
+        available_steps: the resampled steps of the window (None: as many as replayed).
+    """
 
     model: ControlModel
     settings: ReplaySettings
@@ -83,14 +118,17 @@ class ReplayResults:
 
     @property
     def steps(self) -> int:
+        """The number of steps replayed."""
         return int(self.goal_estimate.shape[0])
 
     @property
     def goal_position_estimate(self) -> np.ndarray:
+        """(steps, p): the position entries of the goal estimate."""
         return self.goal_estimate[:, list(self.model.goal_position_indices)]
 
     @property
     def true_goal_position(self) -> np.ndarray | None:
+        """The position entries of ``settings.true_goal``, or None when it is not known."""
         goal = self.settings.true_goal
         return None if goal is None else _goal_position(self.model, goal, "true_goal")
 
@@ -124,6 +162,7 @@ class ReplayResults:
         return np.linalg.norm(self.goal_position_estimate - truth, axis=1)
 
     def planar_goal_distance(self) -> np.ndarray:
+        """(steps,): the x, y distance of the goal estimate from the true goal (m; NaN if unknown)."""
         truth = self.true_goal_position
         if truth is None:
             return np.full(self.steps, np.nan)
@@ -224,7 +263,17 @@ def replay(
     model: ControlModel | str,
     settings: ReplaySettings | None = None,
 ) -> ReplayResults:
-    """Replays ``recording`` (a file, a raw or a resampled recording) through the estimator."""
+    """Replays ``recording`` (a file, a raw or a resampled recording) through the estimator.
+
+    Args:
+        recording: a CSV path, a :class:`~oip_drake.recordings.Recording`, or a
+            :class:`~oip_drake.recordings.SampledRecording` at the estimator's period.
+        model: a registered model name or a model instance.
+        settings: the :class:`ReplaySettings` (default: all defaults).
+
+    Returns:
+        The :class:`ReplayResults`; ``.write(folder)`` writes results.json and the figures.
+    """
     settings = ReplaySettings() if settings is None else settings
     model = get_model(model) if isinstance(model, str) else model
     if not isinstance(model, ControlModel):

@@ -1,14 +1,15 @@
-"""Scenarios: what is simulated and how the estimator is set up (DESIGN sections 6 and 8).
+"""Scenarios: what is simulated and how the estimator is set up.
 
 A :class:`Scenario` is a frozen, validated description of one run: the agent's model and true
 parameters, its goal schedule, the observation noise, the estimator's initial guess and filter
-settings. It reads and writes the scenario file of DESIGN section 8 (JSON, unknown keys are an
-error) and resolves itself into the numpy objects the simulation code needs.
+settings. It reads and writes the scenario file (JSON, unknown keys are an error; the format is
+in docs/scenarios.md and docs/scenario.schema.json) and resolves itself into the numpy objects
+the simulation code needs.
 
 Every validation failure raises :class:`ScenarioError` whose message starts with the path of the
 offending field, e.g. ``"noise.sigma: expected a number >= 0, got -1"``.
 
-The reference scenarios of DESIGN section 6 are available by name (``"r2"``, ``"r3"``, ``"r4"``)
+The reference scenarios of the paper's reproduction are available by name (``"r2"``, ``"r3"``, ``"r4"``)
 through :func:`reference_scenario`, :data:`REFERENCE_SCENARIOS` and :func:`load_scenario`.
 They use the paper's residual convention; reproduce the reference code's numbers with
 ``reference_scenario("r2").with_overrides(residual_convention="reference-code")``.
@@ -36,7 +37,7 @@ from oip_drake.models import get_model
 
 NOISE_KINDS = ("normal", "uniform")
 
-#: Defaults of DESIGN sections 6 and 8.
+#: Defaults of a scenario file (those of the noise-free reference scenarios).
 DEFAULT_DT = 0.15
 DEFAULT_P0 = 1e-7
 DEFAULT_P0_GOAL_POSITION = 1e-4
@@ -197,7 +198,13 @@ def _set(instance: Any, name: str, value: Any) -> None:
 @dataclass(frozen=True)
 class NoiseSpec:
     """Observation noise: ``normal`` with standard deviation ``sigma``, or ``uniform`` on
-    [-sigma, sigma] (``sigma`` is the half-width; the JSON key stays ``"sigma"``)."""
+    [-sigma, sigma] (``sigma`` is the half-width; the JSON key stays ``"sigma"``).
+
+    Args:
+        kind: "normal" or "uniform".
+        sigma: the standard deviation or half-width, >= 0, on every measured entry.
+        seed: the noise seed; the sample of step k is drawn from a generator seeded with (seed, k).
+    """
 
     kind: str = "normal"
     sigma: float = 0.0
@@ -212,10 +219,12 @@ class NoiseSpec:
 
     @classmethod
     def from_dict(cls, data: Any) -> NoiseSpec:
+        """The noise of a scenario file's ``"noise"`` object ``data``; raises ScenarioError."""
         data = _mapping(data, "noise", cls.KEYS)
         return cls(**{key: data[key] for key in cls.KEYS if key in data})
 
     def to_dict(self) -> dict:
+        """The ``"noise"`` object of a scenario file."""
         return {"kind": self.kind, "sigma": self.sigma, "seed": self.seed}
 
 
@@ -224,7 +233,14 @@ class InitialGuessSpec:
     """The estimator's initial theta: either the whole ``theta``, or the true non-goal entries
     scaled by ``1 + relative_spread * 2 * (U - 0.5)`` (U uniform on [0, 1), drawn from
     ``np.random.default_rng(seed)``) with the goal guess ``goal`` (position entries only or the
-    full goal; None means the model's default goal guess)."""
+    full goal; None means the model's default goal guess).
+
+    Args:
+        theta: the whole initial theta (s numbers), or None.
+        relative_spread: r in [0, 1), the relative spread of the non-goal entries.
+        seed: the seed of the spread.
+        goal: the initial goal guess, or None.
+    """
 
     theta: tuple[float, ...] | None = None
     relative_spread: float = 0.0
@@ -251,6 +267,7 @@ class InitialGuessSpec:
 
     @classmethod
     def from_dict(cls, data: Any) -> InitialGuessSpec:
+        """The guess of a scenario file's ``"initial_guess"`` object ``data``; raises ScenarioError."""
         data = _mapping(data, "initial_guess", cls.KEYS)
         if "theta" in data and data["theta"] is not None and len(data) > 1:
             others = ", ".join(repr(key) for key in data if key != "theta")
@@ -258,6 +275,7 @@ class InitialGuessSpec:
         return cls(**{key: data[key] for key in cls.KEYS if key in data})
 
     def to_dict(self) -> dict:
+        """The ``"initial_guess"`` object of a scenario file."""
         if self.theta is not None:
             return {"theta": list(self.theta)}
         result: dict[str, Any] = {"relative_spread": self.relative_spread, "seed": self.seed}
@@ -274,7 +292,7 @@ def _scalar_or_vector(value: Any, path: str, *, positive: bool) -> float | tuple
 
 @dataclass(frozen=True)
 class FilterSpec:
-    """Filter settings (DESIGN sections 2 and 6).
+    """Filter settings of a scenario: P0, R, Q and the floor (see docs/method.md).
 
     ``P0`` is a scalar (P0 I) or the diagonal of P0 (s numbers); ``P0_goal_position`` replaces the
     entries of the goal's position (None: no replacement; it must be None when ``P0`` is a list,
@@ -310,12 +328,15 @@ class FilterSpec:
 
     @classmethod
     def from_dict(cls, data: Any) -> FilterSpec:
+        """The settings of a scenario file's ``"filter"`` object ``data``; raises ScenarioError."""
         data = dict(_mapping(data, "filter", cls.KEYS))
         if "P0_goal_position" not in data and isinstance(data.get("P0"), (list, tuple)):
             data["P0_goal_position"] = None
         return cls(**{key: data[key] for key in cls.KEYS if key in data})
 
     def to_dict(self) -> dict:
+        """The ``"filter"`` object of a scenario file."""
+
         def plain(value):
             return list(value) if isinstance(value, tuple) else value
 
@@ -358,7 +379,7 @@ _REQUIRED_KEYS = ("horizon", "memory", "goal_schedule")
 
 @dataclass(frozen=True, kw_only=True)
 class Scenario:
-    """One run, as in the scenario file of DESIGN section 8 (keyword-only constructor).
+    """One run, as in a scenario file (keyword-only constructor; the keys of docs/scenarios.md).
 
     ``goal_schedule`` is a tuple of ``(step, goal)`` with ``goal`` a tuple of either the goal's
     position entries (3 numbers for the quadrotor) or the full goal; the first step is 0, steps
@@ -368,6 +389,21 @@ class Scenario:
 
     Construction (also through :meth:`with_overrides` and :meth:`from_dict`) validates and
     normalises every field (numbers to float, lists to tuples) and raises :class:`ScenarioError`.
+
+    Args:
+        name: names the default output folder.
+        model: a registered model name.
+        dt: the sample period (s), within the model's ``dt_range``.
+        horizon: T, the agent's final time in steps (>= 2; checked against free memory).
+        memory: T_m in steps, or None for the full horizon.
+        initial_state: the agent's start state, or None for the model's.
+        true_theta: the agent's true theta, or None for the model's.
+        goal_schedule: ((step, goal), ...) as above.
+        noise: a :class:`NoiseSpec` (or its dict).
+        initial_guess: an :class:`InitialGuessSpec` (or its dict).
+        filter: a :class:`FilterSpec` (or its dict).
+        residual_convention: "paper" or "reference-code".
+        measurement: "full", "position", "xy" or a tuple of state indices.
     """
 
     name: str = "scenario"
@@ -469,7 +505,7 @@ class Scenario:
 
     @classmethod
     def from_dict(cls, data: Any) -> Scenario:
-        """The scenario of a parsed scenario file (DESIGN section 8); raises ScenarioError."""
+        """The scenario of a parsed scenario file ``data`` (a dict); raises ScenarioError."""
         data = _mapping(data, "scenario", _SCENARIO_KEYS, required=_REQUIRED_KEYS)
         schedule = data["goal_schedule"]
         if isinstance(schedule, list):
@@ -506,6 +542,7 @@ class Scenario:
         return result
 
     def to_json(self) -> str:
+        """The scenario file's text (indented JSON)."""
         return json.dumps(self.to_dict(), indent=2, allow_nan=False) + "\n"
 
     def with_overrides(self, **fields: Any) -> Scenario:
@@ -532,18 +569,22 @@ class Scenario:
         return np.array(self.true_theta, dtype=float)
 
     def initial_state_array(self, model: ControlModel | None = None) -> np.ndarray:
+        """The agent's start state (n,); ``model`` is an instance of the scenario's model to reuse
+        (None: a new one), as for the other methods below."""
         model = self._model(model)
         if self.initial_state is None:
             return np.array(model.default_initial_state(), dtype=float)
         return np.array(self.initial_state, dtype=float)
 
     def goal_schedule_full(self, model: ControlModel | None = None) -> list[tuple[int, np.ndarray]]:
-        """[(step, full goal vector), ...] via :func:`oip_drake.agent.normalise_goal_schedule`."""
+        """[(step, full goal vector), ...] via :func:`oip_drake.agent.normalise_goal_schedule`
+        (``model``: as for :meth:`initial_state_array`)."""
         model = self._model(model)
         return normalise_goal_schedule(model, [(step, np.array(goal)) for step, goal in self.goal_schedule])
 
     def initial_theta(self, model: ControlModel | None = None) -> np.ndarray:
-        """The estimator's initial theta (s,), see :class:`InitialGuessSpec`."""
+        """The estimator's initial theta (s,), see :class:`InitialGuessSpec` (``model``: as for
+        :meth:`initial_state_array`)."""
         model = self._model(model)
         guess = self.initial_guess
         if guess.theta is not None:
@@ -557,11 +598,13 @@ class Scenario:
         return theta
 
     def measurement_indices(self, model: ControlModel | None = None) -> tuple[int, ...]:
-        """The measured state indices (``measurement``: "full", "position", "xy" or indices)."""
+        """The measured state indices (``measurement``: "full", "position", "xy" or indices;
+        ``model``: as for :meth:`initial_state_array`)."""
         return measurement_indices(self._model(model), self.measurement)
 
     def filter_settings(self, model: ControlModel | None = None) -> FilterSettings:
-        """The estimator's :class:`~oip_drake.estimator.FilterSettings` (full matrices)."""
+        """The estimator's :class:`~oip_drake.estimator.FilterSettings` (full matrices; ``model``:
+        as for :meth:`initial_state_array`)."""
         model = self._model(model)
         spec = self.filter
         settings = FilterSettings.from_scalars(
@@ -609,7 +652,7 @@ def _dt(value: Any, model: ControlModel) -> float:
 
 
 def estimated_run_bytes(model: ControlModel, horizon: int) -> int:
-    """A generous estimate of the memory one run of ``horizon`` steps needs (bytes).
+    """A generous estimate of the memory one run of ``model`` over ``horizon`` steps needs (bytes).
 
     The solvers and PDP keep, per step, the derivative matrices of the dynamics and of the
     Hamiltonian with respect to state, input and theta, and the results keep the estimate, its
@@ -666,7 +709,7 @@ def expand_goal_guess(model: ControlModel, goal: Sequence[float] | None) -> np.n
     return full
 
 
-# --- reference scenarios (DESIGN section 6) -------------------------------------------------------
+# --- reference scenarios -------------------------------------------------------------------------
 
 
 def _reference(name: str, horizon: int, memory: int | None, schedule) -> Scenario:
@@ -686,7 +729,7 @@ def _reference(name: str, horizon: int, memory: int | None, schedule) -> Scenari
 
 _R3_SCHEDULE = ((0, (2.0, 10.0, 1.0)), (50, (10.0, 8.0, 1.0)), (80, (0.0, 5.0, 1.0)))
 
-#: The reference scenarios of DESIGN section 6, by short name (paper residual convention).
+#: The reference scenarios, by short name (paper residual convention).
 REFERENCE_SCENARIOS: dict[str, Scenario] = {
     "r2": _reference(
         "r2-two-switches", 100, 10, ((0, (2.0, 10.0, 1.0)), (20, (10.0, 5.0, 1.0)), (60, (10.0, 10.0, 1.0)))
@@ -728,6 +771,9 @@ def _reject_duplicates(pairs):
 
 def load_scenario(path_or_name: str | os.PathLike) -> Scenario:
     """A reference scenario by name ("r2", "r3", "r4") or the scenario file at a path.
+
+    Args:
+        path_or_name: a reference name or the path of a scenario file.
 
     A reference name wins over a file of the same name (write "./r2" for such a file).
     Raises ScenarioError for a missing or unreadable file, invalid JSON (both naming the file) or
