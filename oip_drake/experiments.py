@@ -1,4 +1,4 @@
-"""Monte-Carlo studies of the paper (DESIGN section 6): the parallel runner and the experiments.
+"""Monte-Carlo studies of the paper: the parallel runner and the experiments.
 
 A study runs ``trials`` random cases of every *setting* of an experiment (a noise level, a
 method, a switch interval ...). Each task (setting, trial index) is one simulation through the
@@ -61,7 +61,15 @@ _THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS
 
 @dataclass(frozen=True)
 class TrialSpec:
-    """One task of a study: the ``index``-th random case of ``setting``."""
+    """One task of a study: the ``index``-th random case of ``setting``.
+
+    Args:
+        experiment: the study's name (see :func:`get_experiment`).
+        setting: one of the study's settings (a method, a noise level, ...).
+        index: the trial index.
+        base_seed: the study's base seed; the case's random draws derive from (base_seed, index).
+        quick: a scaled-down case (shorter horizons), for tests.
+    """
 
     experiment: str
     setting: str
@@ -71,6 +79,7 @@ class TrialSpec:
 
     @property
     def relative_path(self) -> str:
+        """Where the trial's record is kept, relative to the study's folder."""
         return f"trials/{self.setting}/{self.index:04d}.json"
 
 
@@ -96,7 +105,7 @@ def _filter(P0: float, goal_factor: float, R: float) -> dict:
     return {"P0": P0, "P0_goal_position": P0 * goal_factor, "R": R, "Q": 0.0, "floor": 1e-8}
 
 
-#: Noise levels of the fixed-goal study with the reference code's filter settings (DESIGN 6).
+#: Noise levels of the fixed-goal study with the reference code's filter settings.
 NOISE_LEVELS: dict[str, tuple[str, float, dict]] = {
     "normal-0": ("normal", 0.0, _filter(1e-7, 1e3, 1e-9)),
     "normal-0.2": ("normal", 0.2, _filter(0.01, 1e3, 0.2)),
@@ -106,7 +115,7 @@ NOISE_LEVELS: dict[str, tuple[str, float, dict]] = {
     "uniform-1.0": ("uniform", 1.0, _filter(1e-11, 1e5, 1e-7)),
 }
 
-#: The switching studies: noise 0 with the switching-run filter (DESIGN 6), +-25 % guesses.
+#: The switching studies: noise 0 with the filter of the reference scenarios, +-25 % guesses.
 SWITCHING_FILTER = _filter(1e-7, 1e3, 1e-7)
 RELATIVE_SPREAD = 0.25
 
@@ -148,7 +157,8 @@ def _plain(array: Any) -> Any:
 
 
 def compact_record(spec: TrialSpec, results: SimulationResults, trajectory: bool) -> dict:
-    """What the summaries need of one simulation (not the whole ``results.json``)."""
+    """What the summaries need of the simulation ``results`` of trial ``spec`` (not the whole
+    ``results.json``); with ``trajectory`` also the paths the top-view figures draw."""
     model = results.scenario.model_instance()
     positions = list(model.position_state_indices)
     goal_positions = list(model.goal_position_indices)
@@ -183,7 +193,7 @@ def compact_record(spec: TrialSpec, results: SimulationResults, trajectory: bool
 
 
 def run_trial(spec: TrialSpec) -> dict:
-    """Builds the trial's scenario, simulates it through the Drake diagram, returns its record."""
+    """Builds the scenario of trial ``spec``, simulates it through the Drake diagram, returns its record."""
     from oip_drake.diagrams import simulate
     from oip_drake.ocp import NewtonOptions
 
@@ -255,7 +265,7 @@ def _band(errors: np.ndarray, low: float = 10, high: float = 90) -> tuple[np.nda
 
 
 def markdown_table(headers: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
-    """A GitHub-flavoured Markdown table."""
+    """A GitHub-flavoured Markdown table of ``headers`` and ``rows``."""
     lines = ["| " + " | ".join(str(h) for h in headers) + " |", "|" + "---|" * len(headers)]
     lines += ["| " + " | ".join(str(cell) for cell in row) + " |" for row in rows]
     return "\n".join(lines) + "\n"
@@ -263,7 +273,14 @@ def markdown_table(headers: Sequence[str], rows: Sequence[Sequence[Any]]) -> str
 
 @dataclass
 class Summary:
-    """An experiment's summary: tables (title, headers, rows), notes, numbers, figure paths."""
+    """An experiment's summary.
+
+    Args:
+        tables: (title, headers, rows) each.
+        notes: sentences written under the tables.
+        numbers: the headline numbers (summary.json).
+        figures: the figure files written.
+    """
 
     tables: list[tuple[str, list[str], list[list[Any]]]] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
@@ -283,19 +300,26 @@ class Experiment:
     trajectory_trials: int = 1
 
     def settings(self, quick: bool) -> tuple[str, ...]:
+        """The study's settings (the ``quick`` variant for tests may have fewer)."""
         raise NotImplementedError
 
     def scenario(self, spec: TrialSpec) -> Scenario:
+        """The scenario of trial ``spec``: a pure function of the spec."""
         raise NotImplementedError
 
     def snapshot_steps(self, scenario: Scenario) -> tuple[int, ...]:
+        """The steps of ``scenario`` whose predicted trajectories the figures draw."""
         return (scenario.horizon - 1,)
 
     def summarize(self, records: dict[str, list[dict]], out_dir: Path, quick: bool) -> Summary:
+        """Tables, notes and figures (written into ``out_dir``) from the trial ``records`` of
+        each setting; ``quick`` marks a scaled-down study."""
         raise NotImplementedError
 
 
 class NoiseExperiment(Experiment):
+    """The fixed-goal study: final goal error against the observation noise level."""
+
     name = "noise"
     description = (
         "fixed goal, T = 80, random goals and start velocities, +-25 % non-goal guesses, shifting "
@@ -534,6 +558,8 @@ def _label(method: str) -> str:
 
 
 class TwoSwitchesExperiment(SwitchingExperiment):
+    """The R4 schedule from random guesses: shifting horizon against OCIL."""
+
     name = "two-switches"
     description = "R4 schedule (T = 120, switches at 50 and 80), shifting horizon vs OCIL, +-25 % guesses"
     schedule = ((0, (2.0, 10.0, 1.0)), (50, (10.0, 8.0, 1.0)), (80, (0.0, 5.0, 1.0)))
@@ -545,6 +571,8 @@ class TwoSwitchesExperiment(SwitchingExperiment):
 
 
 class ThreeSwitchesExperiment(SwitchingExperiment):
+    """Three goal switches: shifting horizon against OCIL."""
+
     name = "three-switches"
     description = "goal (-4,4,1) -> (3,2,1) at 50 -> (4,5,1) at 80 -> (0,5,1) at 100, T = 120, both methods"
     schedule = ((0, (-4.0, 4.0, 1.0)), (50, (3.0, 2.0, 1.0)), (80, (4.0, 5.0, 1.0)), (100, (0.0, 5.0, 1.0)))
@@ -559,7 +587,8 @@ SWITCH_DISTANCE = 5.0
 
 
 def switch_steps(delta: int, horizon: int, first: int = FIRST_SWITCH) -> list[int]:
-    """Switches at first, first + delta, ... while a whole interval of ``delta`` steps follows each."""
+    """Switches at first, first + delta, ... while a whole interval of ``delta`` steps follows
+    each within ``horizon`` steps."""
     return list(range(first, horizon - delta + 1, delta))
 
 
@@ -567,7 +596,8 @@ def relative_goal_schedule(
     scenario: Scenario, steps: Sequence[int], rng: np.random.Generator, distance: float = SWITCH_DISTANCE
 ) -> list[tuple[int, tuple[float, float, float]]]:
     """Goals at horizontal ``distance`` from the agent's position at step 0 and at each of ``steps``,
-    in a uniformly random direction, at height 1.
+    in a uniformly random direction (drawn from ``rng``), at height 1; the agent of ``scenario`` is
+    simulated with its own planner to find those positions.
 
     The agent is simulated as the diagram's agent behaves (:func:`oip_drake.agent.plan`'s OCP with
     the agent's tolerances, here warm-started from the previous plan): it plans at step 0 and
@@ -626,6 +656,8 @@ def _switch_interval_size(quick: bool) -> tuple[int, int]:
 
 
 class SwitchIntervalExperiment(Experiment):
+    """The after-switch error against the switch interval Delta: shifting horizon against OCIL."""
+
     name = "switch-interval"
     description = (
         "switch interval Delta in {10, ..., 60}, T = 80, first switch at k = 20, then every Delta steps "
@@ -734,6 +766,8 @@ DRIFT_HORIZON = 60
 
 
 class MemoryExperiment(Experiment):
+    """The goal error against the memory T_m, on R2 and on a drifting target."""
+
     name = "memory"
     description = "T_m in {5, 10, 20} on R2 and on a target drifting 0.1 m per step, +-25 % guesses"
 
@@ -811,6 +845,8 @@ class MemoryExperiment(Experiment):
 
 
 class TimingExperiment(SwitchingExperiment):
+    """Per-update wall time of both methods on the R2 schedule."""
+
     name = "timing"
     description = (
         "per-update time on the R2 schedule (T = 100, switches at 20 and 60), +-25 % guesses, shifting "
@@ -847,7 +883,7 @@ class TimingExperiment(SwitchingExperiment):
                 "over_period_fraction": float(np.mean(flat > SAMPLE_PERIOD)),
             }  # fmt: skip
         if not quick:
-            rows.append(["reference code (DESIGN 5-6), R2 / R3", "", "105-108 / 180", "", "", "", "", ""])
+            rows.append(["reference code, this machine, R2 / R3", "", "105-108 / 180", "", "", "", "", ""])
             rows.append(["paper (desktop i9)", "", "", "60 +- 4", "", "", "", ""])
         summary.tables.append((
             "Per-update wall time (ms) of the estimator, all updates k >= 1 of all trials",
@@ -985,7 +1021,16 @@ def _duration(seconds: float) -> str:
 
 @dataclass
 class StudyResult:
-    """What :func:`run_study` produced."""
+    """What :func:`run_study` produced.
+
+    Args:
+        out_dir: the study's folder.
+        records: setting -> the trial records.
+        computed: trials computed by this run.
+        resumed: trials kept from an earlier run.
+        wall_seconds: wall time of this run (s).
+        summary: the tables, notes and figures written.
+    """
 
     out_dir: Path
     records: dict[str, list[dict]]
@@ -1022,6 +1067,11 @@ def run_study(
     trial is written to ``out_dir/trials/`` as it completes. ``resume`` keeps the trial files of
     a previous run of the same study (same experiment, base seed and size) and computes only the
     missing ones; without it an ``out_dir`` that already holds trial files is an error.
+
+    ``base_seed`` seeds every trial's random case (trial i uses (base_seed, i)); ``quick`` runs a
+    scaled-down study (for tests); ``progress`` prints a progress line to stderr; at most
+    ``max_in_flight`` tasks are submitted at a time (default: two per worker of the own pool, all
+    at once on a given executor).
     """
     experiment = get_experiment(name)
     trials = _positive_int(trials, "trials")
@@ -1128,7 +1178,11 @@ def write_summary(
     quick: bool,
     wall: float,
 ) -> tuple[Path, Path]:
-    """``summary.json`` and ``summary.md`` of a study."""
+    """Writes ``summary.json`` and ``summary.md`` of a study into ``out``.
+
+    The ``experiment``, its ``summary``, the number of ``trials`` per setting, the ``base_seed``,
+    ``quick`` and the ``wall`` time (s) go into both files; returns their paths.
+    """
     data = {
         "experiment": experiment.name,
         "description": experiment.description,
