@@ -22,23 +22,22 @@ from oip_drake.systems import GoalSwitchingAgent, IntentionEstimator, QuadrotorP
 from oip_drake.systems.estimator import STATUS_CODES, STATUS_FIELDS
 
 DT, HORIZON, MEMORY = 0.15, 60, 10  # sample period (s), final time T (steps), window T_m (steps)
-SCHEDULE = [(0, (2.0, 10.0, 1.0)), (20, (10.0, 5.0, 1.0))]  # (step, goal position): one switch
 
 
 def main() -> float:
     """Builds and simulates the diagram; prints the estimate and returns the final goal error."""
     model = get_model("quadrotor")  # state [r, v, q, w] (13), theta (24), goal = a full state (13)
     truth = model.default_theta()
-    goals = [(step, model.goal_from_position(position)) for step, position in SCHEDULE]
+    goals = [(0, model.goal_from_position((2, 10, 1))), (20, model.goal_from_position((10, 5, 1)))]
 
-    builder = DiagramBuilder()
+    builder = DiagramBuilder()  # your agent: here the library's quadrotor and its planner
     plant = builder.AddSystem(QuadrotorPlant(DT, model.default_initial_state()))
     agent = builder.AddSystem(GoalSwitchingAgent(model, DT, HORIZON, truth, goals))
     builder.Connect(agent.GetOutputPort("thrusts"), plant.GetInputPort("thrusts"))
     builder.Connect(plant.GetOutputPort("state"), agent.GetInputPort("state"))
 
-    guess = truth.copy()  # the estimator knows the agent's dynamics and weights roughly; here exactly
-    guess[model.parameter_layout.goal_slice] = model.default_goal_guess()  # goal: hover at the origin
+    guess = truth.copy()  # dynamics and weights known (roughly, in general); goal guess: the origin
+    guess[model.parameter_layout.goal_slice] = model.default_goal_guess()
     settings = FilterSettings.from_scalars(model, P0=1e-7, P0_goal_position=1e-4, R=1e-7)
     estimator = builder.AddSystem(IntentionEstimator(model, DT, HORIZON, MEMORY, settings, guess))
     builder.Connect(plant.GetOutputPort("state"), estimator.GetInputPort("observation"))
@@ -51,8 +50,9 @@ def main() -> float:
     goal_estimate = goal_log.FindLog(context).data()[:, -1]
     codes = status_log.FindLog(context).data()[STATUS_FIELDS.index("code")]
     error = float(np.sum((goal_estimate - goals[-1][1]) ** 2))
-    print(f"estimated goal position {np.round(goal_estimate[:3], 3)} (true {SCHEDULE[-1][1]})")
-    print(f"{np.sum(codes == STATUS_CODES['updated'])} of {HORIZON - 1} updates made (none skipped)")
+    print(f"estimated goal position {np.round(goal_estimate[:3], 3)} (true {goals[-1][1][:3]})")
+    updated = int(np.sum(codes == STATUS_CODES["updated"]))
+    print(f"{updated} of {HORIZON - 1} updates made, {HORIZON - 1 - updated} skipped")
     print(f"final goal error {error:.4g}")
     return error
 

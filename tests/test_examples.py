@@ -2,6 +2,7 @@
 
 import importlib.util
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -25,7 +26,21 @@ def test_own_diagram_prints_the_final_goal_error_last(tmp_path):
     lines = _run("own_diagram.py", cwd=tmp_path)
     assert lines[-1].startswith("final goal error ")
     assert float(lines[-1].split()[-1]) < 1.0  # err13 over the 13 goal entries (0.50 measured)
-    assert lines[-2] == "59 of 59 updates made (none skipped)"
+    assert lines[-2] == "59 of 59 updates made, 0 skipped"
+
+
+def test_the_readme_example_runs_and_prints_the_final_goal_error(tmp_path):
+    readme = (ROOT / "README.md").read_text()
+    code = re.search(r"```python\n(.*?)```", readme, re.DOTALL).group(1)
+    (tmp_path / "readme_example.py").write_text(code)
+    environment = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
+    completed = subprocess.run(
+        [sys.executable, "readme_example.py"], cwd=tmp_path, env=environment, capture_output=True,
+        text=True, timeout=300, check=False,
+    )  # fmt: skip
+    assert completed.returncode == 0, completed.stderr
+    last = completed.stdout.strip().splitlines()[-1]
+    assert last.startswith("final goal error ") and float(last.split()[-1]) < 1.0
 
 
 def test_replay_csv_writes_a_recording_and_finds_its_goal(tmp_path):

@@ -1,0 +1,72 @@
+"""The README and docs/ stand on their own: short README, commands CI runs, links that resolve."""
+
+import re
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+README = (ROOT / "README.md").read_text()
+DOCS = sorted((ROOT / "docs").glob("*.md"))
+#: Pages that another change adds; links to them are allowed before they exist.
+PAGES_IN_PROGRESS = {"docs/drake-systems.md"}
+#: Modules being rewritten that still cite the internal design brief; remove each once fixed.
+CITATIONS_NOT_YET_REMOVED = {
+    "oip_drake/diagrams.py",
+    "oip_drake/ekf.py",
+    "oip_drake/estimator.py",
+    "oip_drake/pdp.py",
+    "oip_drake/systems/plant.py",
+}
+
+
+def _quick_start_commands() -> list[str]:
+    section = README.split("## Quick start", 1)[1].split("\n## ", 1)[0]
+    return re.findall(r"```bash\n(.*?)\n```", section, re.DOTALL)
+
+
+def test_readme_is_at_most_300_lines():
+    assert len(README.splitlines()) <= 300
+
+
+def test_quick_start_is_two_single_line_commands_that_make_a_venv_and_ci_runs_the_second():
+    commands = _quick_start_commands()
+    assert len(commands) == 2 and all("\n" not in command for command in commands)
+    assert all(
+        command.startswith("python3 -m venv .venv && . .venv/bin/activate && ") for command in commands
+    )
+    ci = (ROOT / ".ci" / "run").read_text()
+    assert commands[1] in ci.splitlines()
+    assert '"$status" -eq 5' in ci and "exit 1" in ci  # no tests collected is a failure
+
+
+def test_known_limitations_come_before_the_quick_start():
+    assert README.index("## Known limitations") < README.index("## Quick start")
+    for section in ("## Performance", "## OCP solver"):
+        assert section in README
+
+
+def test_nothing_shipped_cites_documents_the_package_does_not_ship():
+    shipped = [
+        ROOT / "README.md",
+        *DOCS,
+        *(ROOT / "oip_drake").rglob("*.py"),
+        *(ROOT / "examples").rglob("*"),
+    ]
+    for path in shipped:
+        if str(path.relative_to(ROOT)) in CITATIONS_NOT_YET_REMOVED:
+            continue
+        if path.is_file() and path.suffix in (".md", ".py", ".json"):
+            text = path.read_text()
+            assert "DESIGN" not in text and "../shared" not in text, path
+
+
+@pytest.mark.parametrize("page", [ROOT / "README.md", *DOCS], ids=lambda path: path.name)
+def test_relative_links_resolve(page):
+    for target in re.findall(r"\]\(([^)#\s]+)(?:#[^)]*)?\)", page.read_text()):
+        if "://" in target:
+            continue
+        resolved = (page.parent / target).resolve()
+        if str(resolved.relative_to(ROOT)) in PAGES_IN_PROGRESS:
+            continue
+        assert resolved.exists(), f"{page.name}: {target}"
