@@ -1,6 +1,7 @@
 """Replay of recordings made by our own simulator, partial measurements in scenarios, the CLI."""
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -11,7 +12,15 @@ from oip_drake.diagrams import build_intention_prediction_diagram, simulate
 from oip_drake.models import get_model
 from oip_drake.models.quadrotor_hardware import QuadrotorHardware
 from oip_drake.recordings import euler_from_quaternion, read_recording, write_recording
-from oip_drake.replay import DEFAULT_MEMORY, ReplaySettings, replay, snapshot_steps
+from oip_drake.replay import (
+    DEFAULT_MEMORY,
+    DEFAULT_P0,
+    DEFAULT_P0_GOAL_POSITION,
+    DEFAULT_R,
+    ReplaySettings,
+    replay,
+    snapshot_steps,
+)
 from oip_drake.scenarios import Scenario, ScenarioError, reference_scenario
 
 DT = 0.1
@@ -264,7 +273,12 @@ def test_cli_columns_duplicates_and_the_memory_default(tmp_path, capsys):
                      "--no-plots"]) == 0  # fmt: skip
     assert json.loads((out / "results.json").read_text())["memory"] == DEFAULT_MEMORY
     replay_parser = cli._parser()._subparsers._group_actions[0].choices["replay"]
-    assert f"(default {DEFAULT_MEMORY})" in " ".join(replay_parser.format_help().split())
+    text = " ".join(replay_parser.format_help().split())
+    assert f"(default: {DEFAULT_MEMORY})" in text
+    for option, default in (("--P0 P0", DEFAULT_P0), ("--P0-goal P0_GOAL", DEFAULT_P0_GOAL_POSITION),
+                            ("--R R", DEFAULT_R)):  # fmt: skip
+        shown = re.search(rf"{option} [^(]*\(default: ([^)]+)\)", text).group(1)
+        assert float(shown) == default, (option, shown)
 
 
 def test_replay_shares_plain_and_the_hardware_quadrotor_checks_its_constant():
