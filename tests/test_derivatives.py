@@ -64,7 +64,7 @@ def test_hamiltonian_hessians_match_finite_differences_of_autodiff_gradients():
 
 
 def test_quadrotor_equations_match_design_section_4():
-    """Spot values of the model of DESIGN section 4 (hover, pure roll moment, attitude cost)."""
+    """Spot values of the quadrotor model (hover, pure roll moment, attitude cost)."""
     model = get_model("quadrotor")
     theta = model.default_theta()
     p = theta[:6]

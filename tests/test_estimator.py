@@ -1,4 +1,4 @@
-"""The whole pipeline against the reference code's numbers (DESIGN section 6) and convergence."""
+"""The whole pipeline against the reference code's numbers (docs/reproduction.md) and convergence."""
 
 import numpy as np
 import pytest
