@@ -33,7 +33,16 @@ except (ImportError, AttributeError):  # pragma: no cover - other numpy builds
 
 @dataclass
 class LQProblem:
-    """The LQ data along N stages, in the variable order z_k = (u_k, x_k)."""
+    """The LQ data along N stages, in the variable order z_k = (u_k, x_k).
+
+    Args:
+        dynamics: [G_k F_k] of each stage (N, n, m + n).
+        hessian: [[H_uu H_ux], [H_xu H_xx]] of each stage (N, m + n, m + n).
+        linear: the columns of [q_u; q_x] of each stage (N, m + n, c).
+        forcing: the columns of f_k, the affine term of the dynamics (N, n, c).
+        final_hessian: H_N (n, n).
+        final_linear: the columns of q_N (n, c).
+    """
 
     dynamics: np.ndarray  # (N, n, m + n): [G_k F_k]
     hessian: np.ndarray  # (N, m + n, m + n): [[H_uu H_ux], [H_xu H_xx]]
@@ -51,7 +60,15 @@ class LQProblem:
 
 @dataclass
 class LQPolicy:
-    """The solution of an :class:`LQProblem`: u_k = K_k x_k + feedforward_k (one column each)."""
+    """The solution of an :class:`LQProblem`: u_k = K_k x_k + feedforward_k (one column each).
+
+    Args:
+        gains: K_k (N, m, n).
+        feedforward: one feedforward term per column (N, m, c).
+        control_hessian: Q_uu of each stage, regularised as solved (N, m, m).
+        control_gradient: Q_u of each stage and column (N, m, c).
+        values: the value function [S_k | L_k] of each stage k = 0 .. N (N + 1, n, n + c).
+    """
 
     gains: np.ndarray  # (N, m, n)
     feedforward: np.ndarray  # (N, m, c)
@@ -75,8 +92,9 @@ def stage_problem(
 ) -> LQProblem:
     """Assembles an :class:`LQProblem` from per-stage blocks (columns in the last axis).
 
-    ``hessians`` is (H_xx, H_xu, H_uu); ``linear_x`` (N, n, c), ``linear_u`` (N, m, c),
-    ``forcing`` (N, n, c), ``final_linear`` (n, c).
+    ``F`` (N, n, n) and ``G`` (N, n, m) are the dynamics Jacobians, ``hessians`` is (H_xx, H_xu,
+    H_uu); ``linear_x`` (N, n, c), ``linear_u`` (N, m, c), ``forcing`` (N, n, c); ``final_hessian``
+    (n, n) and ``final_linear`` (n, c).
     """
     H_xx, H_xu, H_uu = hessians
     horizon, n, m = G.shape

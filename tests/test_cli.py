@@ -1,6 +1,8 @@
 """The command line: simulate, error messages, diagrams; everything headless."""
 
+import argparse
 import json
+from importlib import metadata
 from pathlib import Path
 
 import matplotlib
@@ -44,3 +46,74 @@ def test_committed_diagrams_match_the_builders(name):
     committed = json.loads((ROOT / "diagrams" / f"{name}.structure.json").read_text())
     assert diagram_structure(canonical_diagrams()[name]) == committed
     assert (ROOT / "diagrams" / f"{name}.dot").read_text().startswith("digraph")
+
+
+NEW_USER_MISTAKES = [
+    ("horizon", 10**9),
+    ("goal", 1e300),
+    ("dt", 1e-300),
+    ("dt", 100),
+    ("P0", 1e300),
+]
+
+
+@pytest.mark.parametrize("field, value", NEW_USER_MISTAKES, ids=[f"{f}={v!r}" for f, v in NEW_USER_MISTAKES])
+def test_absurd_scenario_values_fail_before_the_run(field, value, tmp_path, capsys):
+    scenario = {
+        "name": "absurd",
+        "horizon": 20,
+        "memory": 5,
+        "goal_schedule": [{"step": 0, "goal": [1, 2, 1]}],
+    }
+    if field == "goal":
+        scenario["goal_schedule"][0]["goal"] = [value, 2, 1]
+    elif field == "P0":
+        scenario["filter"] = {"P0": value}
+    else:
+        scenario[field] = value
+    path = tmp_path / "absurd.json"
+    path.write_text(json.dumps(scenario))
+    assert main(["simulate", str(path), "--out", str(tmp_path / "out"), "--no-plots"]) == 2
+    error = capsys.readouterr().err.strip().splitlines()
+    assert len(error) == 1 and "Traceback" not in error[0], error
+    assert error[0].startswith("oip-drake simulate: error: "), error
+    assert ("goal_schedule[0].goal[0]" if field == "goal" else field) in error[0], error
+    assert not (tmp_path / "out").exists()
+
+
+def _subcommands():
+    from oip_drake.cli import _parser
+
+    parser = _parser()
+    (action,) = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+    return action.choices
+
+
+def test_version_comes_from_the_package_metadata(capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        main(["--version"])
+    assert exit_info.value.code == 0
+    assert capsys.readouterr().out.strip() == f"oip-drake {metadata.version('oip-drake')}"
+
+
+@pytest.mark.parametrize("name", sorted(_subcommands()))
+def test_every_subcommand_has_a_description_and_every_option_its_default(name):
+    command = _subcommands()[name]
+    assert command.description and len(command.description) > 40
+    for action in command._actions:
+        if isinstance(action, argparse._HelpAction) or not action.option_strings:
+            continue
+        assert action.help, (name, action.option_strings)
+        if action.help is not argparse.SUPPRESS and not action.required:
+            assert "default" in action.help, (name, action.option_strings, action.help)
+
+
+def test_diagram_without_graphviz_says_so_and_writes_the_same_dot(tmp_path, monkeypatch, capsys):
+    import shutil
+
+    monkeypatch.setattr(shutil, "which", lambda program: None)
+    assert main(["diagram", "--out", str(tmp_path)]) == 0
+    assert "'dot' program was not found" in capsys.readouterr().err
+    assert not list(tmp_path.glob("*.svg"))
+    for name in ("simulation", "replay"):
+        assert (tmp_path / f"{name}.dot").read_text() == (ROOT / "diagrams" / f"{name}.dot").read_text()

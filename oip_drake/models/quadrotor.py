@@ -1,4 +1,4 @@
-"""The quadrotor of the paper and of the reference code (DESIGN section 4)."""
+"""The quadrotor of the paper and of the authors' reference code: 13 states, four rotor thrusts."""
 
 from __future__ import annotations
 
@@ -16,7 +16,8 @@ INPUT_NAMES = ("f1", "f2", "f3", "f4")
 
 
 def rotation_matrix(q):
-    """Body-to-inertial rotation of the Hamilton quaternion q = [w, x, y, z] (unit form)."""
+    """Body-to-inertial rotation matrix (3 x 3) of the Hamilton quaternion ``q`` = [w, x, y, z]
+    (the unit-quaternion formula, used as is for non-unit q)."""
     w, x, y, z = q
     return np.array(
         [
@@ -28,7 +29,7 @@ def rotation_matrix(q):
 
 
 def quaternion_rate(q, w):
-    """q' = 1/2 Omega(w) q."""
+    """q' = 1/2 Omega(w) q for the quaternion ``q`` and the body rate ``w``."""
     wx, wy, wz = w
     omega = np.array(
         [
@@ -42,11 +43,12 @@ def quaternion_rate(q, w):
 
 
 def attitude_error(q, q_goal):
-    """3 - trace(R(q_g)' R(q)): zero when the attitudes agree."""
+    """3 - trace(R(q_g)' R(q)) of the quaternions ``q`` and ``q_goal``: zero when they agree."""
     return 3 - np.trace(rotation_matrix(q_goal).T.dot(rotation_matrix(q)))
 
 
 def squared_norm(v):
+    """v . v, for any scalar type."""
     return v.dot(v)
 
 
@@ -55,6 +57,9 @@ class Quadrotor(ControlModel):
 
     State [r, v, q, w] (13), input [f1..f4], theta = [Jx, Jy, Jz, mass, l, c, w_thrust,
     w_r, w_v, w_q, w_w, r_g, v_g, q_g, w_g] (24). Gravity is a constant of the model.
+
+    Args:
+        gravity: g in m/s^2 (default 10, the paper's and the reference code's).
     """
 
     name = "quadrotor"
@@ -71,6 +76,8 @@ class Quadrotor(ControlModel):
     goal_position_indices = (0, 1, 2)
     position_state_indices = (0, 1, 2)
     velocity_state_indices = (3, 4, 5)
+    #: The sample periods this model is meant for (the reference scenarios use 0.15 s).
+    dt_range = (1e-3, 0.5)
 
     def __init__(self, gravity: float = GRAVITY):
         self.gravity = positive_number(gravity, "gravity")
@@ -117,7 +124,7 @@ class Quadrotor(ControlModel):
         return x0
 
     def normalised_state(self, x: np.ndarray) -> np.ndarray:
-        """The state with its quaternion (entries 6..9) scaled to unit norm."""
+        """The state ``x`` with its quaternion (entries 6..9) scaled to unit norm."""
         out = np.array(x, dtype=float)
         norm = np.linalg.norm(out[6:10])
         if norm > 0:
