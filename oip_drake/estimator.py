@@ -39,11 +39,11 @@ RESIDUAL_CONVENTIONS = ("paper", "reference-code")
 #: Algorithm 1 as printed; the reference-code convention always uses it).
 START_STATES = ("estimated", "observed")
 
-#: The estimator's Newton settings: warm-started solves of the reference scenarios converge in
-#: at most 13 iterations, so a warm solve still unconverged after 30 is counted as failed (the
-#: update is skipped) instead of spending 100 iterations on it. Cold solves (the first ones, or
-#: from noisy start states) keep the cap of 100.
-ESTIMATOR_SOLVER_OPTIONS = NewtonOptions(warm_max_iterations=30)
+#: The estimator's Newton settings. Warm-started solves converge in 1-4 iterations on clean data
+#: and in up to about 40 under noise, so a warm solve still unconverged after 40 is counted as
+#: failed (the update is skipped). Cold solves (the first one, and after a failed solve) from a
+#: noisy start state need up to about 130 (measured at uniform noise 1.0), so they may take 300.
+ESTIMATOR_SOLVER_OPTIONS = NewtonOptions(max_iterations=300, warm_max_iterations=40)
 
 #: Status strings reported by each update.
 STATUS_INITIAL = "initial"
@@ -321,6 +321,10 @@ class ShiftingHorizonEstimator:
 
         def finish(status: str, **details) -> tuple[EstimatorState, UpdateReport]:
             """Reports ``new_state`` (theta and P held unless updated); ``details`` are report fields."""
+            if status == STATUS_SKIPPED_SOLVER and new_state.start_estimate is not None:
+                # Rule: a failed solve re-anchors the start state at the observations next time;
+                # else (a fixed window, as OCIL's) the same failing problem would return.
+                new_state.start_window = -1
             report = self._report(step, status, new_state)
             for name, value in details.items():
                 setattr(report, name, value)

@@ -48,12 +48,6 @@ SAMPLE_PERIOD = 0.15
 #: T_m of the shifting horizon in every study.
 SHIFTING_MEMORY = 10
 
-#: Newton iterations per estimator update in the studies: a warm-started update converges in
-#: 1-4 iterations, so the warm cap bounds the cost of the updates that do not converge (they are
-#: skipped either way); the first, cold solve of a noisy trial may need up to about 80.
-SOLVER_MAX_ITERATIONS = 100
-SOLVER_WARM_MAX_ITERATIONS = 20
-
 _THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 
 
@@ -222,17 +216,14 @@ def compact_record(spec: TrialSpec, results: SimulationResults, trajectory: bool
 def run_trial(spec: TrialSpec) -> dict:
     """Builds the scenario of trial ``spec``, simulates it through the Drake diagram, returns its record."""
     from oip_drake.diagrams import simulate
-    from oip_drake.ocp import NewtonOptions
+    from oip_drake.estimator import ESTIMATOR_SOLVER_OPTIONS
 
     experiment = get_experiment(spec.experiment)
     start = time.perf_counter()
     scenario = experiment.scenario(spec)
     keep = spec.index < experiment.trajectory_trials
     snapshots = experiment.snapshot_steps(scenario) if keep else ()
-    options = NewtonOptions(
-        max_iterations=SOLVER_MAX_ITERATIONS, warm_max_iterations=SOLVER_WARM_MAX_ITERATIONS
-    )
-    results = simulate(scenario, snapshot_steps=snapshots, solver_options=options)
+    results = simulate(scenario, snapshot_steps=snapshots, solver_options=ESTIMATOR_SOLVER_OPTIONS)
     record = compact_record(spec, results, trajectory=keep)
     record["timing"]["wall_seconds"] = time.perf_counter() - start
     return record
