@@ -404,8 +404,13 @@ class ModelDerivatives:
     # --- evaluators used by the solvers -----------------------------------------------------
 
     def step(self, x: np.ndarray, u: np.ndarray, theta: np.ndarray) -> np.ndarray:
-        """F(x, u; theta) for a single state ``x`` (n,) and input ``u`` (m,) (fast float path)."""
-        return self._step(x, u, theta)
+        """One step of the discrete dynamics for a single state ``x`` and input ``u`` under ``theta``
+        (fast Python-float path). Where Python's float arithmetic raises (``math.sin(inf)``, a
+        division by zero), the result is NaN, as numpy's would be."""
+        try:
+            return self._step(x, u, theta)
+        except (ArithmeticError, ValueError):
+            return np.full(self.state_size, np.nan)
 
     def running_cost(self, x: np.ndarray, u: np.ndarray, theta: np.ndarray) -> np.ndarray:
         """The running cost of each stage (N,) of the trajectory ``x``, ``u`` under ``theta``."""
@@ -427,8 +432,13 @@ class ModelDerivatives:
         return self._parameter_terms(x, u, lam, theta)
 
     def final(self, x: np.ndarray, theta: np.ndarray):
-        """(h, h_x, h_xx, h_xtheta) at the final state ``x`` (n,) under ``theta``."""
-        h, h_x, h_xx, h_xtheta = self._final(x, theta)
+        """(h, h_x, h_xx, h_xtheta) at the final state ``x`` (n,) under ``theta``; NaN where
+        Python's float arithmetic raises."""
+        try:
+            h, h_x, h_xx, h_xtheta = self._final(x, theta)
+        except (ArithmeticError, ValueError):
+            n, s = self.state_size, self.parameter_size
+            return float("nan"), np.full(n, np.nan), np.full((n, n), np.nan), np.full((n, s), np.nan)
         return float(h), h_x, h_xx, h_xtheta
 
     def hamiltonian_gradients(self, x, u, lam, theta):

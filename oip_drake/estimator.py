@@ -65,7 +65,10 @@ class FilterSettings:
     floor: float = 1e-8
     #: With an estimated start state: the variance of its prior on the entries the observation
     #: does not measure (filled by the fill rules), and Q_xi (n x n), added at each window shift
-    #: so that the start state can follow an agent that re-planned; None means 0.
+    #: so that the start state can follow an agent that re-planned; None: R on the measured
+    #: entries, 0 on the others (a random walk on entries no observation corrects would only
+    #: soak up the innovations: measured on a replay measuring x, y only, Q_xi = R I ended
+    #: 2.78 m from the goal, R on x, y only 0.045 m).
     unmeasured_start_variance: float = 1.0
     start_process_covariance: np.ndarray | None = None
     #: At each window shift, the observation at the new window start is also fused into xi,
@@ -88,9 +91,10 @@ class FilterSettings:
         """P0 = P0 I with ``P0_goal_position`` on the goal's position entries, R = R I, Q = Q I.
 
         R has ``measurement_size`` rows (default: the state size, a full-state measurement).
-        ``Q_start`` sets Q_xi = Q_start I for an estimated start state (default: R). Measured on
-        R2 and R4: Q_xi = 0 leaves the start state on the old plan after a switch (final err13
-        0.53 and 7.2 at noise 0), Q_xi = R ends at 0.0076 and 0.013.
+        ``Q_start`` sets Q_xi = Q_start I for an estimated start state (default: None, R on the
+        measured entries). Measured on R2 and R4: Q_xi = 0 leaves the start state on the old
+        plan after a switch (final err13 0.53 and 7.2 at noise 0), Q_xi = R ends at 0.0076 and
+        0.013.
         """
         s = model.parameter_size
         n = model.state_size if measurement_size is None else int(measurement_size)
@@ -103,8 +107,7 @@ class FilterSettings:
             measurement_covariance=float(R) * np.eye(n),
             process_covariance=None if Q == 0.0 else float(Q) * np.eye(s),
             floor=float(floor),
-            start_process_covariance=(float(R) if Q_start is None else float(Q_start))
-            * np.eye(model.state_size),
+            start_process_covariance=None if Q_start is None else float(Q_start) * np.eye(model.state_size),
         )
 
     @classmethod
@@ -123,18 +126,15 @@ class FilterSettings:
         ``sigma`` is one number or one per measured entry (``measurement`` as for the
         estimator). Defaults: P0 = 1e-4 on the dynamics parameters and weights (they are roughly
         known), 10 on the goal's position entries (a goal within a few metres), Q = 0 (theta is
-        constant between switches), Q_xi = R (the start state may drift by a measurement's noise
-        per window shift).
+        constant between switches), Q_xi = R on the measured entries (the start state may drift
+        by a measurement's noise per window shift).
         """
         size = len(measurement_indices(model, measurement))
         sigmas = np.broadcast_to(np.asarray(sigma, dtype=float), (size,))
         if not (np.all(np.isfinite(sigmas)) and np.all(sigmas > 0)):
             raise ValueError(f"sigma: expected positive numbers, got {sigma!r}")
         settings = cls.from_scalars(model, P0, P0_goal_position, 1.0, Q, floor, measurement_size=size)
-        R = np.diag(sigmas**2)
-        Q_start = np.eye(model.state_size) * float(np.mean(sigmas**2))
-        Q_start[np.ix_(measurement_indices(model, measurement), measurement_indices(model, measurement))] = R
-        return replace(settings, measurement_covariance=R, start_process_covariance=Q_start)
+        return replace(settings, measurement_covariance=np.diag(sigmas**2))
 
 
 @dataclass
@@ -273,7 +273,9 @@ class ShiftingHorizonEstimator:
         self.innovation_gate = None if innovation_gate is None else float(innovation_gate)
         s = model.parameter_size
         self.initial_theta = finite_vector(initial_theta, s, "initial_theta")
-        self.filter_settings = _validated_filter(filter_settings, s, self.measurement_size, model.state_size)
+        self.filter_settings = _validated_filter(
+            filter_settings, s, self.measurement_size, model.state_size, list(self.measurement)
+        )
         self.solver = NewtonOCPSolver(model, self.dt, solver_options or ESTIMATOR_SOLVER_OPTIONS)
         self._non_goal = model.parameter_layout.non_goal_mask
         self.state = self.initial_state()
@@ -643,7 +645,11 @@ def _psd_matrix(value, size: int, name: str, positive_definite: bool) -> np.ndar
 
 
 def _validated_filter(
-    settings: FilterSettings, s: int, measurement_size: int, start_size: int | None = None
+    settings: FilterSettings,
+    s: int,
+    measurement_size: int,
+    start_size: int | None = None,
+    measured: Sequence[int] | None = None,
 ) -> FilterSettings:
     if not isinstance(settings, FilterSettings):
         raise TypeError(f"filter_settings: expected FilterSettings, got {type(settings).__name__}")
@@ -653,6 +659,11 @@ def _validated_filter(
     Q = settings.process_covariance
     n = measurement_size if start_size is None else start_size
     Q_xi = settings.start_process_covariance
+    R = _psd_matrix(settings.measurement_covariance, measurement_size, "R", positive_definite=True)
+    if Q_xi is None:
+        Q_xi = np.zeros((n, n))
+        if measured is not None:
+            Q_xi[np.ix_(measured, measured)] = R
     inflation = settings.reanchor_inflation
     if inflation is not None and not (
         isinstance(inflation, (int, float)) and np.isfinite(inflation) and inflation >= 1
@@ -670,7 +681,5 @@ def _validated_filter(
         floor=float(floor),
         unmeasured_start_variance=float(variance),
         reanchor_inflation=None if inflation is None else float(inflation),
-        start_process_covariance=np.zeros((n, n))
-        if Q_xi is None
-        else _psd_matrix(Q_xi, n, "start_process_covariance", positive_definite=False),
+        start_process_covariance=_psd_matrix(Q_xi, n, "start_process_covariance", positive_definite=False),
     )

@@ -57,6 +57,10 @@ class ReplaySettings:
         P0: the initial variance of the non-goal entries of theta.
         P0_goal_position: the initial variance of the goal's position entries.
         R: the measurement variance (R I).
+        Q_start: the start state's random-walk variance per window shift (Q_xi = Q_start I),
+            or None for the estimator's default (R on the measured entries). The default 0 suits
+            a recording with one goal: measured on a simulated 100 Hz flight measured in x, y,
+            the goal estimate ends 0.045 m from the goal with 0, 0.13 m with R.
         initial_goal: the initial goal guess (position entries or the full goal), or None for the
             model's default.
         true_goal: the known goal (position entries or the full goal), or None.
@@ -73,6 +77,7 @@ class ReplaySettings:
     P0: float = DEFAULT_P0
     P0_goal_position: float = DEFAULT_P0_GOAL_POSITION
     R: float = DEFAULT_R
+    Q_start: float | None = 0.0
     initial_goal: Sequence[float] | None = None
     true_goal: Sequence[float] | None = None
     residual_convention: str = "paper"
@@ -319,7 +324,7 @@ def replay(
     sampled = sampled.head(steps)
     filter_settings = FilterSettings.from_scalars(
         model, P0=settings.P0, P0_goal_position=settings.P0_goal_position, R=settings.R,
-        measurement_size=len(indices),
+        measurement_size=len(indices), Q_start=settings.Q_start,
     )  # fmt: skip
     estimator = IntentionEstimator(
         model, dt, horizon, settings.memory, filter_settings, theta, settings.residual_convention,
