@@ -69,8 +69,9 @@ def run_estimator(name: str, horizon: int, memory: int | None, schedule, convent
     theta0 = model.default_theta().copy()
     theta0[model.parameter_layout.goal_slice] = model.default_goal_guess()
     estimator = ShiftingHorizonEstimator(
-        model, 0.15, horizon, memory, theta0, FilterSettings.from_scalars(model), convention
-    )
+        model, dt=0.15, horizon=horizon, memory=memory, initial_theta=theta0,
+        filter_settings=FilterSettings.from_scalars(model), residual_convention=convention,
+    )  # fmt: skip
     reports = [estimator.update(states[k]) for k in range(horizon)][1:]
     goal = model.goal_from_position(schedule[-1][1])
 

@@ -25,8 +25,8 @@ def canonical_diagrams() -> dict[str, Diagram]:
     simulation = build_intention_prediction_diagram(scenario).diagram
     model = scenario.model_instance()
     estimator = IntentionEstimator(
-        model, scenario.dt, scenario.horizon, scenario.memory, scenario.filter_settings(model),
-        scenario.initial_theta(model),
+        model, dt=scenario.dt, horizon=scenario.horizon, memory=scenario.memory,
+        initial_theta=scenario.initial_theta(model), filter_settings=scenario.filter_settings(model),
     )  # fmt: skip
     times = scenario.dt * np.arange(3)
     recording = np.tile(model.default_initial_state(), (3, 1))

@@ -2,9 +2,14 @@
 
 Simulation diagram::
 
-    GoalSwitchingAgent --thrusts--> plant --state--> ObservationNoise --observation--> IntentionEstimator
+    GoalSwitchingAgent --<input>--> plant --state--> ObservationNoise --observation--> IntentionEstimator
           ^                            |
           +----------state-------------+
+
+(``<input>`` is named after the model's input, e.g. ``thrusts``.) One built diagram serves every
+scenario of the same structure (:func:`structure_key`): :meth:`SimulationDiagram.create_context`
+puts a scenario's true dynamics, start state, goal schedule, noise seed and initial guess into a
+fresh Context.
 
 Replay diagram: a ``TrajectorySource`` of recorded states feeding the ``IntentionEstimator``.
 
@@ -34,7 +39,7 @@ from oip_drake.systems.agent import GoalSwitchingAgent
 from oip_drake.systems.estimator import STATUS_FIELDS, STATUS_NAMES, IntentionEstimator
 from oip_drake.systems.lifetime import release
 from oip_drake.systems.noise import ObservationNoise
-from oip_drake.systems.plant import ModelPlant, QuadrotorPlant
+from oip_drake.systems.plant import make_plant, plant_state_port_name, set_plant_parameters, set_plant_state
 
 DIAGRAM_NAMES = ("simulation", "replay")
 
@@ -53,19 +58,62 @@ class SimulationDiagram:
     estimator: IntentionEstimator | None = None
     loggers: dict[str, VectorLogSink] = field(default_factory=dict)
 
-    def create_context(self, seed: int | None = None):
-        """A default context; ``seed`` (default: the scenario's) seeds the observation noise."""
+    #: True when the plant is the scenario's own (not a user-supplied one): create_context then
+    #: sets its dynamics parameters and start state.
+    own_plant: bool = True
+
+    def create_context(self, seed: int | None = None, scenario: Scenario | None = None):
+        """A fresh context for ``scenario`` (default: the one the diagram was built for).
+
+        ``scenario`` must have the diagram's structure (:func:`structure_key`); its true
+        dynamics parameters and start state go to the plant, its true theta and goal schedule to
+        the agent, its initial guess (theta_0, P0) to the estimator and its noise seed (or
+        ``seed``) to the observation noise.
+        """
+        scenario = self.scenario if scenario is None else scenario
         context = self.diagram.CreateDefaultContext()
+        if scenario is None:
+            return context
+        if self.scenario is not None and structure_key(scenario) != structure_key(self.scenario):
+            raise ValueError(
+                f"scenario {scenario.name!r}: its structure differs from the diagram's "
+                f"({self.scenario.name!r}); build a diagram for it"
+            )
+        model = self.model
+        true_theta = scenario.true_theta_array(model)
+        if self.plant is not None and self.own_plant:
+            plant_context = self.plant.GetMyMutableContextFromRoot(context)
+            dynamics = true_theta[model.parameter_layout.slices["dynamics"]]
+            set_plant_parameters(model, self.plant, plant_context, dynamics)
+            set_plant_state(model, self.plant, plant_context, scenario.initial_state_array(model))
+        if self.agent is not None:
+            agent_context = self.agent.GetMyMutableContextFromRoot(context)
+            self.agent.set_true_theta(agent_context, true_theta)
+            self.agent.set_goal_schedule(agent_context, scenario.goal_schedule_full(model))
         if self.noise is not None:
-            noise_seed = self.scenario.noise.seed if seed is None else seed
+            noise_seed = scenario.noise.seed if seed is None else seed
             self.noise.set_seed(self.noise.GetMyMutableContextFromRoot(context), noise_seed)
+        if self.estimator is not None:
+            estimator_context = self.estimator.GetMyMutableContextFromRoot(context)
+            self.estimator.set_initial_theta(estimator_context, scenario.initial_theta(model))
+            self.estimator.set_initial_covariance(
+                estimator_context, scenario.filter_settings(model).initial_covariance
+            )
         return context
 
 
-def _plant_for(model: ControlModel, dt: float, initial_state: np.ndarray):
-    if model.name == "quadrotor":
-        return QuadrotorPlant(dt, initial_state, model)
-    return ModelPlant(model, dt, initial_state, "input")
+def structure_key(scenario: Scenario) -> tuple:
+    """What fixes the structure of a scenario's simulation diagram.
+
+    Scenarios with equal keys share one built diagram; they may differ in name, true theta,
+    start state, goals (not their number), noise seed, initial guess and P0.
+    """
+    settings = scenario.filter
+    return (
+        scenario.model, scenario.dt, scenario.horizon, scenario.memory, scenario.noise.kind,
+        scenario.noise.sigma, settings.R, settings.Q, settings.floor, scenario.residual_convention,
+        scenario.measurement, len(scenario.goal_schedule),
+    )  # fmt: skip
 
 
 def build_intention_prediction_diagram(
@@ -73,23 +121,27 @@ def build_intention_prediction_diagram(
 ) -> SimulationDiagram:
     """The simulation diagram of ``scenario``: agent, plant, observation noise, estimator, loggers.
 
-    ``plant`` replaces the default plant built from the scenario's model (it needs one input
-    port for the agent's input and a ``state`` output port). ``solver_options`` configure the
+    The plant is the scenario model's (:func:`oip_drake.systems.plant.make_plant`) with the
+    scenario's true dynamics parameters and start state as its defaults. ``plant`` replaces it
+    (it needs an input port named ``model.input_port_name`` and a state output port named
+    ``state``, and keeps its own parameters and state). ``solver_options`` configure the
     estimator's Newton OCP solver (default: :class:`~oip_drake.ocp.NewtonOptions`).
     """
     if not isinstance(scenario, Scenario):
         raise TypeError(f"scenario: expected a Scenario, got {type(scenario).__name__}")
     model = scenario.model_instance()
     dt = scenario.dt
+    true_theta = scenario.true_theta_array(model)
+    own_plant = plant is None
+    if own_plant:
+        dynamics = true_theta[model.parameter_layout.slices["dynamics"]]
+        plant = make_plant(model, dt, scenario.initial_state_array(model), dynamics)
+    state_port = plant_state_port_name(model) if own_plant else "state"
     builder = DiagramBuilder()
-    plant = builder.AddNamedSystem(
-        "plant", plant or _plant_for(model, dt, scenario.initial_state_array(model))
-    )
+    plant = builder.AddNamedSystem("plant", plant)
     agent = builder.AddNamedSystem(
         "agent",
-        GoalSwitchingAgent(
-            model, dt, scenario.horizon, scenario.true_theta_array(model), scenario.goal_schedule_full(model)
-        ),
+        GoalSwitchingAgent(model, dt, scenario.horizon, true_theta, scenario.goal_schedule_full(model)),
     )
     measured = scenario.measurement_indices(model)
     noise = builder.AddNamedSystem(
@@ -99,24 +151,27 @@ def build_intention_prediction_diagram(
     estimator = builder.AddNamedSystem(
         "intention_estimator",
         IntentionEstimator(
-            model, dt, scenario.horizon, scenario.memory, scenario.filter_settings(model),
-            scenario.initial_theta(model), scenario.residual_convention, solver_options, measurement=measured,
+            model, dt=dt, horizon=scenario.horizon, memory=scenario.memory,
+            initial_theta=scenario.initial_theta(model), filter_settings=scenario.filter_settings(model),
+            residual_convention=scenario.residual_convention, solver_options=solver_options,
+            measurement=measured,
         ),
     )  # fmt: skip
-    builder.Connect(agent.get_output_port(0), plant.get_input_port(0))
-    builder.Connect(plant.GetOutputPort("state"), agent.get_input_port(0))
+    state = plant.GetOutputPort(state_port)
+    builder.Connect(agent.GetOutputPort(model.input_port_name), plant.GetInputPort(model.input_port_name))
+    builder.Connect(state, agent.GetInputPort("state"))
     if scenario.measurement == "full":
-        builder.Connect(plant.GetOutputPort("state"), noise.get_input_port(0))
+        builder.Connect(state, noise.GetInputPort("state"))
     else:
         # y = S x: the measured entries of the plant's state, before the noise.
         selector = builder.AddNamedSystem(
             "measurement", MatrixGain(selection_matrix(measured, model.state_size))
         )
-        builder.Connect(plant.GetOutputPort("state"), selector.get_input_port(0))
-        builder.Connect(selector.get_output_port(0), noise.get_input_port(0))
-    builder.Connect(noise.GetOutputPort("observation"), estimator.get_input_port(0))
+        builder.Connect(state, selector.get_input_port())
+        builder.Connect(selector.get_output_port(), noise.GetInputPort("state"))
+    builder.Connect(noise.GetOutputPort("observation"), estimator.GetInputPort("observation"))
     loggers = {
-        "true_state": LogVectorOutput(plant.GetOutputPort("state"), builder, dt),
+        "true_state": LogVectorOutput(state, builder, dt),
         "observation": LogVectorOutput(noise.GetOutputPort("observation"), builder, dt),
         "true_goal": LogVectorOutput(agent.GetOutputPort("current_goal"), builder, dt),
     }
@@ -125,7 +180,9 @@ def build_intention_prediction_diagram(
         logger.set_name(f"{name}_logger")
     diagram = builder.Build()
     diagram.set_name("intention_prediction")
-    return SimulationDiagram(diagram, model, scenario, plant, agent, noise, None, estimator, loggers)
+    return SimulationDiagram(
+        diagram, model, scenario, plant, agent, noise, None, estimator, loggers, own_plant=own_plant
+    )
 
 
 def _log_estimator(builder, estimator: IntentionEstimator, dt: float) -> dict[str, VectorLogSink]:
@@ -168,7 +225,7 @@ def build_replay_diagram(
         observations = recording.observations(estimator.model, estimator.estimator.measurement)
     times = np.asarray(times, dtype=float)
     observations = np.asarray(observations, dtype=float)
-    size = estimator.get_input_port(0).size()
+    size = estimator.GetInputPort("observation").size()
     if observations.ndim != 2 or observations.shape[1] != size:
         raise ValueError(f"observations: expected shape (K, {size}), got {observations.shape}")
     if times.shape != (observations.shape[0],) or times.shape[0] < 2 or np.any(np.diff(times) <= 0):
@@ -180,8 +237,8 @@ def build_replay_diagram(
     trajectory = PiecewisePolynomial.ZeroOrderHold(breaks, np.vstack([observations, observations[-1:]]).T)
     source = builder.AddNamedSystem("recording", TrajectorySource(trajectory))
     builder.AddNamedSystem("intention_estimator", estimator)
-    builder.Connect(source.get_output_port(0), estimator.get_input_port(0))
-    loggers = {"observation": LogVectorOutput(source.get_output_port(0), builder, estimator.dt)}
+    builder.Connect(source.get_output_port(), estimator.GetInputPort("observation"))
+    loggers = {"observation": LogVectorOutput(source.get_output_port(), builder, estimator.dt)}
     loggers.update(_log_estimator(builder, estimator, estimator.dt))
     for name, logger in loggers.items():
         logger.set_name(f"{name}_logger")
@@ -298,16 +355,23 @@ def simulate(
     seed: int | None = None,
     snapshot_steps: tuple[int, ...] = (),
     solver_options: NewtonOptions | None = None,
+    handles: SimulationDiagram | None = None,
 ) -> SimulationResults:
     """Simulates ``scenario`` through its Drake diagram with the Simulator (headless).
 
     ``seed`` overrides the scenario's noise seed. The estimator's predicted trajectory is kept
     at each step of ``snapshot_steps``. ``solver_options`` configure the estimator's OCP solver.
+    ``handles``: a built diagram of the same structure to reuse (a fresh Context is made for
+    ``scenario``; ``solver_options`` are then the diagram's); without it one is built, used and
+    released.
     """
-    handles = build_intention_prediction_diagram(scenario, solver_options=solver_options)
+    own = handles is None
+    if own:
+        handles = build_intention_prediction_diagram(scenario, solver_options=solver_options)
     try:
         steps = scenario.horizon
-        context = handles.create_context(seed)
+        context = handles.create_context(seed, scenario)
+        handles.estimator.profile.clear()
         simulator = Simulator(handles.diagram, context)
         simulator.Initialize()
         estimator_context = handles.estimator.GetMyContextFromRoot(context)
@@ -316,9 +380,12 @@ def simulate(
             simulator.AdvanceTo((k + 0.25) * scenario.dt)
             predicted[k] = np.array(handles.estimator.get_memory(estimator_context).predicted_trajectory)
         simulator.AdvanceTo(steps * scenario.dt)
-        return results_from_logs(handles, context, steps, predicted)
+        results = results_from_logs(handles, context, steps, predicted)
+        results.scenario = scenario
+        return results
     finally:
-        release(handles.diagram)  # nothing of the diagram escapes; see oip_drake.systems.lifetime
+        if own:
+            release(handles.diagram)  # nothing of the diagram escapes; see oip_drake.systems.lifetime
 
 
 def _full_size(observation: np.ndarray, handles: SimulationDiagram) -> np.ndarray:
@@ -341,6 +408,7 @@ def results_from_logs(handles: SimulationDiagram, context, steps: int, predicted
     difference = goal_estimate - true_goal
     positions = list(model.goal_position_indices)
     code = STATUS_FIELDS.index("code")
+    timings = handles.estimator.profile.series(steps)
     return SimulationResults(
         scenario=handles.scenario,
         steps=np.arange(steps),
@@ -348,7 +416,7 @@ def results_from_logs(handles: SimulationDiagram, context, steps: int, predicted
         true_goal=true_goal,
         goal_error=np.sum(difference**2, axis=1),
         goal_position_error=np.sum(difference[:, positions] ** 2, axis=1),
-        update_seconds=status[:, STATUS_FIELDS.index("update_seconds")],
+        update_seconds=timings["update_seconds"],
         solver_iterations=status[:, STATUS_FIELDS.index("solver_iterations")].astype(int),
         theta=theta,
         parameter_variance=variance,
@@ -356,8 +424,5 @@ def results_from_logs(handles: SimulationDiagram, context, steps: int, predicted
         true_state=logged(handles, context, "true_state", steps),
         observation=_full_size(logged(handles, context, "observation", steps), handles),
         predicted_trajectories=predicted or {},
-        timings={
-            name: status[:, STATUS_FIELDS.index(name)]
-            for name in ("ocp_seconds", "pdp_seconds", "filter_seconds")
-        },
+        timings={name: timings[name] for name in ("ocp_seconds", "pdp_seconds", "filter_seconds")},
     )

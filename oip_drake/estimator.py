@@ -137,6 +137,9 @@ class UpdateReport:
 class ShiftingHorizonEstimator:
     """Online estimator of theta (and so of the goal) from observations of the agent's state.
 
+    Every argument after ``model`` is keyword-only (the same as
+    :class:`~oip_drake.systems.IntentionEstimator`'s, in the same order).
+
     Args:
         model: the agent's control model.
         dt: the sample period (s).
@@ -162,6 +165,7 @@ class ShiftingHorizonEstimator:
     def __init__(
         self,
         model: ControlModel,
+        *,
         dt: float,
         horizon: int,
         memory: int | None,

@@ -93,6 +93,9 @@ class ControlModel(abc.ABC):
     #: order), or () when the state has none. With positions measured and these not, the
     #: estimator fills them by finite differences of the measured positions.
     velocity_state_indices: tuple[int, ...] = ()
+    #: The name of the input vector: the plant's input port and the agent's output port are named
+    #: after it (snake_case noun, e.g. ``"thrusts"``).
+    input_port_name: str = "input"
 
     @property
     def state_size(self) -> int:

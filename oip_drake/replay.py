@@ -273,7 +273,8 @@ def replay(
         measurement_size=len(indices),
     )  # fmt: skip
     estimator = IntentionEstimator(
-        model, dt, horizon, settings.memory, filter_settings, theta, settings.residual_convention,
+        model, dt=dt, horizon=horizon, memory=settings.memory, initial_theta=theta,
+        filter_settings=filter_settings, residual_convention=settings.residual_convention,
         measurement=indices,
     )  # fmt: skip
     handles = build_replay_diagram(sampled, estimator)
@@ -299,7 +300,7 @@ def replay(
         theta=logged(handles, context, "parameter_estimate", steps),
         covariance=logged(handles, context, "parameter_covariance", steps).reshape(steps, s, s),
         status=[STATUS_NAMES.get(int(c), "unknown") for c in status[:, STATUS_FIELDS.index("code")]],
-        update_seconds=status[:, STATUS_FIELDS.index("update_seconds")],
+        update_seconds=estimator.profile.series(steps)["update_seconds"],
         solver_iterations=status[:, STATUS_FIELDS.index("solver_iterations")].astype(int),
         observation=logged(handles, context, "observation", steps),
         recorded_state=sampled.states(model),

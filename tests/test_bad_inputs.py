@@ -19,7 +19,7 @@ from oip_drake.ocp_program import MathematicalProgramOCPSolver
 from oip_drake.systems import IntentionEstimator
 from oip_drake.systems.agent import GoalSwitchingAgent
 from oip_drake.systems.noise import ObservationNoise
-from oip_drake.systems.plant import ModelPlant, QuadrotorPlant
+from oip_drake.systems.plant import ModelPlant
 
 Q = get_model("quadrotor")
 THETA = Q.default_theta()
@@ -161,9 +161,10 @@ BAD_INPUTS = [
         ValueError,
         "goal_schedule",
     ),
-    ("plant dt", lambda: ModelPlant(Q, 0.0, np.zeros(13), "input"), ValueError, "dt"),
-    ("plant state size", lambda: ModelPlant(Q, 0.15, np.zeros(3), "input"), ValueError, "initial_state"),
-    ("quadrotor plant NaN", lambda: QuadrotorPlant(0.15, np.full(13, np.nan)), ValueError, "initial_state"),
+    ("plant dt", lambda: ModelPlant(Q, 0.0, np.zeros(13)), ValueError, "dt"),
+    ("plant state size", lambda: ModelPlant(Q, 0.15, np.zeros(3)), ValueError, "initial_state"),
+    ("quadrotor plant NaN", lambda: ModelPlant(Q, 0.15, np.full(13, np.nan)), ValueError, "initial_state"),
+    ("plant parameters size", lambda: ModelPlant(Q, 0.15, None, np.ones(2)), ValueError, "dynamics block"),
     ("port size mismatch", connect_full_state_to_position_estimator, RuntimeError, "observation"),
 ]
 

@@ -13,9 +13,9 @@ R4_REFERENCE = {49: 0.80, 79: 1.62, 100: 4.27, 119: 0.54}
 
 def run(model, states, horizon, memory, convention, settings=None, theta0=None):
     estimator = ShiftingHorizonEstimator(
-        model, 0.15, horizon, memory,
-        default_guess(model) if theta0 is None else theta0,
-        settings or FilterSettings.from_scalars(model), convention,
+        model, dt=0.15, horizon=horizon, memory=memory,
+        initial_theta=default_guess(model) if theta0 is None else theta0,
+        filter_settings=settings or FilterSettings.from_scalars(model), residual_convention=convention,
     )  # fmt: skip
     return [estimator.update(states[k]) for k in range(horizon)]
 
@@ -65,7 +65,9 @@ def test_point_mass_estimator_converges_from_wrong_guess(point_mass):
     theta0[:5] *= (1.3, 0.7, 1.2, 0.8, 1.25)
     theta0[model.parameter_layout.goal_slice] = (-1.0, 1.0, 0.0, 0.0)
     settings = FilterSettings.from_scalars(model, P0=1e-3, P0_goal_position=10.0, R=1e-6)
-    estimator = ShiftingHorizonEstimator(model, 0.1, horizon, 10, theta0, settings)
+    estimator = ShiftingHorizonEstimator(
+        model, dt=0.1, horizon=horizon, memory=10, initial_theta=theta0, filter_settings=settings
+    )
     reports = [estimator.update(states[k]) for k in range(horizon)]
     final_error = np.linalg.norm(reports[-1].goal[:2] - np.array([3.0, -2.0]))
     initial_error = np.linalg.norm(theta0[5:7] - np.array([3.0, -2.0]))
@@ -74,7 +76,14 @@ def test_point_mass_estimator_converges_from_wrong_guess(point_mass):
 
 def test_report_contents_and_window(quadrotor, r2_states):
     settings = FilterSettings.from_scalars(quadrotor)
-    estimator = ShiftingHorizonEstimator(quadrotor, 0.15, 100, 10, default_guess(quadrotor), settings)
+    estimator = ShiftingHorizonEstimator(
+        quadrotor,
+        dt=0.15,
+        horizon=100,
+        memory=10,
+        initial_theta=default_guess(quadrotor),
+        filter_settings=settings,
+    )
     first = estimator.update(r2_states[0])
     assert first.status == "initial" and first.skipped
     for k in range(1, 15):
@@ -87,17 +96,37 @@ def test_report_contents_and_window(quadrotor, r2_states):
     assert report.covariance.shape == (24, 24) and report.solver_iterations >= 1
     assert estimator.window(5) == (0, 5)
     reference = ShiftingHorizonEstimator(
-        quadrotor, 0.15, 100, 10, default_guess(quadrotor), settings, "reference-code"
+        quadrotor,
+        dt=0.15,
+        horizon=100,
+        memory=10,
+        initial_theta=default_guess(quadrotor),
+        filter_settings=settings,
+        residual_convention="reference-code",
     )
     assert reference.window(10) == (0, 10) and reference.window(11) == (0, 10)
     assert reference.window(30) == (19, 10)
-    ocil = ShiftingHorizonEstimator(quadrotor, 0.15, 100, None, default_guess(quadrotor), settings)
+    ocil = ShiftingHorizonEstimator(
+        quadrotor,
+        dt=0.15,
+        horizon=100,
+        memory=None,
+        initial_theta=default_guess(quadrotor),
+        filter_settings=settings,
+    )
     assert ocil.window(50) == (0, 50)
 
 
 def test_advance_is_pure(quadrotor, r2_states):
     settings = FilterSettings.from_scalars(quadrotor)
-    estimator = ShiftingHorizonEstimator(quadrotor, 0.15, 100, 10, default_guess(quadrotor), settings)
+    estimator = ShiftingHorizonEstimator(
+        quadrotor,
+        dt=0.15,
+        horizon=100,
+        memory=10,
+        initial_theta=default_guess(quadrotor),
+        filter_settings=settings,
+    )
     state = estimator.initial_state()
     for k in range(4):
         state, _ = estimator.advance(state, r2_states[k])
@@ -133,7 +162,21 @@ def test_constructor_rejects_bad_arguments(quadrotor, kwargs, field):
 def test_bad_filter_matrices_are_rejected(quadrotor):
     bad = FilterSettings(initial_covariance=-np.eye(24), measurement_covariance=np.eye(13))
     with pytest.raises(ValueError, match="P0"):
-        ShiftingHorizonEstimator(quadrotor, 0.15, 100, 10, default_guess(quadrotor), bad)
+        ShiftingHorizonEstimator(
+            quadrotor,
+            dt=0.15,
+            horizon=100,
+            memory=10,
+            initial_theta=default_guess(quadrotor),
+            filter_settings=bad,
+        )
     bad = FilterSettings(initial_covariance=np.eye(24), measurement_covariance=np.zeros((13, 13)))
     with pytest.raises(ValueError, match="R"):
-        ShiftingHorizonEstimator(quadrotor, 0.15, 100, 10, default_guess(quadrotor), bad)
+        ShiftingHorizonEstimator(
+            quadrotor,
+            dt=0.15,
+            horizon=100,
+            memory=10,
+            initial_theta=default_guess(quadrotor),
+            filter_settings=bad,
+        )

@@ -18,9 +18,9 @@ def make(model, horizon=100, memory=10, theta0=None, settings=None, **kwargs):
         size = len(measurement_indices(model, kwargs.get("measurement")))
         settings = FilterSettings.from_scalars(model, measurement_size=size)
     return ShiftingHorizonEstimator(
-        model, 0.15, horizon, memory,
-        default_guess(model) if theta0 is None else theta0,
-        settings, **kwargs,
+        model, dt=0.15, horizon=horizon, memory=memory,
+        initial_theta=default_guess(model) if theta0 is None else theta0,
+        filter_settings=settings, **kwargs,
     )  # fmt: skip
 
 

@@ -15,7 +15,7 @@ from oip_drake.diagrams import build_intention_prediction_diagram, logged, run_t
 from oip_drake.estimator import FilterSettings, ShiftingHorizonEstimator
 from oip_drake.models import get_model
 from oip_drake.scenarios import reference_scenario
-from oip_drake.systems import GoalSwitchingAgent, IntentionEstimator, ModelPlant, QuadrotorPlant
+from oip_drake.systems import GoalSwitchingAgent, IntentionEstimator, ModelPlant
 
 SHORT = reference_scenario("r2").with_overrides(
     name="short", horizon=40, goal_schedule=[(0, (2.0, 10.0, 1.0)), (15, (10.0, 5.0, 1.0))], memory=10
@@ -28,8 +28,9 @@ def test_diagram_equals_estimator_driven_by_hand(convention):
     results = simulate(scenario)
     model = scenario.model_instance()
     estimator = ShiftingHorizonEstimator(
-        model, scenario.dt, scenario.horizon, scenario.memory, scenario.initial_theta(model),
-        scenario.filter_settings(model), convention,
+        model, dt=scenario.dt, horizon=scenario.horizon, memory=scenario.memory,
+        initial_theta=scenario.initial_theta(model), filter_settings=scenario.filter_settings(model),
+        residual_convention=convention,
     )  # fmt: skip
     by_hand = np.array([estimator.update(y).theta for y in results.observation])
     np.testing.assert_allclose(results.theta, by_hand, rtol=0, atol=1e-9)
@@ -43,7 +44,7 @@ def test_diagram_equals_estimator_driven_by_hand(convention):
 
 
 def test_plant_autodiff_jacobian_matches_finite_differences():
-    plant = QuadrotorPlant(0.15)
+    plant = ModelPlant(get_model("quadrotor"), 0.15)
     plant_ad = plant.ToAutoDiffXd()
     assert plant.ToSymbolic() is not None
     rng = np.random.default_rng(3)
@@ -73,8 +74,10 @@ def test_plant_autodiff_jacobian_matches_finite_differences():
 def test_mass_parameter_is_per_context():
     handles = build_intention_prediction_diagram(SHORT)
     heavy, light = handles.create_context(), handles.create_context()
-    handles.plant.set_mass(handles.plant.GetMyMutableContextFromRoot(heavy), 1.3)
-    assert handles.plant.get_mass(handles.plant.GetMyContextFromRoot(light)) == 1.0
+    p = handles.plant.get_dynamics_parameters(handles.plant.GetMyContextFromRoot(heavy))
+    p[3] = 1.3
+    handles.plant.set_dynamics_parameters(handles.plant.GetMyMutableContextFromRoot(heavy), p)
+    assert handles.plant.get_dynamics_parameters(handles.plant.GetMyContextFromRoot(light))[3] == 1.0
     steps = SHORT.horizon
     heavy, light = run_to_end(handles, steps, heavy), run_to_end(handles, steps, light)
     x_heavy = logged(handles, heavy, "true_state", steps)
@@ -133,9 +136,13 @@ def test_estimator_in_a_user_built_point_mass_diagram():
     guess = true_theta.copy()
     guess[model.parameter_layout.goal_slice] = (0.0, 0.0, 0.0, 0.0)
     settings = FilterSettings.from_scalars(model, P0=1e-6, P0_goal_position=10.0, R=1e-6)
-    estimator = builder.AddSystem(IntentionEstimator(model, dt, horizon, 8, settings, guess))
-    builder.Connect(agent.GetOutputPort("thrusts"), plant.get_input_port(0))
-    builder.Connect(plant.GetOutputPort("state"), agent.get_input_port(0))
+    estimator = builder.AddSystem(
+        IntentionEstimator(
+            model, dt=dt, horizon=horizon, memory=8, initial_theta=guess, filter_settings=settings
+        )
+    )
+    builder.Connect(agent.GetOutputPort("force"), plant.GetInputPort("force"))
+    builder.Connect(plant.GetOutputPort("state"), agent.GetInputPort("state"))
     builder.Connect(plant.GetOutputPort("state"), estimator.GetInputPort("observation"))
     diagram = builder.Build()
     simulator = Simulator(diagram)
@@ -163,11 +170,11 @@ def test_estimator_fed_by_a_trajectory_source(quadrotor, r2_states):
     estimator = builder.AddSystem(
         IntentionEstimator(
             quadrotor,
-            scenario.dt,
-            100,
-            10,
-            scenario.filter_settings(quadrotor),
-            scenario.initial_theta(quadrotor),
+            dt=scenario.dt,
+            horizon=100,
+            memory=10,
+            initial_theta=scenario.initial_theta(quadrotor),
+            filter_settings=scenario.filter_settings(quadrotor),
         )
     )
     builder.Connect(source.get_output_port(0), estimator.get_input_port(0))
@@ -178,11 +185,11 @@ def test_estimator_fed_by_a_trajectory_source(quadrotor, r2_states):
     context = estimator.GetMyContextFromRoot(simulator.get_context())
     by_hand = ShiftingHorizonEstimator(
         quadrotor,
-        scenario.dt,
-        100,
-        10,
-        scenario.initial_theta(quadrotor),
-        scenario.filter_settings(quadrotor),
+        dt=scenario.dt,
+        horizon=100,
+        memory=10,
+        initial_theta=scenario.initial_theta(quadrotor),
+        filter_settings=scenario.filter_settings(quadrotor),
     )
     for k in range(steps):
         by_hand.update(r2_states[k])
@@ -196,7 +203,12 @@ def test_estimator_fed_by_a_trajectory_source(quadrotor, r2_states):
 def test_port_names_and_size_mismatch_caught_at_build_time(quadrotor):
     scenario = reference_scenario("r2")
     estimator = IntentionEstimator(
-        quadrotor, 0.15, 100, 10, scenario.filter_settings(quadrotor), scenario.initial_theta(quadrotor)
+        quadrotor,
+        dt=0.15,
+        horizon=100,
+        memory=10,
+        initial_theta=scenario.initial_theta(quadrotor),
+        filter_settings=scenario.filter_settings(quadrotor),
     )
     names = [estimator.get_output_port(i).get_name() for i in range(estimator.num_output_ports())]
     assert names == [

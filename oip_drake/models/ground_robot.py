@@ -20,6 +20,7 @@ class GroundRobot(ControlModel):
 
     name = "ground-robot"
     state_names = ("x", "y", "psi")
+    input_port_name = "velocity_command"
     input_names = ("u1", "u2", "u3")
     parameter_layout = ParameterLayout(
         [

@@ -16,6 +16,7 @@ class PlanarPointMass(ControlModel):
 
     name = "point-mass"
     state_names = ("px", "py", "vx", "vy")
+    input_port_name = "force"
     input_names = ("fx", "fy")
     parameter_layout = ParameterLayout(
         [

@@ -59,6 +59,7 @@ class Quadrotor(ControlModel):
 
     name = "quadrotor"
     state_names = STATE_NAMES
+    input_port_name = "thrusts"
     input_names = INPUT_NAMES
     parameter_layout = ParameterLayout(
         [

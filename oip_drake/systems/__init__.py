@@ -1,11 +1,11 @@
-"""Drake LeafSystems: plants, observation noise, the goal-switching agent, the intention estimator."""
+"""Drake LeafSystems: the plant, observation noise, the goal-switching agent, the intention estimator."""
 
 from oip_drake.systems.agent import GoalSwitchingAgent
-from oip_drake.systems.estimator import STATUS_CODES, STATUS_FIELDS, IntentionEstimator
+from oip_drake.systems.estimator import STATUS_CODES, STATUS_FIELDS, IntentionEstimator, UpdateProfile
 from oip_drake.systems.noise import ObservationNoise
-from oip_drake.systems.plant import ModelPlant, ModelPlant_, QuadrotorPlant, QuadrotorPlant_
+from oip_drake.systems.plant import ModelPlant, ModelPlant_, make_plant
 
 __all__ = [
     "STATUS_CODES", "STATUS_FIELDS", "GoalSwitchingAgent", "IntentionEstimator", "ModelPlant",
-    "ModelPlant_", "ObservationNoise", "QuadrotorPlant", "QuadrotorPlant_",
+    "ModelPlant_", "ObservationNoise", "UpdateProfile", "make_plant",
 ]  # fmt: skip

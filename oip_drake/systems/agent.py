@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import LeafSystem
+from pydrake.systems.framework import BasicVector, LeafSystem
 
 from oip_drake.agent import AGENT_SOLVER_OPTIONS, goal_at, normalise_goal_schedule, plan
 from oip_drake.model import ControlModel
@@ -35,13 +35,19 @@ class GoalSwitchingAgent(LeafSystem):
     period before each sample time, once the plant has reached x[k], so that the plant's update
     at k dt already uses the new plan.
 
+    The true theta and the goal schedule are numeric parameters of the Context
+    (:meth:`set_true_theta`, :meth:`set_goal_schedule`; the constructor's values are the
+    defaults), so one agent serves many trials. A context's schedule has as many entries as the
+    constructor's. The output port of the agent's input is named after the model's input
+    (``model.input_port_name``, e.g. ``thrusts``).
+
     .. pydrake_system::
 
         name: GoalSwitchingAgent
         input_ports:
         - state
         output_ports:
-        - thrusts
+        - <model.input_port_name>
         - current_goal
     """
 
@@ -59,23 +65,22 @@ class GoalSwitchingAgent(LeafSystem):
         dt = positive_number(dt, "dt")
         if not (isinstance(horizon, (int, np.integer)) and horizon >= 1):
             raise ValueError(f"horizon: expected an integer >= 1, got {horizon!r}")
-        theta = np.array(true_theta, dtype=float).reshape(-1)
-        if theta.shape != (model.parameter_size,) or not np.all(np.isfinite(theta)):
-            raise ValueError(f"true_theta: expected {model.parameter_size} finite numbers")
         self.model = model
         self.dt = float(dt)
         self.horizon = int(horizon)
-        self.true_theta = theta
-        self.schedule = normalise_goal_schedule(model, goal_schedule)
-        self.switch_steps = {step for step, _ in self.schedule}
+        theta = self._checked_theta(true_theta)
+        schedule = normalise_goal_schedule(model, goal_schedule)
+        self.schedule_size = len(schedule)
         self._solver = NewtonOCPSolver(model, self.dt, AGENT_SOLVER_OPTIONS)
         n, m = model.state_size, model.input_size
-        empty = AgentPlan(0, 0, np.tile(model.nominal_input(theta), (self.horizon, 1)), self.schedule[0][1])
+        empty = AgentPlan(0, 0, np.tile(model.nominal_input(theta), (self.horizon, 1)), schedule[0][1])
         self._plan_index = self.DeclareAbstractState(AbstractValue.Make(empty))
-        self.DeclareVectorInputPort("state", n)
-        ticket = {self.abstract_state_ticket(self._plan_index)}
+        self._theta_index = self.DeclareNumericParameter(BasicVector(theta))
+        self._schedule_index = self.DeclareNumericParameter(BasicVector(self._flat_schedule(schedule)))
+        self._state_input = self.DeclareVectorInputPort("state", n)
+        ticket = {self.abstract_state_ticket(self._plan_index), self.all_parameters_ticket()}
         self.DeclareVectorOutputPort(
-            "thrusts", m, weak_method(self._calc_thrusts), prerequisites_of_calc=ticket
+            model.input_port_name, m, weak_method(self._calc_input), prerequisites_of_calc=ticket
         )
         self.DeclareVectorOutputPort(
             "current_goal", model.goal_size, weak_method(self._calc_goal), prerequisites_of_calc=ticket
@@ -83,13 +88,47 @@ class GoalSwitchingAgent(LeafSystem):
         self.DeclareInitializationUnrestrictedUpdateEvent(weak_method(self._initialize))
         self.DeclarePeriodicUnrestrictedUpdateEvent(self.dt, 0.5 * self.dt, weak_method(self._advance))
 
+    def _checked_theta(self, true_theta) -> np.ndarray:
+        theta = np.array(true_theta, dtype=float).reshape(-1)
+        if theta.shape != (self.model.parameter_size,) or not np.all(np.isfinite(theta)):
+            raise ValueError(f"true_theta: expected {self.model.parameter_size} finite numbers")
+        return theta
+
+    def _flat_schedule(self, schedule: list[tuple[int, np.ndarray]]) -> np.ndarray:
+        return np.concatenate([np.concatenate([[step], goal]) for step, goal in schedule])
+
     def get_plan(self, context) -> AgentPlan:
         return context.get_abstract_state(self._plan_index).get_value()
 
+    def get_true_theta(self, context) -> np.ndarray:
+        return context.get_numeric_parameter(self._theta_index).CopyToVector()
+
+    def set_true_theta(self, context, true_theta) -> None:
+        """Sets the agent's true theta in ``context`` (its goal entries are not used)."""
+        context.get_mutable_numeric_parameter(self._theta_index).SetFromVector(
+            self._checked_theta(true_theta)
+        )
+
+    def get_goal_schedule(self, context) -> list[tuple[int, np.ndarray]]:
+        flat = context.get_numeric_parameter(self._schedule_index).CopyToVector()
+        rows = flat.reshape(self.schedule_size, 1 + self.model.goal_size)
+        return [(int(row[0]), row[1:].copy()) for row in rows]
+
+    def set_goal_schedule(self, context, goal_schedule: Sequence) -> None:
+        """Sets the goal schedule in ``context``; it must have as many entries as the constructor's."""
+        schedule = normalise_goal_schedule(self.model, goal_schedule)
+        if len(schedule) != self.schedule_size:
+            raise ValueError(
+                f"goal_schedule: this agent was built for {self.schedule_size} entries, got {len(schedule)}"
+            )
+        context.get_mutable_numeric_parameter(self._schedule_index).SetFromVector(
+            self._flat_schedule(schedule)
+        )
+
     def _plan_from(self, context, step: int) -> AgentPlan:
-        goal = goal_at(self.schedule, step)
-        state = np.array(self.get_input_port(0).Eval(context))
-        solution = plan(self._solver, self.true_theta, goal, state, self.horizon - step)
+        goal = goal_at(self.get_goal_schedule(context), step)
+        state = np.array(self._state_input.Eval(context))
+        solution = plan(self._solver, self.get_true_theta(context), goal, state, self.horizon - step)
         return AgentPlan(step, step, solution.controls, goal)
 
     def _initialize(self, context, state):
@@ -98,19 +137,20 @@ class GoalSwitchingAgent(LeafSystem):
     def _advance(self, context, state):
         current = self.get_plan(context)
         step = current.step + 1
-        if step in self.switch_steps and step < self.horizon:
+        switch_steps = {switch for switch, _ in self.get_goal_schedule(context)}
+        if step in switch_steps and step < self.horizon:
             new = self._plan_from(context, step)
         else:
             new = AgentPlan(step, current.plan_start, current.controls, current.goal)
         state.get_mutable_abstract_state(self._plan_index).set_value(new)
 
-    def _calc_thrusts(self, context, output):
+    def _calc_input(self, context, output):
         current = self.get_plan(context)
         index = current.step - current.plan_start
         if 0 <= index < current.controls.shape[0]:
             output.SetFromVector(current.controls[index])
         else:
-            output.SetFromVector(self.model.nominal_input(self.true_theta))
+            output.SetFromVector(self.model.nominal_input(self.get_true_theta(context)))
 
     def _calc_goal(self, context, output):
         output.SetFromVector(self.get_plan(context).goal)

@@ -3,25 +3,27 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import LeafSystem
+from pydrake.systems.framework import BasicVector, LeafSystem
 
 from oip_drake import estimator as core
+from oip_drake.ekf import apply_floor
 from oip_drake.estimator import EstimatorState, FilterSettings, ShiftingHorizonEstimator, UpdateReport
 from oip_drake.model import ControlModel
 from oip_drake.ocp import NewtonOptions
 from oip_drake.systems.lifetime import weak_method
 
-#: Entries of the ``status`` output, in order.
-STATUS_FIELDS = (
-    "code", "step", "converged", "solver_iterations",
-    "update_seconds", "ocp_seconds", "pdp_seconds", "filter_seconds", "normalised_innovation",
-)  # fmt: skip
-#: The ``code`` entry of ``status``: -1 before the first observation, then one of these.
+#: Entries of the ``status`` output, in order. (Wall-clock timings are not part of the Context;
+#: see :class:`UpdateProfile`.)
+STATUS_FIELDS = ("code", "step", "converged", "solver_iterations", "normalised_innovation")
+#: The status before the first observation (the ``status`` output until the update at step 0).
+STATUS_WAITING = "waiting-for-first-observation"
+#: Every ``code`` the ``status`` output can carry.
 STATUS_CODES = {
+    STATUS_WAITING: -1,
     core.STATUS_INITIAL: 0,
     core.STATUS_UPDATED: 1,
     core.STATUS_SKIPPED_OBSERVATION: 3,
@@ -44,31 +46,65 @@ class EstimatorMemory:
 
 def status_vector(report: UpdateReport | None) -> np.ndarray:
     if report is None:
-        return np.array([-1.0, -1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
-    timings = report.timings
+        return np.array([STATUS_CODES[STATUS_WAITING], -1.0, 0.0, 0.0, 0.0])
     return np.array(
         [
             STATUS_CODES[report.status],
             report.step,
             float(report.converged),
             report.solver_iterations,
-            timings["total"],
-            timings["ocp"],
-            timings["pdp"],
-            timings["filter"],
             report.normalised_innovation if np.isfinite(report.normalised_innovation) else 0.0,
         ]
     )
 
 
+#: The parts of an update :class:`UpdateProfile` times, as ``<part>_seconds``.
+TIMING_PARTS = ("update", "ocp", "pdp", "filter")
+
+
+@dataclass
+class UpdateProfile:
+    """Wall-clock timings of the estimator's updates, kept outside the Context.
+
+    Timings differ from run to run, so they are no part of the State: re-simulating a Context
+    gives a bit-identical state history. The estimator adds one record per update, keyed by the
+    step, to its ``profile``; :meth:`clear` it before a run (with several contexts simulated at
+    once, give each run its own estimator or read the records in between).
+    """
+
+    records: dict[int, dict[str, float]] = field(default_factory=dict)
+
+    def clear(self) -> None:
+        self.records.clear()
+
+    def add(self, step: int, timings: dict[str, float]) -> None:
+        self.records[int(step)] = {
+            "update_seconds": timings["total"],
+            **{f"{part}_seconds": timings[part] for part in TIMING_PARTS[1:]},
+        }
+
+    def series(self, steps: int) -> dict[str, np.ndarray]:
+        """Per step k = 0 .. steps - 1, the seconds of each part (NaN where no update ran)."""
+        out = {f"{part}_seconds": np.full(steps, np.nan) for part in TIMING_PARTS}
+        for step, record in self.records.items():
+            if 0 <= step < steps:
+                for name, value in record.items():
+                    out[name][step] = value
+        return out
+
+
 class IntentionEstimator(LeafSystem):
     """Estimates the goal (and theta) of an observed agent online, once per period dt.
 
-    Wraps :class:`~oip_drake.estimator.ShiftingHorizonEstimator`: at each sample time k dt it
-    takes ``observation`` as the state observed at step k (its measured entries, see
-    ``measurement``) and makes one update. All run-time state (theta, covariance, observation
-    memory, warm start, last status) is abstract state in the Context, so two contexts never
-    share anything.
+    Wraps :class:`~oip_drake.estimator.ShiftingHorizonEstimator` and takes the same arguments in
+    the same order (keyword-only after ``model``): at each sample time k dt it takes
+    ``observation`` as the state observed at step k (its measured entries, see ``measurement``)
+    and makes one update. All run-time state (theta, covariance, observation memory, warm start,
+    last status) is abstract state in the Context, so two contexts never share anything. The
+    initial guess theta_0 and its covariance P0 are numeric parameters of the Context
+    (:meth:`set_initial_theta`, :meth:`set_initial_covariance`; defaults from the constructor),
+    read when the first observation arrives, so one built estimator serves many trials.
+    Wall-clock timings go to :attr:`profile` (an :class:`UpdateProfile`), not to the State.
 
     .. pydrake_system::
 
@@ -91,11 +127,12 @@ class IntentionEstimator(LeafSystem):
     def __init__(
         self,
         model: ControlModel,
+        *,
         dt: float,
         horizon: int,
         memory: int | None,
-        filter_settings: FilterSettings,
         initial_theta: np.ndarray,
+        filter_settings: FilterSettings,
         residual_convention: str = "paper",
         solver_options: NewtonOptions | None = None,
         measurement: str | Sequence[int] | None = None,
@@ -103,16 +140,21 @@ class IntentionEstimator(LeafSystem):
     ):
         LeafSystem.__init__(self)
         self.estimator = ShiftingHorizonEstimator(
-            model, dt, horizon, memory, initial_theta, filter_settings, residual_convention, solver_options,
-            measurement, innovation_gate,
+            model, dt=dt, horizon=horizon, memory=memory, initial_theta=initial_theta,
+            filter_settings=filter_settings, residual_convention=residual_convention,
+            solver_options=solver_options, measurement=measurement, innovation_gate=innovation_gate,
         )  # fmt: skip
         self.model = model
         self.dt = self.estimator.dt
+        self.profile = UpdateProfile()
         n, s = model.state_size, model.parameter_size
-        initial = EstimatorMemory(self.estimator.initial_state(), status_vector(None), np.zeros((0, n)))
+        default = self.estimator.initial_state()
+        initial = EstimatorMemory(default, status_vector(None), np.zeros((0, n)))
         self._memory_index = self.DeclareAbstractState(AbstractValue.Make(initial))
-        self.DeclareVectorInputPort("observation", self.estimator.measurement_size)
-        ticket = {self.abstract_state_ticket(self._memory_index)}
+        self._theta0_index = self.DeclareNumericParameter(BasicVector(self.estimator.initial_theta))
+        self._covariance0_index = self.DeclareNumericParameter(BasicVector(default.covariance.reshape(-1)))
+        self._observation = self.DeclareVectorInputPort("observation", self.estimator.measurement_size)
+        ticket = {self.abstract_state_ticket(self._memory_index), self.all_parameters_ticket()}
         self.DeclareVectorOutputPort(
             "goal_estimate",
             model.goal_size,
@@ -137,18 +179,66 @@ class IntentionEstimator(LeafSystem):
         )
         self.DeclarePeriodicUnrestrictedUpdateEvent(self.dt, 0.0, weak_method(self._update))
 
+    # --- per-context parameters -------------------------------------------------------------
+
+    def get_initial_theta(self, context) -> np.ndarray:
+        return context.get_numeric_parameter(self._theta0_index).CopyToVector()
+
+    def set_initial_theta(self, context, theta) -> None:
+        """Sets theta_0 in ``context`` (used when the first observation arrives)."""
+        s = self.model.parameter_size
+        theta = np.array(theta, dtype=float).reshape(-1)
+        if theta.shape != (s,) or not np.all(np.isfinite(theta)):
+            raise ValueError(f"initial_theta: expected {s} finite numbers")
+        context.get_mutable_numeric_parameter(self._theta0_index).SetFromVector(theta)
+
+    def get_initial_covariance(self, context) -> np.ndarray:
+        s = self.model.parameter_size
+        return context.get_numeric_parameter(self._covariance0_index).CopyToVector().reshape(s, s)
+
+    def set_initial_covariance(self, context, covariance) -> None:
+        """Sets P0 (s x s, symmetric positive semi-definite) in ``context``."""
+        s = self.model.parameter_size
+        matrix = np.array(covariance, dtype=float)
+        if matrix.shape != (s, s) or not np.all(np.isfinite(matrix)):
+            raise ValueError(f"P0: expected a finite {s}x{s} matrix, got shape {matrix.shape}")
+        scale = max(1.0, float(np.abs(matrix).max()))
+        if not np.allclose(matrix, matrix.T, rtol=1e-10, atol=1e-14) or (
+            np.linalg.eigvalsh(matrix).min() < -1e-12 * scale
+        ):
+            raise ValueError("P0: expected a symmetric positive semi-definite matrix")
+        context.get_mutable_numeric_parameter(self._covariance0_index).SetFromVector(matrix.reshape(-1))
+
+    def initial_state(self, context) -> EstimatorState:
+        """The estimator state before any observation, from the parameters in ``context``."""
+        theta = apply_floor(
+            self.get_initial_theta(context),
+            self.model.parameter_layout.non_goal_mask,
+            self.estimator.filter_settings.floor,
+        )
+        return replace(
+            self.estimator.initial_state(), theta=theta, covariance=self.get_initial_covariance(context)
+        )
+
+    # --- state and outputs ------------------------------------------------------------------
+
     def get_memory(self, context) -> EstimatorMemory:
         return context.get_abstract_state(self._memory_index).get_value()
 
+    def current_state(self, context) -> EstimatorState:
+        """The estimator state in ``context`` (before the first update: from its parameters)."""
+        state = self.get_memory(context).state
+        return self.initial_state(context) if state.step < 0 else state
+
     def _calc_goal_estimate(self, context, output) -> None:
-        theta = self.get_memory(context).state.theta
+        theta = self.current_state(context).theta
         output.SetFromVector(theta[self.model.parameter_layout.goal_slice])
 
     def _calc_parameter_estimate(self, context, output) -> None:
-        output.SetFromVector(self.get_memory(context).state.theta)
+        output.SetFromVector(self.current_state(context).theta)
 
     def _calc_parameter_covariance(self, context, output) -> None:
-        output.SetFromVector(self.get_memory(context).state.covariance.reshape(-1))
+        output.SetFromVector(self.current_state(context).covariance.reshape(-1))
 
     def _calc_predicted_trajectory(self, context, output) -> None:
         output.set_value(self.get_memory(context).predicted_trajectory)
@@ -158,8 +248,9 @@ class IntentionEstimator(LeafSystem):
 
     def _update(self, context, state):
         memory = self.get_memory(context)
-        observation = np.array(self.get_input_port(0).Eval(context))
-        new_state, report = self.estimator.advance(memory.state, observation)
+        observation = np.array(self._observation.Eval(context))
+        new_state, report = self.estimator.advance(self.current_state(context), observation)
+        self.profile.add(report.step, report.timings)
         predicted = (
             memory.predicted_trajectory if report.predicted_states is None else report.predicted_states
         )

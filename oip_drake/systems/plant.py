@@ -1,13 +1,18 @@
-"""Discrete-time plants built from a :class:`~oip_drake.model.ControlModel`'s own dynamics code."""
+"""The simulated agent's plant: one generic discrete-time system for any ControlModel.
+
+:class:`ModelPlant` steps a :class:`~oip_drake.model.ControlModel`'s own dynamics code. A model
+adapted from a Drake system (:func:`oip_drake.models.from_drake_system`) brings its own plant,
+the Drake system itself; :func:`make_plant`, :func:`set_plant_parameters` and
+:func:`set_plant_state` work with either kind.
+"""
 
 from __future__ import annotations
 
 import numpy as np
-from pydrake.systems.framework import BasicVector_, LeafSystem_
+from pydrake.systems.framework import BasicVector_, LeafSystem_, System
 from pydrake.systems.scalar_conversion import TemplateSystem
 
 from oip_drake.model import ControlModel
-from oip_drake.models.quadrotor import Quadrotor
 from oip_drake.systems.lifetime import weak_method
 
 
@@ -22,46 +27,60 @@ def _check_plant_arguments(model, dt, initial_state) -> np.ndarray:
     return x0
 
 
+def _dynamics_size(model: ControlModel) -> int:
+    return model.parameter_layout.block("dynamics").size
+
+
 @TemplateSystem.define("ModelPlant_")
 def ModelPlant_(T):
     class Impl(LeafSystem_[T]):
         """The agent's discrete dynamics x[k+1] = x[k] + dt f(x[k], u[k]; p), period dt.
 
-        The dynamics parameters p are a numeric parameter of the Context, so each context can
-        have its own (e.g. mass); the state is the discrete state. Converts to AutoDiffXd and
+        The input port is named after the model's input (``model.input_port_name``, e.g.
+        ``thrusts`` for the quadrotor, ``force`` for the point mass). The dynamics parameters p
+        (the model's ``dynamics`` block of theta) are a numeric parameter of the Context, so each
+        context has its own; the state is the discrete state. Converts to AutoDiffXd and
         Expression.
 
         .. pydrake_system::
 
             name: ModelPlant
             input_ports:
-            - <input_port_name> (model.input_size)
+            - <model.input_port_name>
             output_ports:
-            - state (model.state_size)
+            - state
         """
 
-        def _construct(self, model, dt, initial_state=None, input_port_name="input", converter=None):
+        def _construct(self, model, dt, initial_state=None, dynamics_parameters=None, converter=None):
             LeafSystem_[T].__init__(self, converter)
             x0 = _check_plant_arguments(model, dt, initial_state)
+            if dynamics_parameters is None:
+                p = model.default_theta()[model.parameter_layout.slices["dynamics"]]
+            else:
+                p = _checked_parameters(model, dynamics_parameters)
             self.model = model
             self.dt = float(dt)
             self.initial_state = x0
-            self.input_port_name = input_port_name
-            p = model.default_theta()[model.parameter_layout.slices["dynamics"]]
-            self._parameter_index = self.DeclareNumericParameter(BasicVector_[T](p))
+            self.dynamics_parameters = np.array(p, dtype=float)
+            self._parameter_index = self.DeclareNumericParameter(BasicVector_[T](self.dynamics_parameters))
             self._state_index = self.DeclareDiscreteState(BasicVector_[T](x0))
-            self.DeclareVectorInputPort(input_port_name, model.input_size)
+            self._input = self.DeclareVectorInputPort(model.input_port_name, model.input_size)
             self.DeclareStateOutputPort("state", self._state_index)
             self.DeclarePeriodicDiscreteUpdateEvent(self.dt, 0.0, weak_method(self._step))
 
         def _construct_copy(self, other, converter=None):
             Impl._construct(
-                self, other.model, other.dt, other.initial_state, other.input_port_name, converter=converter
+                self,
+                other.model,
+                other.dt,
+                other.initial_state,
+                other.dynamics_parameters,
+                converter=converter,
             )
 
         def _step(self, context, discrete_state):
             x = context.get_discrete_state(self._state_index).CopyToVector()
-            u = self.get_input_port(0).Eval(context)
+            u = self._input.Eval(context)
             p = context.get_numeric_parameter(self._parameter_index).CopyToVector()
             x_next = self.model.euler_step(np.asarray(x), np.asarray(u), np.asarray(p), self.dt)
             discrete_state.get_mutable_vector(self._state_index).SetFromVector(x_next)
@@ -71,11 +90,12 @@ def ModelPlant_(T):
             return context.get_numeric_parameter(self._parameter_index).CopyToVector()
 
         def set_dynamics_parameters(self, context, p) -> None:
-            p = np.asarray(p)
-            size = self.model.parameter_layout.block("dynamics").size
-            if p.shape != (size,):
-                raise ValueError(f"p: expected {size} numbers, got shape {p.shape}")
-            context.get_mutable_numeric_parameter(self._parameter_index).SetFromVector(p)
+            context.get_mutable_numeric_parameter(self._parameter_index).SetFromVector(
+                _checked_parameters(self.model, p)
+            )
+
+        def get_state(self, context) -> np.ndarray:
+            return context.get_discrete_state(self._state_index).CopyToVector()
 
         def set_state(self, context, x) -> None:
             x = np.asarray(x)
@@ -89,38 +109,54 @@ def ModelPlant_(T):
 ModelPlant = ModelPlant_[None]
 
 
-@TemplateSystem.define("QuadrotorPlant_")
-def QuadrotorPlant_(T):
-    class Impl(ModelPlant_[T]):
-        """The quadrotor of DESIGN section 4 as a discrete-time Drake plant.
-
-        .. pydrake_system::
-
-            name: QuadrotorPlant
-            input_ports:
-            - thrusts (4)
-            output_ports:
-            - state (13)
-
-        Parameters in the Context: [Jx, Jy, Jz, mass, l, c]. State [r, v, q, w].
-        """
-
-        def _construct(self, dt=0.15, initial_state=None, model=None, converter=None):
-            model = Quadrotor() if model is None else model
-            ModelPlant_[T]._construct(self, model, dt, initial_state, "thrusts", converter=converter)
-
-        def _construct_copy(self, other, converter=None):
-            Impl._construct(self, other.dt, other.initial_state, other.model, converter=converter)
-
-        def get_mass(self, context):
-            return self.get_dynamics_parameters(context)[3]
-
-        def set_mass(self, context, mass) -> None:
-            p = self.get_dynamics_parameters(context)
-            p[3] = mass
-            self.set_dynamics_parameters(context, p)
-
-    return Impl
+def _checked_parameters(model: ControlModel, p) -> np.ndarray:
+    p = np.asarray(p)
+    size = _dynamics_size(model)
+    if p.shape != (size,):
+        raise ValueError(
+            f"p: expected {size} numbers (the dynamics block of {model.name}), got shape {p.shape}"
+        )
+    return p
 
 
-QuadrotorPlant = QuadrotorPlant_[None]
+def make_plant(model: ControlModel, dt: float, initial_state=None, dynamics_parameters=None) -> System:
+    """The plant of ``model`` at period ``dt``: a :class:`ModelPlant`, or for a model adapted from
+    a Drake system, that system discretised by Drake (see ``DrakeSystemModel.make_plant``).
+
+    Its input port is named ``model.input_port_name``, its state output ``model.state_port_name``.
+    """
+    maker = getattr(model, "make_plant", None)
+    if maker is not None:
+        return maker(dt, initial_state, dynamics_parameters)
+    return ModelPlant(model, dt, initial_state, dynamics_parameters)
+
+
+def plant_state_port_name(model: ControlModel) -> str:
+    """The name of the plant's state output port."""
+    return getattr(model, "state_port_name", "state")
+
+
+def set_plant_parameters(model: ControlModel, plant: System, context, p) -> None:
+    """Sets the dynamics parameters p (the model's ``dynamics`` block) in the plant's ``context``."""
+    setter = getattr(model, "set_plant_parameters", None)
+    if setter is not None:
+        setter(plant, context, _checked_parameters(model, np.asarray(p, dtype=float)))
+    else:
+        plant.set_dynamics_parameters(context, np.asarray(p, dtype=float))
+
+
+def get_plant_parameters(model: ControlModel, plant: System, context) -> np.ndarray:
+    """The dynamics parameters p in the plant's ``context``."""
+    getter = getattr(model, "get_plant_parameters", None)
+    return getter(plant, context) if getter is not None else plant.get_dynamics_parameters(context)
+
+
+def set_plant_state(model: ControlModel, plant: System, context, x) -> None:
+    """Sets the plant's state in ``context``."""
+    x = np.asarray(x, dtype=float)
+    if x.shape != (model.state_size,):
+        raise ValueError(f"x: expected {model.state_size} numbers, got shape {x.shape}")
+    if isinstance(plant, ModelPlant):
+        plant.set_state(context, x)
+    else:
+        context.SetDiscreteState(x)

@@ -1,0 +1,123 @@
+"""One diagram, many contexts: the scenario reaches the plant, contexts re-simulate bit for bit."""
+
+import inspect
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+
+from oip_drake.diagrams import build_intention_prediction_diagram, logged, run_to_end, simulate
+from oip_drake.estimator import ShiftingHorizonEstimator
+from oip_drake.scenarios import reference_scenario
+from oip_drake.systems import STATUS_CODES, IntentionEstimator
+from oip_drake.systems.estimator import STATUS_WAITING
+from oip_drake.systems.plant import get_plant_parameters
+
+SHORT = reference_scenario("r2").with_overrides(
+    name="short", horizon=12, goal_schedule=[(0, (2.0, 10.0, 1.0)), (6, (10.0, 5.0, 1.0))]
+)
+
+
+def test_every_dynamics_parameter_of_true_theta_reaches_the_plant():
+    model = SHORT.model_instance()
+    true_theta = model.default_theta()
+    dynamics = model.parameter_layout.slices["dynamics"]
+    true_theta[dynamics] = [1.1, 1.2, 1.3, 1.4, 0.5, 0.02]
+    scenario = SHORT.with_overrides(true_theta=tuple(true_theta))
+    handles = build_intention_prediction_diagram(scenario)
+    for context in (handles.diagram.CreateDefaultContext(), handles.create_context()):
+        p = get_plant_parameters(model, handles.plant, handles.plant.GetMyContextFromRoot(context))
+        np.testing.assert_array_equal(p, true_theta[dynamics])
+    # A context made for another scenario of the same structure gets that scenario's dynamics.
+    other = scenario.with_overrides(true_theta=None)
+    context = handles.create_context(scenario=other)
+    p = get_plant_parameters(model, handles.plant, handles.plant.GetMyContextFromRoot(context))
+    np.testing.assert_array_equal(p, model.default_theta()[dynamics])
+
+
+def test_the_plant_flies_the_agents_mass():
+    """The issue's case: with mass 1.3 in true_theta the agent still reaches its goal."""
+    model = SHORT.model_instance()
+    theta = model.default_theta()
+    theta[3] = 1.3
+    scenario = SHORT.with_overrides(
+        horizon=30, goal_schedule=[(0, (2.0, 10.0, 1.0))], true_theta=tuple(theta)
+    )
+    results = simulate(scenario)
+    final = results.true_state[-1, :3]
+    assert np.linalg.norm(final - (2.0, 10.0, 1.0)) < 1.0
+
+
+def test_resimulating_a_context_is_bit_identical():
+    handles = build_intention_prediction_diagram(SHORT)
+    steps = SHORT.horizon
+    context = handles.create_context()
+    start = context.Clone()
+    first = run_to_end(handles, steps, context)
+    again = run_to_end(handles, steps, start)
+    for name in ("true_state", "goal_estimate", "parameter_estimate", "parameter_covariance", "status"):
+        np.testing.assert_array_equal(
+            logged(handles, first, name, steps), logged(handles, again, name, steps), err_msg=name
+        )
+    estimator = handles.estimator
+    a = estimator.get_memory(estimator.GetMyContextFromRoot(first))
+    b = estimator.get_memory(estimator.GetMyContextFromRoot(again))
+    np.testing.assert_array_equal(a.status, b.status)
+    np.testing.assert_array_equal(a.state.covariance, b.state.covariance)
+    # The timings went to the profile, one record per update.
+    assert sorted(estimator.profile.records) == list(range(steps))
+
+
+def test_initial_guess_is_a_context_parameter():
+    handles = build_intention_prediction_diagram(SHORT)
+    model = handles.model
+    estimator = handles.estimator
+    guess = SHORT.initial_theta(model)
+    guess[model.parameter_layout.goal_slice][:3] = (1.0, 2.0, 3.0)
+    context = handles.create_context(scenario=SHORT.with_overrides(initial_guess={"theta": list(guess)}))
+    estimator_context = estimator.GetMyContextFromRoot(context)
+    np.testing.assert_array_equal(
+        estimator.GetOutputPort("goal_estimate").Eval(estimator_context)[:3], (1, 2, 3)
+    )
+    default = handles.create_context()
+    np.testing.assert_array_equal(
+        estimator.GetOutputPort("goal_estimate").Eval(estimator.GetMyContextFromRoot(default))[:3], (0, 0, 0)
+    )
+    with pytest.raises(ValueError, match="P0"):
+        estimator.set_initial_covariance(estimator.GetMyMutableContextFromRoot(context), -np.eye(24))
+
+
+def test_a_scenario_of_another_structure_is_refused():
+    handles = build_intention_prediction_diagram(SHORT)
+    with pytest.raises(ValueError, match="structure"):
+        handles.create_context(scenario=SHORT.with_overrides(memory=5))
+
+
+def test_status_codes_cover_the_status_before_the_first_observation():
+    handles = build_intention_prediction_diagram(SHORT)
+    context = handles.create_context()
+    estimator = handles.estimator
+    status = estimator.GetOutputPort("status").Eval(estimator.GetMyContextFromRoot(context))
+    assert status[0] == STATUS_CODES[STATUS_WAITING] == -1
+    simulator = Simulator(handles.diagram, context)
+    simulator.AdvanceTo(0.5 * SHORT.dt)
+    status = estimator.GetOutputPort("status").Eval(estimator.GetMyContextFromRoot(context))
+    assert status[0] == STATUS_CODES["initial"]
+    assert len(set(STATUS_CODES.values())) == len(STATUS_CODES)
+
+
+def test_both_estimators_take_the_same_keyword_only_arguments():
+    core = list(inspect.signature(ShiftingHorizonEstimator).parameters.values())
+    leaf = list(inspect.signature(IntentionEstimator).parameters.values())
+    assert [p.name for p in core] == [p.name for p in leaf]
+    assert [p.name for p in core[:6]] == [
+        "model",
+        "dt",
+        "horizon",
+        "memory",
+        "initial_theta",
+        "filter_settings",
+    ]
+    assert all(p.kind == inspect.Parameter.KEYWORD_ONLY for p in core[1:] + leaf[1:])
+    with pytest.raises(TypeError):
+        ShiftingHorizonEstimator(SHORT.model_instance(), 0.15, 100, 10)
