@@ -2,7 +2,10 @@
 
 A study runs ``trials`` random cases of every *setting* of an experiment (a noise level, a
 method, a switch interval ...). Each task (setting, trial index) is one simulation through the
-Drake diagram (:func:`oip_drake.diagrams.simulate`); its scenario is a pure function of
+Drake diagram (:func:`oip_drake.diagrams.simulate`). The trials of a setting share one structure,
+so each process builds that diagram once and gives every trial a fresh Context with the trial's
+parameters (:func:`trial_diagram`); the results equal those of a diagram built per trial, bit for
+bit. Its scenario is a pure function of
 (experiment, setting, trial index, base seed, quick), so any trial can be rebuilt and re-run
 alone, and the stored scenario dict of each trial file is checked against it on ``resume``.
 Within one trial index every setting shares the same random case (goal, start velocity, initial
@@ -182,8 +185,39 @@ def compact_record(spec: TrialSpec, results: SimulationResults, trajectory: bool
     return record
 
 
-def run_trial(spec: TrialSpec) -> dict:
-    """Builds the trial's scenario, simulates it through the Drake diagram, returns its record."""
+#: This process's built diagrams, by :func:`oip_drake.diagrams.structure_key` of their scenario.
+_DIAGRAMS: dict[tuple, Any] = {}
+
+
+def trial_diagram(scenario: Scenario):
+    """The simulation diagram for ``scenario``'s structure, built once per process.
+
+    Returns the :class:`~oip_drake.diagrams.SimulationDiagram`; a trial simulates it on a fresh
+    Context that carries the trial's own parameters.
+    """
+    from oip_drake.diagrams import build_intention_prediction_diagram, structure_key
+    from oip_drake.ocp import NewtonOptions
+
+    key = structure_key(scenario)
+    handles = _DIAGRAMS.get(key)
+    if handles is None:
+        options = NewtonOptions(max_iterations=SOLVER_MAX_ITERATIONS)
+        handles = build_intention_prediction_diagram(scenario, solver_options=options)
+        _DIAGRAMS[key] = handles
+    return handles
+
+
+def built_diagrams() -> int:
+    """How many simulation diagrams this process has built for trials."""
+    return len(_DIAGRAMS)
+
+
+def run_trial(spec: TrialSpec, reuse_diagram: bool = True) -> dict:
+    """Builds the trial's scenario, simulates it through the Drake diagram, returns its record.
+
+    With ``reuse_diagram`` (the default) the diagram of the trial's setting is built once per
+    process (:func:`trial_diagram`); without it, a diagram is built for this trial alone.
+    """
     from oip_drake.diagrams import simulate
     from oip_drake.ocp import NewtonOptions
 
@@ -192,8 +226,11 @@ def run_trial(spec: TrialSpec) -> dict:
     scenario = experiment.scenario(spec)
     keep = spec.index < experiment.trajectory_trials
     snapshots = experiment.snapshot_steps(scenario) if keep else ()
-    options = NewtonOptions(max_iterations=SOLVER_MAX_ITERATIONS)
-    results = simulate(scenario, snapshot_steps=snapshots, solver_options=options)
+    if reuse_diagram:
+        results = simulate(scenario, snapshot_steps=snapshots, handles=trial_diagram(scenario))
+    else:
+        options = NewtonOptions(max_iterations=SOLVER_MAX_ITERATIONS)
+        results = simulate(scenario, snapshot_steps=snapshots, solver_options=options)
     record = compact_record(spec, results, trajectory=keep)
     record["timing"]["wall_seconds"] = time.perf_counter() - start
     return record
@@ -1161,6 +1198,7 @@ __all__ = [
     "SerialExecutor",
     "StudyResult",
     "TrialSpec",
+    "built_diagrams",
     "case_seeds",
     "deterministic_part",
     "get_experiment",
@@ -1170,5 +1208,6 @@ __all__ = [
     "run_study",
     "run_trial",
     "switch_steps",
+    "trial_diagram",
     "write_json_atomic",
 ]

@@ -13,10 +13,12 @@ from oip_drake.experiments import (
     EXPERIMENT_NAMES,
     SerialExecutor,
     TrialSpec,
+    built_diagrams,
     case_seeds,
     deterministic_part,
     get_experiment,
     run_study,
+    run_trial,
 )
 from oip_drake.models import get_model
 
@@ -61,6 +63,21 @@ def test_serial_and_parallel_runs_give_identical_trials(tmp_path):
     assert (tmp_path / "serial" / "summary.md").read_text().split("wall time")[0] == (
         tmp_path / "parallel" / "summary.md"
     ).read_text().split("wall time")[0]
+
+
+def test_a_setting_builds_one_diagram_and_its_trials_equal_fresh_builds():
+    specs = [TrialSpec("noise", "normal-0.2", index, 5, quick=True) for index in range(3)]
+    before = built_diagrams()
+    reused = [run_trial(spec) for spec in specs]
+    assert built_diagrams() - before <= 1  # 0 when an earlier test built this setting's diagram
+    assert built_diagrams() >= 1
+    fresh = [run_trial(spec, reuse_diagram=False) for spec in specs]
+    for a, b in zip(reused, fresh, strict=True):
+        assert json.dumps(deterministic_part(a), sort_keys=True) == json.dumps(
+            deterministic_part(b), sort_keys=True
+        )
+    # The trials differ (goal, noise, guess), so the shared diagram did not leak one into another.
+    assert reused[0]["final_goal_estimate"] != reused[1]["final_goal_estimate"]
 
 
 def test_resume_after_an_interruption_computes_only_the_missing_trials(tmp_path):
