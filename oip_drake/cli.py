@@ -37,6 +37,9 @@ def _parser() -> argparse.ArgumentParser:
     simulate.add_argument("--memory", type=_memory, default=argparse.SUPPRESS, help="T_m, or 'none' for OCIL")
     simulate.add_argument("--residual-convention", choices=("paper", "reference-code"), default=None)
     simulate.add_argument("--seed", type=int, default=None, help="override the noise seed")
+    simulate.add_argument(
+        "--meshcat-html", default=None, metavar="FILE", help="also record the run into a Meshcat HTML file"
+    )
 
     demo = commands.add_parser("demo", help="run scenario R2 and write its results and figures")
     demo.add_argument("--out", default="out/demo", help="output folder (default: out/demo)")
@@ -59,7 +62,14 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _simulate(scenario_name: str, out: str | None, plots: bool, overrides: dict, seed: int | None) -> Path:
+def _simulate(
+    scenario_name: str,
+    out: str | None,
+    plots: bool,
+    overrides: dict,
+    seed: int | None,
+    meshcat_html: str | None = None,
+) -> Path:
     from oip_drake.diagrams import simulate
     from oip_drake.scenarios import load_scenario
 
@@ -69,9 +79,14 @@ def _simulate(scenario_name: str, out: str | None, plots: bool, overrides: dict,
     out_dir = Path(out) if out else Path("out") / scenario.name
     print(f"simulating {scenario.name!r}: T = {scenario.horizon}, memory = {scenario.memory}, "
           f"convention = {scenario.residual_convention}", file=sys.stderr)  # fmt: skip
-    results = simulate(scenario, seed=seed, snapshot_steps=_snapshot_steps(scenario))
-    path = results.write_json(out_dir / "results.json")
-    written = [path]
+    kept = _snapshot_steps(scenario)
+    every = tuple(range(scenario.horizon)) if meshcat_html else kept
+    results = simulate(scenario, seed=seed, snapshot_steps=every)
+    written = []
+    if meshcat_html:
+        written.append(_write_meshcat(results, meshcat_html, simulated=True))
+        results.predicted_trajectories = {k: results.predicted_trajectories[k] for k in kept}
+    written.insert(0, results.write_json(out_dir / "results.json"))
     if plots:
         from oip_drake.plotting import save_figures
 
@@ -83,6 +98,16 @@ def _simulate(scenario_name: str, out: str | None, plots: bool, overrides: dict,
     for item in written:
         print(item)
     return out_dir
+
+
+def _write_meshcat(results, path: str, simulated: bool) -> Path:
+    """Records ``results`` into the Meshcat HTML file ``path`` (Meshcat runs on localhost)."""
+    from oip_drake.meshcat_recording import frames_from_replay, frames_from_simulation, write_meshcat_html
+
+    frames = frames_from_simulation(results) if simulated else frames_from_replay(results)
+    written = write_meshcat_html(frames, path)
+    print(f"meshcat recording: {written} ({written.stat().st_size / 1e6:.2f} MB)", file=sys.stderr)
+    return written
 
 
 def _median(values):
@@ -182,6 +207,9 @@ def _add_replay_parser(commands) -> None:
     replay.add_argument("--P0-goal", type=float, default=None, help="P0 on the goal's position entries")
     replay.add_argument("--R", type=float, default=None, help="measurement variance (R = R I)")
     replay.add_argument("--no-plots", action="store_true", help="write results.json only")
+    replay.add_argument(
+        "--meshcat-html", default=None, metavar="FILE", help="also record the replay into a Meshcat HTML file"
+    )
 
 
 def _column_map(text: str | None) -> dict | None:
@@ -226,7 +254,9 @@ def _replay(arguments) -> Path:
         true_goal=arguments.true_goal,
         **filter_values,
     )
-    results = replay.replay(recording, arguments.model, settings)
+    results = replay.replay(
+        recording, arguments.model, settings, every_prediction=bool(arguments.meshcat_html)
+    )
     # The timing of the replayed part, with the gap rule of the resampling (as in results.json).
     print(f"replayed {arguments.csv}: {results.sampled.timing.summary()}", file=sys.stderr)
     if results.cut_by_horizon:
@@ -235,7 +265,14 @@ def _replay(arguments) -> Path:
         print(f"replayed {results.steps} of {data} steps: the horizon T = {horizon} ({horizon * dt:g} s) "
               f"ends before the data ({data * dt:g} s)", file=sys.stderr)  # fmt: skip
     out_dir = Path(arguments.out) if arguments.out else Path("out") / f"replay-{Path(arguments.csv).stem}"
-    written = results.write(out_dir, plots=not arguments.no_plots)
+    recorded = []
+    if arguments.meshcat_html:
+        recorded.append(_write_meshcat(results, arguments.meshcat_html, simulated=False))
+        kept = replay.snapshot_steps(results.steps)
+        results.predicted_trajectories = {
+            k: v for k, v in results.predicted_trajectories.items() if k in kept
+        }
+    written = [*results.write(out_dir, plots=not arguments.no_plots), *recorded]
     final = results.to_json_dict()["final"]
     skipped = sum(status.startswith("skipped") for status in results.status)
     estimate = ", ".join(_number(value) for value in final["goal_position_estimate"])
@@ -276,7 +313,10 @@ def main(argv: list[str] | None = None) -> int:
                 overrides["memory"] = arguments.memory
             if arguments.residual_convention:
                 overrides["residual_convention"] = arguments.residual_convention
-            _simulate(arguments.scenario, arguments.out, not arguments.no_plots, overrides, arguments.seed)
+            _simulate(
+                arguments.scenario, arguments.out, not arguments.no_plots, overrides, arguments.seed,
+                arguments.meshcat_html,
+            )  # fmt: skip
         elif arguments.command == "demo":
             out_dir = _simulate("r2", arguments.out, True, {}, None)
             print(f"demo: results and figures of scenario R2 are in {out_dir.resolve()}/", file=sys.stderr)

@@ -303,6 +303,8 @@ class SimulationResults:
     predicted_trajectories: dict[int, np.ndarray] = field(default_factory=dict)
     #: Per-step seconds of the update's parts: "ocp_seconds", "pdp_seconds", "filter_seconds".
     timings: dict[str, np.ndarray] = field(default_factory=dict)
+    #: The full covariance P after the update at each step (steps, s, s).
+    parameter_covariance: np.ndarray | None = None
 
     def to_json_dict(self) -> dict:
         """Plain JSON (non-finite numbers as null), with extra keys for plotting."""
@@ -425,4 +427,5 @@ def results_from_logs(handles: SimulationDiagram, context, steps: int, predicted
         observation=_full_size(logged(handles, context, "observation", steps), handles),
         predicted_trajectories=predicted or {},
         timings={name: timings[name] for name in ("ocp_seconds", "pdp_seconds", "filter_seconds")},
+        parameter_covariance=covariance.reshape(steps, s, s),
     )

@@ -223,8 +223,13 @@ def replay(
     recording: Recording | SampledRecording | str | os.PathLike,
     model: ControlModel | str,
     settings: ReplaySettings | None = None,
+    every_prediction: bool = False,
 ) -> ReplayResults:
-    """Replays ``recording`` (a file, a raw or a resampled recording) through the estimator."""
+    """Replays ``recording`` (a file, a raw or a resampled recording) through the estimator.
+
+    The predicted trajectory is kept at the steps of :func:`snapshot_steps`, or at every step
+    with ``every_prediction`` (e.g. for a Meshcat recording).
+    """
     settings = ReplaySettings() if settings is None else settings
     model = get_model(model) if isinstance(model, str) else model
     if not isinstance(model, ControlModel):
@@ -283,7 +288,7 @@ def replay(
     simulator.Initialize()
     estimator_context = estimator.GetMyContextFromRoot(context)
     predicted = {}
-    for k in snapshot_steps(steps):
+    for k in range(steps) if every_prediction else snapshot_steps(steps):
         simulator.AdvanceTo((k + 0.25) * dt)
         predicted[k] = np.array(estimator.get_memory(estimator_context).predicted_trajectory)
     simulator.AdvanceTo(steps * dt)
