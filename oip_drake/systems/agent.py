@@ -77,7 +77,7 @@ class GoalSwitchingAgent(LeafSystem):
         self._plan_index = self.DeclareAbstractState(AbstractValue.Make(empty))
         self._theta_index = self.DeclareNumericParameter(BasicVector(theta))
         self._schedule_index = self.DeclareNumericParameter(BasicVector(self._flat_schedule(schedule)))
-        self._state_input = self.DeclareVectorInputPort("state", n)
+        self.DeclareVectorInputPort("state", n)
         ticket = {self.abstract_state_ticket(self._plan_index), self.all_parameters_ticket()}
         self.DeclareVectorOutputPort(
             model.input_port_name, m, weak_method(self._calc_input), prerequisites_of_calc=ticket
@@ -127,7 +127,7 @@ class GoalSwitchingAgent(LeafSystem):
 
     def _plan_from(self, context, step: int) -> AgentPlan:
         goal = goal_at(self.get_goal_schedule(context), step)
-        state = np.array(self._state_input.Eval(context))
+        state = np.array(self.GetInputPort("state").Eval(context))
         solution = plan(self._solver, self.get_true_theta(context), goal, state, self.horizon - step)
         return AgentPlan(step, step, solution.controls, goal)
 

@@ -153,7 +153,7 @@ class IntentionEstimator(LeafSystem):
         self._memory_index = self.DeclareAbstractState(AbstractValue.Make(initial))
         self._theta0_index = self.DeclareNumericParameter(BasicVector(self.estimator.initial_theta))
         self._covariance0_index = self.DeclareNumericParameter(BasicVector(default.covariance.reshape(-1)))
-        self._observation = self.DeclareVectorInputPort("observation", self.estimator.measurement_size)
+        self.DeclareVectorInputPort("observation", self.estimator.measurement_size)
         ticket = {self.abstract_state_ticket(self._memory_index), self.all_parameters_ticket()}
         self.DeclareVectorOutputPort(
             "goal_estimate",
@@ -248,7 +248,7 @@ class IntentionEstimator(LeafSystem):
 
     def _update(self, context, state):
         memory = self.get_memory(context)
-        observation = np.array(self._observation.Eval(context))
+        observation = np.array(self.GetInputPort("observation").Eval(context))
         new_state, report = self.estimator.advance(self.current_state(context), observation)
         self.profile.add(report.step, report.timings)
         predicted = (

@@ -72,7 +72,7 @@ class ObservationNoise(LeafSystem):
         context.get_mutable_numeric_parameter(self._seed_index).SetAtIndex(0, float(seed))
 
     def _calc_observation(self, context, output):
-        state = self.get_input_port(0).Eval(context)
+        state = self.GetInputPort("state").Eval(context)
         noise = noise_sample(
             self.kind, self.level, self.get_seed(context), self.sample_index(context.get_time()), self.size
         )

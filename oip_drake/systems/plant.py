@@ -64,7 +64,7 @@ def ModelPlant_(T):
             self.dynamics_parameters = np.array(p, dtype=float)
             self._parameter_index = self.DeclareNumericParameter(BasicVector_[T](self.dynamics_parameters))
             self._state_index = self.DeclareDiscreteState(BasicVector_[T](x0))
-            self._input = self.DeclareVectorInputPort(model.input_port_name, model.input_size)
+            self.DeclareVectorInputPort(model.input_port_name, model.input_size)
             self.DeclareStateOutputPort("state", self._state_index)
             self.DeclarePeriodicDiscreteUpdateEvent(self.dt, 0.0, weak_method(self._step))
 
@@ -80,7 +80,7 @@ def ModelPlant_(T):
 
         def _step(self, context, discrete_state):
             x = context.get_discrete_state(self._state_index).CopyToVector()
-            u = self._input.Eval(context)
+            u = self.GetInputPort(self.model.input_port_name).Eval(context)
             p = context.get_numeric_parameter(self._parameter_index).CopyToVector()
             x_next = self.model.euler_step(np.asarray(x), np.asarray(u), np.asarray(p), self.dt)
             discrete_state.get_mutable_vector(self._state_index).SetFromVector(x_next)
