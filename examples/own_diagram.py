@@ -18,7 +18,7 @@ from pydrake.systems.primitives import LogVectorOutput
 
 from oip_drake.estimator import FilterSettings
 from oip_drake.models import get_model
-from oip_drake.systems import GoalSwitchingAgent, IntentionEstimator, QuadrotorPlant
+from oip_drake.systems import GoalSwitchingAgent, IntentionEstimator, ModelPlant
 from oip_drake.systems.estimator import STATUS_CODES, STATUS_FIELDS
 
 DT, HORIZON, MEMORY = 0.15, 60, 10  # sample period (s), final time T (steps), window T_m (steps)
@@ -31,7 +31,7 @@ def main() -> float:
     goals = [(0, model.goal_from_position((2, 10, 1))), (20, model.goal_from_position((10, 5, 1)))]
 
     builder = DiagramBuilder()  # your agent: here the library's quadrotor and its planner
-    plant = builder.AddSystem(QuadrotorPlant(DT, model.default_initial_state()))
+    plant = builder.AddSystem(ModelPlant(model, DT, model.default_initial_state()))
     agent = builder.AddSystem(GoalSwitchingAgent(model, DT, HORIZON, truth, goals))
     builder.Connect(agent.GetOutputPort("thrusts"), plant.GetInputPort("thrusts"))
     builder.Connect(plant.GetOutputPort("state"), agent.GetInputPort("state"))
@@ -39,7 +39,11 @@ def main() -> float:
     guess = truth.copy()  # dynamics and weights known (roughly, in general); goal guess: the origin
     guess[model.parameter_layout.goal_slice] = model.default_goal_guess()
     settings = FilterSettings.from_scalars(model, P0=1e-7, P0_goal_position=1e-4, R=1e-7)
-    estimator = builder.AddSystem(IntentionEstimator(model, DT, HORIZON, MEMORY, settings, guess))
+    estimator = builder.AddSystem(
+        IntentionEstimator(
+            model, dt=DT, horizon=HORIZON, memory=MEMORY, initial_theta=guess, filter_settings=settings
+        )
+    )
     builder.Connect(plant.GetOutputPort("state"), estimator.GetInputPort("observation"))
     goal_log = LogVectorOutput(estimator.GetOutputPort("goal_estimate"), builder, DT)
     status_log = LogVectorOutput(estimator.GetOutputPort("status"), builder, DT)

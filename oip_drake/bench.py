@@ -73,8 +73,9 @@ def run_estimator(name: str, horizon: int, memory: int | None, schedule, convent
     theta0 = model.default_theta().copy()
     theta0[model.parameter_layout.goal_slice] = model.default_goal_guess()
     estimator = ShiftingHorizonEstimator(
-        model, 0.15, horizon, memory, theta0, FilterSettings.from_scalars(model), convention
-    )
+        model, dt=0.15, horizon=horizon, memory=memory, initial_theta=theta0,
+        filter_settings=FilterSettings.from_scalars(model), residual_convention=convention,
+    )  # fmt: skip
     reports = [estimator.update(states[k]) for k in range(horizon)][1:]
     goal = model.goal_from_position(schedule[-1][1])
 
@@ -122,8 +123,9 @@ def r3_theta_at(step: int) -> tuple[np.ndarray, np.ndarray]:
     theta0 = model.default_theta().copy()
     theta0[model.parameter_layout.goal_slice] = model.default_goal_guess()
     estimator = ShiftingHorizonEstimator(
-        model, 0.15, 120, None, theta0, FilterSettings.from_scalars(model), "reference-code"
-    )
+        model, dt=0.15, horizon=120, memory=None, initial_theta=theta0,
+        filter_settings=FilterSettings.from_scalars(model), residual_convention="reference-code",
+    )  # fmt: skip
     for k in range(step):
         estimator.update(states[k])
     return estimator.state.theta.copy(), states[0]

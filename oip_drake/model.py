@@ -115,6 +115,9 @@ class ControlModel(abc.ABC):
     #: length needs an absurd number of steps, above ``high`` the forward-Euler step no longer
     #: approximates the continuous dynamics. Models override it.
     dt_range: tuple[float, float] = (1e-3, 1.0)
+    #: The name of the input vector: the plant's input port and the agent's output port are named
+    #: after it (snake_case noun, e.g. ``"thrusts"``).
+    input_port_name: str = "input"
 
     @property
     def state_size(self) -> int:

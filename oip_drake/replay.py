@@ -267,8 +267,12 @@ def replay(
     recording: Recording | SampledRecording | str | os.PathLike,
     model: ControlModel | str,
     settings: ReplaySettings | None = None,
+    every_prediction: bool = False,
 ) -> ReplayResults:
     """Replays ``recording`` (a file, a raw or a resampled recording) through the estimator.
+
+    The predicted trajectory is kept at the steps of :func:`snapshot_steps`, or at every step
+    with ``every_prediction`` (e.g. for a Meshcat recording).
 
     Args:
         recording: a CSV path, a :class:`~oip_drake.recordings.Recording`, or a
@@ -327,7 +331,8 @@ def replay(
         measurement_size=len(indices), Q_start=settings.Q_start,
     )  # fmt: skip
     estimator = IntentionEstimator(
-        model, dt, horizon, settings.memory, filter_settings, theta, settings.residual_convention,
+        model, dt=dt, horizon=horizon, memory=settings.memory, initial_theta=theta,
+        filter_settings=filter_settings, residual_convention=settings.residual_convention,
         measurement=indices,
     )  # fmt: skip
     handles = build_replay_diagram(sampled, estimator)
@@ -336,7 +341,7 @@ def replay(
     simulator.Initialize()
     estimator_context = estimator.GetMyContextFromRoot(context)
     predicted = {}
-    for k in snapshot_steps(steps):
+    for k in range(steps) if every_prediction else snapshot_steps(steps):
         simulator.AdvanceTo((k + 0.25) * dt)
         predicted[k] = np.array(estimator.get_memory(estimator_context).predicted_trajectory)
     simulator.AdvanceTo(steps * dt)
@@ -353,7 +358,7 @@ def replay(
         theta=logged(handles, context, "parameter_estimate", steps),
         covariance=logged(handles, context, "parameter_covariance", steps).reshape(steps, s, s),
         status=[STATUS_NAMES.get(int(c), "unknown") for c in status[:, STATUS_FIELDS.index("code")]],
-        update_seconds=status[:, STATUS_FIELDS.index("update_seconds")],
+        update_seconds=estimator.profile.series(steps)["update_seconds"],
         solver_iterations=status[:, STATUS_FIELDS.index("solver_iterations")].astype(int),
         observation=logged(handles, context, "observation", steps),
         recorded_state=sampled.states(model),

@@ -9,8 +9,9 @@ from oip_drake.estimator import FilterSettings, ShiftingHorizonEstimator
 
 def run(model, observations, horizon, start_state, settings=None, convention="paper", memory=10):
     estimator = ShiftingHorizonEstimator(
-        model, 0.15, horizon, memory, default_guess(model),
-        settings or FilterSettings.from_scalars(model), convention, start_state=start_state,
+        model, dt=0.15, horizon=horizon, memory=memory, initial_theta=default_guess(model),
+        filter_settings=settings or FilterSettings.from_scalars(model), residual_convention=convention,
+        start_state=start_state,
     )  # fmt: skip
     return [estimator.update(observations[k]) for k in range(horizon)]
 
@@ -59,8 +60,8 @@ def test_reference_code_convention_always_observes_the_start(quadrotor, r2_state
 def test_bad_start_state_options_are_rejected(quadrotor):
     with pytest.raises(ValueError, match="start_state"):
         ShiftingHorizonEstimator(
-            quadrotor, 0.15, 20, 5, default_guess(quadrotor), FilterSettings.from_scalars(quadrotor),
-            start_state="true",
+            quadrotor, dt=0.15, horizon=20, memory=5, initial_theta=default_guess(quadrotor),
+            filter_settings=FilterSettings.from_scalars(quadrotor), start_state="true",
         )  # fmt: skip
     with pytest.raises(ValueError, match="sigma"):
         FilterSettings.from_noise(quadrotor, -1.0)
@@ -68,6 +69,6 @@ def test_bad_start_state_options_are_rejected(quadrotor):
 
     with pytest.raises(ValueError, match="reanchor_inflation"):
         ShiftingHorizonEstimator(
-            quadrotor, 0.15, 20, 5, default_guess(quadrotor),
-            replace(FilterSettings.from_scalars(quadrotor), reanchor_inflation=0.5),
+            quadrotor, dt=0.15, horizon=20, memory=5, initial_theta=default_guess(quadrotor),
+            filter_settings=replace(FilterSettings.from_scalars(quadrotor), reanchor_inflation=0.5),
         )  # fmt: skip
