@@ -331,6 +331,7 @@ class ShiftingHorizonEstimator:
                 # Rule: a failed solve re-anchors the start state at the observations next time;
                 # else (a fixed window, as OCIL's) the same failing problem would return.
                 new_state.start_window = -1
+                new_state.warm_start = None
             report = self._report(step, status, new_state)
             for name, value in details.items():
                 setattr(report, name, value)
@@ -360,16 +361,18 @@ class ShiftingHorizonEstimator:
 
         tic = time.perf_counter()
         guess_states, guess_controls, guess_costates = self._warm_guess(state, window_start, start_state)
+        horizon = self.horizon - window_start
         try:
             solution = self.solver.solve(
-                theta,
-                start_state,
-                self.horizon - window_start,
-                initial_controls=guess_controls,
-                initial_states=guess_states,
-                initial_costates=guess_costates,
-                parameter_sensitivity=True,
-            )
+                theta, start_state, horizon, initial_controls=guess_controls, initial_states=guess_states,
+                initial_costates=guess_costates, parameter_sensitivity=True,
+            )  # fmt: skip
+            iterations = solution.iterations
+            if not solution.converged and guess_states is not None:
+                # Rule: a warm solve that fails is retried once cold (from the model's nominal
+                # input): after a large correction the shifted solution can be a worse start.
+                solution = self.solver.solve(theta, start_state, horizon, parameter_sensitivity=True)
+                iterations += solution.iterations
         except np.linalg.LinAlgError:
             return finish(STATUS_SKIPPED_SOLVER, converged=False)
         timings["ocp"] = time.perf_counter() - tic
@@ -377,7 +380,7 @@ class ShiftingHorizonEstimator:
             window_start=window_start,
             prediction_index=index,
             converged=solution.converged,
-            solver_iterations=solution.iterations,
+            solver_iterations=iterations,
         )
         # Rule: a prediction from a solve that did not converge is not trusted; the update is
         # skipped and the estimate and covariance are held (the next step tries again).
