@@ -171,6 +171,8 @@ class EstimatorState:
     #: ``start_window``; ``covariance`` is then the joint covariance of [theta; xi].
     start_estimate: np.ndarray | None = None
     start_window: int = -1
+    #: Updates skipped for a failed solve since the last successful one.
+    failed_solves: int = 0
 
 
 @dataclass
@@ -331,7 +333,8 @@ class ShiftingHorizonEstimator:
                 # Rule: a failed solve re-anchors the start state at the observations next time;
                 # else (a fixed window, as OCIL's) the same failing problem would return.
                 new_state.start_window = -1
-                new_state.warm_start = None
+            if status == STATUS_SKIPPED_SOLVER:
+                new_state.failed_solves = state.failed_solves + 1
             report = self._report(step, status, new_state)
             for name, value in details.items():
                 setattr(report, name, value)
@@ -368,9 +371,10 @@ class ShiftingHorizonEstimator:
                 initial_costates=guess_costates, parameter_sensitivity=True,
             )  # fmt: skip
             iterations = solution.iterations
-            if not solution.converged and guess_states is not None:
-                # Rule: a warm solve that fails is retried once cold (from the model's nominal
-                # input): after a large correction the shifted solution can be a worse start.
+            if not solution.converged and guess_states is not None and state.failed_solves == 0:
+                # Rule: the first warm solve that fails is retried once cold (from the model's
+                # nominal input): after a large correction the shifted solution can be a worse
+                # start. Later failures in a row are not retried (each retry costs a cold solve).
                 solution = self.solver.solve(theta, start_state, horizon, parameter_sensitivity=True)
                 iterations += solution.iterations
         except np.linalg.LinAlgError:
@@ -469,6 +473,7 @@ class ShiftingHorizonEstimator:
 
         new_state.theta = new_theta
         new_state.covariance = covariance
+        new_state.failed_solves = 0
         new_state.warm_start = WarmStart(
             window_start=window_start,
             states=solution.states,
