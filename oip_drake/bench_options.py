@@ -11,8 +11,10 @@ import argparse
 
 def add_bench_arguments(parser: argparse.ArgumentParser) -> None:
     """Adds the benchmark's options to ``parser``."""
-    parser.add_argument("--no-snopt", action="store_true", help="skip the Newton-vs-SNOPT comparison")
-    parser.add_argument("--no-cold", action="store_true", help="skip the cold OCP solves")
+    parser.add_argument(
+        "--no-snopt", action="store_true", help="skip the Newton-vs-SNOPT comparison (default: off)"
+    )
+    parser.add_argument("--no-cold", action="store_true", help="skip the cold OCP solves (default: off)")
     parser.add_argument(
         "--memory-soak",
         type=int,
@@ -20,4 +22,6 @@ def add_bench_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="N",
         help="also run N scenarios in a row and report memory (default: 0, off)",
     )
-    parser.add_argument("--json", metavar="FILE", help="also write the figures to FILE as JSON")
+    parser.add_argument(
+        "--json", metavar="FILE", help="also write the figures to FILE as JSON (default: none)"
+    )

@@ -34,7 +34,19 @@ _TRUE_GOAL = Rgba(0.1, 0.7, 0.2, 1.0)
 
 @dataclass
 class RunFrames:
-    """What one run shows, per step k = 0 .. T - 1, in 3-D positions (missing axes are 0)."""
+    """What one run shows, per step k = 0 .. T - 1, in 3-D positions (missing axes are 0).
+
+    Args:
+        dt: the sample period (s); one animation frame per step.
+        true_position: (T, 3) the agent's true (or recorded) position.
+        observed_position: (T, 3) the observed position, NaN where not observed.
+        goal_estimate: (T, 3) the estimator's goal position estimate.
+        goal_covariance: (T, 3, 3) the covariance of ``goal_estimate`` (drawn as its 2-sigma
+            ellipsoid).
+        true_goal: (T, 3) the true goal position, or None when it is not known.
+        predicted: step -> (N, 3) the estimator's predicted trajectory at that step.
+        attitude: (T, 4) the body's unit quaternions [w, x, y, z], or None (drawn unrotated).
+    """
 
     dt: float
     true_position: np.ndarray  # (T, 3)
@@ -47,6 +59,7 @@ class RunFrames:
 
     @property
     def steps(self) -> int:
+        """T, the number of steps (frames) of the run."""
         return int(self.true_position.shape[0])
 
 
@@ -93,7 +106,19 @@ def frames_from_arrays(
     predicted: dict[int, np.ndarray],
 ) -> RunFrames:
     """Frames from per-step full states (T, n), observations as full states (NaN where not
-    measured), goal estimates (T, goal size), covariances (T, s, s) and true goals."""
+    measured), goal estimates (T, goal size), covariances (T, s, s) and true goals.
+
+    Args:
+        model: the run's model; picks the position entries of states and goals.
+        dt: the sample period (s).
+        true_state: (T, n) the true (or recorded) states.
+        observation: (T, n) the observations as full states, NaN where not measured.
+        goal_estimate: (T, goal size) the estimator's goal estimates.
+        covariance: (T, s, s) the estimator's full parameter covariances P; its goal-position
+            block gives the ellipsoids.
+        true_goal: (T, goal size) the true goals, or None when not known.
+        predicted: step -> (N, n) the estimator's predicted states at that step.
+    """
     positions = list(model.position_state_indices)
     goal_positions = list(model.goal_position_indices)
     return RunFrames(
@@ -110,7 +135,11 @@ def frames_from_arrays(
 
 def frames_from_simulation(results) -> RunFrames:
     """Frames of :class:`oip_drake.diagrams.SimulationResults` (simulated with every step's
-    prediction kept, ``snapshot_steps=range(T)``, and the full covariance logged)."""
+    prediction kept, ``snapshot_steps=range(T)``, and the full covariance logged).
+
+    Args:
+        results: the simulation's results; its true states are the path drawn.
+    """
     model = results.scenario.model_instance()
     return frames_from_arrays(
         model, results.scenario.dt, results.true_state, results.observation, results.goal_estimate,
@@ -119,7 +148,12 @@ def frames_from_simulation(results) -> RunFrames:
 
 
 def frames_from_replay(results) -> RunFrames:
-    """Frames of :class:`oip_drake.replay.ReplayResults` (the recorded states as the true path)."""
+    """Frames of :class:`oip_drake.replay.ReplayResults` (the recorded states as the true path).
+
+    Args:
+        results: the replay's results; missing recorded entries are drawn as 0, and the true
+            goal (when its settings give one) is held fixed over the run.
+    """
     model = results.model
     steps = results.steps
     true_goal = None
@@ -202,7 +236,14 @@ def record(meshcat: Meshcat, frames: RunFrames) -> None:
 
 
 def write_meshcat_html(frames: RunFrames, path: str | Path, meshcat: Meshcat | None = None) -> Path:
-    """Records ``frames`` and writes the self-contained HTML file ``path``; returns the path."""
+    """Records ``frames`` and writes the self-contained HTML file ``path``; returns the path.
+
+    Args:
+        frames: what to draw (see :func:`frames_from_simulation`, :func:`frames_from_replay`).
+        path: the HTML file to write (its folder is created).
+        meshcat: a Meshcat to record into (its scene is replaced); default None starts a
+            localhost-only one for this call and shuts it down afterwards.
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     viewer = start_meshcat() if meshcat is None else meshcat

@@ -110,7 +110,36 @@ def _solve(matrix: np.ndarray, rhs: np.ndarray) -> np.ndarray:
 
 
 class DrakeSystemModel(ControlModel):
-    """A ControlModel whose dynamics are a Drake system's (see :func:`from_drake_system`)."""
+    """A ControlModel whose dynamics are a Drake system's (see :func:`from_drake_system`).
+
+    Build it with :func:`from_drake_system`, which fills in the defaults; the arguments are its
+    arguments after normalisation.
+
+    Args:
+        system: the Drake system (double) whose dynamics are adapted.
+        name: the model's name.
+        parameters: label -> (numeric parameter group, index) of the unknown dynamics
+            parameters, in theta's order.
+        final_blocks: label -> :class:`FinalBlock` of the final cost, in theta's order.
+        goal_state_indices: the state entries the goal covers (its order).
+        position_state_indices: the state entries of the goal's position; a subset of
+            ``goal_state_indices``.
+        velocity_state_indices: the time derivatives of ``position_state_indices`` in the state
+            (may be empty).
+        input_weight: the true weight w_u of the running cost w_u ||u||^2.
+        final_reference: (n) targets of the final-cost entries the goal does not cover, or None
+            for zeros.
+        initial_state: (n) the default start state, or None for the system's default context.
+        nominal_input: (m) the OCP solver's cold-start input, or None for zeros.
+        goal_guess: the estimator's default initial goal guess, or None for the start state's
+            goal entries.
+        input_port: the name of the agent's input port, or None to find it (the only vector
+            input port; ``actuation`` for a MultibodyPlant).
+        state_output_port: the name of the state output port, or None to find it (``state`` or
+            the only port whose name ends with ``state``).
+
+    Raises :class:`DrakeSystemError` when the system cannot be adapted.
+    """
 
     def __init__(
         self,
@@ -394,10 +423,25 @@ class DrakeSystemModel(ControlModel):
         return DiscreteTimeApproximation(system, float(dt), config)
 
     def set_plant_parameters(self, plant: System, context, p) -> None:
+        """Sets the dynamics parameters ``p`` (theta's dynamics block, in order) in ``context``.
+
+        Args:
+            plant: the plant from :meth:`make_plant` (not needed: the parameters are the
+                system's numeric parameters in its context).
+            context: the plant's context.
+            p: the dynamics parameter values.
+        """
         for (group, index), value in zip(self._parameter_entries, p, strict=True):
             context.get_mutable_numeric_parameter(group).SetAtIndex(index, float(value))
 
     def get_plant_parameters(self, plant: System, context) -> np.ndarray:
+        """The dynamics parameters p (theta's dynamics block, in order) in ``context``.
+
+        Args:
+            plant: the plant from :meth:`make_plant` (not needed: the parameters are the
+                system's numeric parameters in its context).
+            context: the plant's context.
+        """
         return np.array(
             [
                 context.get_numeric_parameter(group).GetAtIndex(index)

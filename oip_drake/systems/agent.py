@@ -110,21 +110,35 @@ class GoalSwitchingAgent(LeafSystem):
         return context.get_abstract_state(self._plan_index).get_value()
 
     def get_true_theta(self, context) -> np.ndarray:
+        """The agent's true theta in ``context`` (its goal entries are not used)."""
         return context.get_numeric_parameter(self._theta_index).CopyToVector()
 
     def set_true_theta(self, context, true_theta) -> None:
-        """Sets the agent's true theta in ``context`` (its goal entries are not used)."""
+        """Sets the agent's true theta in ``context``.
+
+        Args:
+            context: the agent's context.
+            true_theta: the model's full theta (parameter size, finite); its goal entries are
+                not used (the goal schedule gives the goals).
+        """
         context.get_mutable_numeric_parameter(self._theta_index).SetFromVector(
             self._checked_theta(true_theta)
         )
 
     def get_goal_schedule(self, context) -> list[tuple[int, np.ndarray]]:
+        """The goal schedule in ``context``: (step, full goal vector) pairs, by step."""
         flat = context.get_numeric_parameter(self._schedule_index).CopyToVector()
         rows = flat.reshape(self.schedule_size, 1 + self.model.goal_size)
         return [(int(row[0]), row[1:].copy()) for row in rows]
 
     def set_goal_schedule(self, context, goal_schedule: Sequence) -> None:
-        """Sets the goal schedule in ``context``; it must have as many entries as the constructor's."""
+        """Sets the goal schedule in ``context``.
+
+        Args:
+            context: the agent's context.
+            goal_schedule: (step, goal) pairs, first step 0 and steps increasing; a goal may be
+                its position entries only. It must have as many entries as the constructor's.
+        """
         schedule = normalise_goal_schedule(self.model, goal_schedule)
         if len(schedule) != self.schedule_size:
             raise ValueError(
