@@ -66,7 +66,7 @@ def test_serial_and_parallel_runs_give_identical_trials(tmp_path):
 
 
 def test_a_setting_builds_one_diagram_and_its_trials_equal_fresh_builds():
-    specs = [TrialSpec("noise", "normal-0.2", index, 5, quick=True) for index in range(3)]
+    specs = [TrialSpec("noise", "normal-0.2/shifting", index, 5, quick=True) for index in range(3)]
     before = built_diagrams()
     reused = [run_trial(spec) for spec in specs]
     assert built_diagrams() - before <= 1  # 0 when an earlier test built this setting's diagram

@@ -102,13 +102,14 @@ def test_start_state_fills_unmeasured_entries_from_prediction_then_later_rows_th
 
 
 def test_gate_rejects_outliers_and_holds_the_estimate(quadrotor, r2_states):
-    clean = feed(make(quadrotor), r2_states[:60])
+    """With the observed start state, where an outlier would also become a later start state."""
+    clean = feed(make(quadrotor, start_state="observed"), r2_states[:60])
     assert all(r.status != STATUS_SKIPPED_GATE for r in clean)  # off by default
     largest = max(r.normalised_innovation for r in clean[1:])
     observations = r2_states[:60].copy()
     outliers = [25, 40]
     observations[outliers, :3] += 1.0  # 1 m jumps
-    gated = feed(make(quadrotor, innovation_gate=10 * largest), observations)
+    gated = feed(make(quadrotor, innovation_gate=10 * largest, start_state="observed"), observations)
     assert [r.step for r in gated if r.status == STATUS_SKIPPED_GATE] == outliers
     for step in outliers:
         np.testing.assert_array_equal(gated[step].theta, gated[step - 1].theta)
@@ -117,7 +118,7 @@ def test_gate_rejects_outliers_and_holds_the_estimate(quadrotor, r2_states):
     _, err3_clean = goal_errors(quadrotor, clean, R2_SCHEDULE)
     _, err3_gated = goal_errors(quadrotor, gated, R2_SCHEDULE)
     assert err3_gated[-1] <= 2 * err3_clean[-1], (err3_gated[-1], err3_clean[-1])
-    ungated = feed(make(quadrotor), observations)
+    ungated = feed(make(quadrotor, start_state="observed"), observations)
     _, err3_ungated = goal_errors(quadrotor, ungated, R2_SCHEDULE)
     assert err3_ungated[-1] > 1.5 * err3_clean[-1]  # measured: 6.77 ungated, 3.79 clean, 3.43 gated
 
@@ -168,9 +169,12 @@ def test_position_measurement_uses_the_selected_rows_of_the_sensitivity(quadroto
 
 
 def test_position_only_estimator_finds_the_first_goal(quadrotor, r2_states):
+    """The observed start state; with the estimated one, position-only R2 settles later (see
+    docs/method.md: err3 at k = 19 about 100 against 42)."""
     settings = FilterSettings.from_scalars(quadrotor, measurement_size=3)
     reports = feed(
-        make(quadrotor, horizon=100, measurement="position", settings=settings), r2_states[:20, :3]
+        make(quadrotor, horizon=100, measurement="position", settings=settings, start_state="observed"),
+        r2_states[:20, :3],
     )
     _, err3 = goal_errors(quadrotor, reports, R2_SCHEDULE)
     assert all_finite(reports)
@@ -251,3 +255,15 @@ def test_warm_start_cap_returns_the_best_iterate_unconverged(quadrotor):
     assert not warm.converged and warm.iterations == 1
     start_cost = solver.total_cost(theta, solver.rollout(theta, x0, hover), hover)
     assert np.isfinite(warm.states).all() and warm.cost <= start_cost
+
+
+def test_estimated_start_state_is_not_moved_by_outliers(quadrotor, r2_states):
+    """An outlier is fused once, never used as a start state: the ungated run stays near the clean."""
+    clean = feed(make(quadrotor), r2_states[:60])
+    observations = r2_states[:60].copy()
+    observations[[25, 40], :3] += 1.0
+    ungated = feed(make(quadrotor), observations)
+    _, err3_clean = goal_errors(quadrotor, clean, R2_SCHEDULE)
+    _, err3_ungated = goal_errors(quadrotor, ungated, R2_SCHEDULE)
+    # Measured: 17.2 with the outliers, 20.7 clean (observed start: 6.77 against 3.79).
+    assert err3_ungated[-1] <= 1.5 * err3_clean[-1], (err3_ungated[-1], err3_clean[-1])
