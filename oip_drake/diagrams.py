@@ -112,7 +112,7 @@ def structure_key(scenario: Scenario) -> tuple:
     return (
         scenario.model, scenario.dt, scenario.horizon, scenario.memory, scenario.noise.kind,
         scenario.noise.sigma, settings.R, settings.Q, settings.floor, scenario.residual_convention,
-        scenario.measurement, len(scenario.goal_schedule),
+        scenario.measurement, len(scenario.goal_schedule), scenario.start_state,
     )  # fmt: skip
 
 
@@ -154,7 +154,7 @@ def build_intention_prediction_diagram(
             model, dt=dt, horizon=scenario.horizon, memory=scenario.memory,
             initial_theta=scenario.initial_theta(model), filter_settings=scenario.filter_settings(model),
             residual_convention=scenario.residual_convention, solver_options=solver_options,
-            measurement=measured,
+            measurement=measured, start_state=scenario.start_state,
         ),
     )  # fmt: skip
     state = plant.GetOutputPort(state_port)

@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from oip_drake.agent import normalise_goal_schedule
-from oip_drake.estimator import RESIDUAL_CONVENTIONS, FilterSettings
+from oip_drake.estimator import RESIDUAL_CONVENTIONS, START_STATES, FilterSettings
 from oip_drake.measurement import MEASUREMENT_NAMES, measurement_indices
 from oip_drake.model import ControlModel
 from oip_drake.models import get_model
@@ -373,6 +373,7 @@ _SCENARIO_KEYS = (
     "filter",
     "residual_convention",
     "measurement",
+    "start_state",
 )
 _REQUIRED_KEYS = ("horizon", "memory", "goal_schedule")
 
@@ -404,6 +405,7 @@ class Scenario:
         filter: a :class:`FilterSpec` (or its dict).
         residual_convention: "paper" or "reference-code".
         measurement: "full", "position", "xy" or a tuple of state indices.
+        start_state: where each OCP starts, "estimated" (the default) or "observed".
     """
 
     name: str = "scenario"
@@ -419,6 +421,7 @@ class Scenario:
     filter: FilterSpec = field(default_factory=FilterSpec)
     residual_convention: str = "paper"
     measurement: str | tuple[int, ...] = "full"
+    start_state: str = "estimated"
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str):
@@ -464,6 +467,7 @@ class Scenario:
             "residual_convention",
             _choice(self.residual_convention, "residual_convention", RESIDUAL_CONVENTIONS),
         )
+        _set(self, "start_state", _choice(self.start_state, "start_state", START_STATES))
 
     @staticmethod
     def _get_model(name: str) -> ControlModel:
@@ -535,6 +539,8 @@ class Scenario:
         result["initial_guess"] = self.initial_guess.to_dict()
         result["filter"] = self.filter.to_dict()
         result["residual_convention"] = self.residual_convention
+        if self.start_state != "estimated":
+            result["start_state"] = self.start_state
         if self.measurement != "full":
             result["measurement"] = (
                 self.measurement if isinstance(self.measurement, str) else list(self.measurement)

@@ -182,8 +182,11 @@ def test_scenarios_with_the_hardware_models(name, goal):
 def test_r2_measured_by_position_only_converges_on_each_goal():
     """Measured: err3 105 -> 42.0, 84.2 -> 2.27, 27.3 -> 1e-4 over the three goal segments
     (full state: 105 -> 25.2, 80.1 -> 3.79, 34.8 -> 7e-4); velocities of the start state come
-    from finite differences of the measured positions, attitude and rates from the prediction."""
-    results = simulate(reference_scenario("r2").with_overrides(measurement="position"))
+    from finite differences of the measured positions, attitude and rates from the prediction. With
+    the estimated start state position-only R2 settles later (err3 at k = 19 about 100)."""
+    results = simulate(
+        reference_scenario("r2").with_overrides(measurement="position", start_state="observed")
+    )
     err3 = results.goal_position_error
     for first, last in ((1, 19), (20, 59), (60, 99)):
         assert err3[last] < 0.5 * err3[first], (first, last, err3[first], err3[last])

@@ -216,6 +216,8 @@ def test_port_names_and_size_mismatch_caught_at_build_time(quadrotor):
         "parameter_estimate",
         "parameter_covariance",
         "predicted_trajectory",
+        "state_estimate",
+        "state_covariance",
         "status",
     ]
     builder = DiagramBuilder()
