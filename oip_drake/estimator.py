@@ -448,9 +448,7 @@ class ShiftingHorizonEstimator:
         if estimated:
             new_start = reported_start = self.model.normalised_state(update.theta[s:])
             change = np.concatenate([new_theta - theta, new_start - start_state])
-            tracked = sensitivity.state[index] @ change[:s] + sensitivity.initial_state[index] @ change[s:]
-            state_estimate = solution.states[index] + tracked
-            transition = derivative
+            state_estimate = solution.states[index] + derivative @ change
             if shift:
                 # Move xi to the next window start along the solution, corrected to first order
                 # by this update; its observation was this update's target at that step, so it
@@ -467,9 +465,8 @@ class ShiftingHorizonEstimator:
             new_state.start_estimate = new_start
             new_state.start_window = next_start
         else:
-            transition = derivative
             state_estimate = solution.states[index] + derivative @ (new_theta - theta)
-        state_covariance = transition @ update.covariance @ transition.T
+        state_covariance = derivative @ update.covariance @ derivative.T
 
         new_state.theta = new_theta
         new_state.covariance = covariance

@@ -83,25 +83,21 @@ def solution_pass(
     costates: np.ndarray,
     theta: np.ndarray,
     first_order: StageFirstOrder | None = None,
-    parameters: bool = True,
     hessians: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
 ) -> SolutionPass:
-    """The Riccati pass at a solution, with the parameter columns when ``parameters`` is true.
+    """The Riccati pass at a solution (``states``, ``controls``, ``costates`` under ``theta``)
+    with the parameter columns.
 
-    ``hessians`` (H_xx, H_xu, H_uu) at the solution, when already evaluated. Raises
-    :class:`PDPError` when some Q_uu is not positive definite (not a strict minimum).
+    ``first_order`` and ``hessians`` (H_xx, H_xu, H_uu) at the solution, when already evaluated.
+    Raises :class:`PDPError` when some Q_uu is not positive definite (not a strict minimum).
     """
     if first_order is None:
         first_order = derivatives.first_order(states[:-1], controls, theta)
-    horizon, n = controls.shape[0], states.shape[1]
+    n = states.shape[1]
     if hessians is None:
         hessians = derivatives.hessians(states[:-1], controls, costates[1:], theta)
     h_xx = derivatives.final(states[-1], theta)[2]
-    if parameters:
-        H_xtheta, H_utheta, E, h_xtheta = parameter_columns(derivatives, states, controls, costates, theta)
-    else:
-        H_xtheta, E, h_xtheta = np.zeros((horizon, n, 0)), np.zeros((horizon, n, 0)), np.zeros((n, 0))
-        H_utheta = np.zeros((horizon, controls.shape[1], 0))
+    H_xtheta, H_utheta, E, h_xtheta = parameter_columns(derivatives, states, controls, costates, theta)
     problem = stage_problem(first_order.F, first_order.G, hessians, H_xtheta, H_utheta, E, h_xx, h_xtheta)
     policy = backward_pass(problem)
     if policy is None:
@@ -110,10 +106,10 @@ def solution_pass(
         theta=np.array(theta, dtype=float),
         dynamics=problem.dynamics,
         gains=policy.gains,
-        parameter_feedforward=policy.feedforward if parameters else None,
-        parameter_forcing=E if parameters else None,
+        parameter_feedforward=policy.feedforward,
+        parameter_forcing=E,
         value_hessian=policy.values[:, :, :n],
-        parameter_value_gradient=policy.values[:, :, n:] if parameters else None,
+        parameter_value_gradient=policy.values[:, :, n:],
     )
 
 
