@@ -329,12 +329,11 @@ class ShiftingHorizonEstimator:
 
         def finish(status: str, **details) -> tuple[EstimatorState, UpdateReport]:
             """Reports ``new_state`` (theta and P held unless updated); ``details`` are report fields."""
-            if status == STATUS_SKIPPED_SOLVER and new_state.start_estimate is not None:
+            if status == STATUS_SKIPPED_SOLVER:
+                new_state.failed_solves = state.failed_solves + 1
                 # Rule: a failed solve re-anchors the start state at the observations next time;
                 # else (a fixed window, as OCIL's) the same failing problem would return.
                 new_state.start_window = -1
-            if status == STATUS_SKIPPED_SOLVER:
-                new_state.failed_solves = state.failed_solves + 1
             report = self._report(step, status, new_state)
             for name, value in details.items():
                 setattr(report, name, value)

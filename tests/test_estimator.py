@@ -75,25 +75,18 @@ def test_point_mass_estimator_converges_from_wrong_guess(point_mass):
     assert final_error < 0.05 * initial_error, final_error
 
 
+def r2_estimator(model, settings, memory=10, **options):
+    """The estimator of the R2 tests (dt 0.15, T = 100) with ``options`` as keyword arguments."""
+    return ShiftingHorizonEstimator(
+        model, dt=0.15, horizon=100, memory=memory, initial_theta=default_guess(model),
+        filter_settings=settings, **options,
+    )  # fmt: skip
+
+
 def test_report_contents_and_window(quadrotor, r2_states):
     settings = FilterSettings.from_scalars(quadrotor)
-    estimator = ShiftingHorizonEstimator(
-        quadrotor,
-        dt=0.15,
-        horizon=100,
-        memory=10,
-        initial_theta=default_guess(quadrotor),
-        filter_settings=settings,
-        start_state="observed",
-    )
-    estimated = ShiftingHorizonEstimator(
-        quadrotor,
-        dt=0.15,
-        horizon=100,
-        memory=10,
-        initial_theta=default_guess(quadrotor),
-        filter_settings=settings,
-    )
+    estimator = r2_estimator(quadrotor, settings, start_state="observed")
+    estimated = r2_estimator(quadrotor, settings)
     first = estimator.update(r2_states[0])
     estimated.update(r2_states[0])
     assert first.status == "initial" and first.skipped
@@ -110,38 +103,16 @@ def test_report_contents_and_window(quadrotor, r2_states):
     assert report.timings["total"] >= report.timings["ocp"] > 0
     assert report.covariance.shape == (24, 24) and report.solver_iterations >= 1
     assert estimator.window(5) == (0, 5)
-    reference = ShiftingHorizonEstimator(
-        quadrotor,
-        dt=0.15,
-        horizon=100,
-        memory=10,
-        initial_theta=default_guess(quadrotor),
-        filter_settings=settings,
-        residual_convention="reference-code",
-    )
+    reference = r2_estimator(quadrotor, settings, residual_convention="reference-code")
     assert reference.window(10) == (0, 10) and reference.window(11) == (0, 10)
     assert reference.window(30) == (19, 10)
-    ocil = ShiftingHorizonEstimator(
-        quadrotor,
-        dt=0.15,
-        horizon=100,
-        memory=None,
-        initial_theta=default_guess(quadrotor),
-        filter_settings=settings,
-    )
+    ocil = r2_estimator(quadrotor, settings, memory=None)
     assert ocil.window(50) == (0, 50)
 
 
 def test_advance_is_pure(quadrotor, r2_states):
     settings = FilterSettings.from_scalars(quadrotor)
-    estimator = ShiftingHorizonEstimator(
-        quadrotor,
-        dt=0.15,
-        horizon=100,
-        memory=10,
-        initial_theta=default_guess(quadrotor),
-        filter_settings=settings,
-    )
+    estimator = r2_estimator(quadrotor, settings)
     state = estimator.initial_state()
     for k in range(4):
         state, _ = estimator.advance(state, r2_states[k])
