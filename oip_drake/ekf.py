@@ -32,10 +32,14 @@ def kalman_update(
     innovation: np.ndarray,
     measurement_covariance: np.ndarray,
     process_covariance: np.ndarray | None = None,
+    held: np.ndarray | None = None,
 ) -> FilterUpdate:
     """theta^- = theta, P^- = P + Q, K = P^- C' S^-1, theta+ = theta^- + K e, Joseph-form P.
 
-    ``sensitivity`` is C (n x s), ``innovation`` e = y - x_hat (n,).
+    ``sensitivity`` is C (n x s), ``innovation`` e = y - x_hat (n,). ``held`` (a boolean mask
+    of theta's entries) zeroes those rows of K (a Schmidt, or consider, update): the held
+    entries keep their value and covariance, and the Joseph form keeps P the exact covariance
+    of the estimate with that gain.
     """
     prior = covariance if process_covariance is None else covariance + process_covariance
     C = sensitivity
@@ -45,6 +49,8 @@ def kalman_update(
     cholesky = np.linalg.cholesky(S)
     # K = P C' S^-1 via two triangular solves with the Cholesky factor of S.
     gain = np.linalg.solve(cholesky.T, np.linalg.solve(cholesky, PCt.T)).T
+    if held is not None:
+        gain[held] = 0.0
     whitened = np.linalg.solve(cholesky, innovation)
     new_theta = theta + gain @ innovation
     I_KC = np.eye(theta.shape[0]) - gain @ C

@@ -70,6 +70,9 @@ class FilterSettings:
     #: soak up the innovations: measured on a replay measuring x, y only, Q_xi = R I ended
     #: 2.78 m from the goal, R on x, y only 0.045 m).
     unmeasured_start_variance: float = 1.0
+    #: The noise covariance of the observation as a measurement of the agent's state (measured
+    #: entries, square): xi's prior, the default Q_xi and the re-anchoring use it. None: R.
+    start_noise_covariance: np.ndarray | None = None
     start_process_covariance: np.ndarray | None = None
     #: At each window shift, the observation at the new window start is also fused into xi,
     #: with R multiplied by this factor (a second use of that observation, hence the
@@ -588,7 +591,7 @@ class ShiftingHorizonEstimator:
         settings = self.filter_settings
         prior = np.diag(np.full(n, settings.unmeasured_start_variance))
         measured = np.array(self.measurement)
-        prior[np.ix_(measured, measured)] = settings.measurement_covariance
+        prior[np.ix_(measured, measured)] = settings.start_noise_covariance
         covariance = np.zeros((s + n, s + n))
         covariance[:s, :s] = state.covariance[:s, :s]
         covariance[s:, s:] = prior
@@ -601,11 +604,13 @@ class ShiftingHorizonEstimator:
         H = np.zeros((len(measured), s + n))
         H[np.arange(len(measured)), [s + i for i in measured]] = 1.0
         settings = self.filter_settings
+        innovation = observation - start[measured]
+        noise = settings.reanchor_inflation * settings.start_noise_covariance
         try:
+            held = np.arange(s + n) < s
             update = kalman_update(
-                np.concatenate([theta, start]), covariance, H, observation - start[measured],
-                settings.reanchor_inflation * settings.measurement_covariance,
-            )  # fmt: skip
+                np.concatenate([theta, start]), covariance, H, innovation, noise, held=held
+            )
         except np.linalg.LinAlgError:
             return start, covariance
         return self.model.normalised_state(update.theta[s:]), update.covariance
@@ -668,10 +673,16 @@ def _validated_filter(
     n = measurement_size if start_size is None else start_size
     Q_xi = settings.start_process_covariance
     R = _psd_matrix(settings.measurement_covariance, measurement_size, "R", positive_definite=True)
+    start_noise = settings.start_noise_covariance
+    start_noise = (
+        R
+        if start_noise is None
+        else _psd_matrix(start_noise, measurement_size, "start_noise_covariance", positive_definite=True)
+    )
     if Q_xi is None:
         Q_xi = np.zeros((n, n))
         if measured is not None:
-            Q_xi[np.ix_(measured, measured)] = R
+            Q_xi[np.ix_(measured, measured)] = start_noise
     inflation = settings.reanchor_inflation
     if inflation is not None and not (
         isinstance(inflation, (int, float)) and np.isfinite(inflation) and inflation >= 1
@@ -690,4 +701,5 @@ def _validated_filter(
         unmeasured_start_variance=float(variance),
         reanchor_inflation=None if inflation is None else float(inflation),
         start_process_covariance=_psd_matrix(Q_xi, n, "start_process_covariance", positive_definite=False),
+        start_noise_covariance=start_noise,
     )

@@ -10,8 +10,9 @@ Every validation failure raises :class:`ScenarioError` whose message starts with
 offending field, e.g. ``"noise.sigma: expected a number >= 0, got -1"``.
 
 The reference scenarios of the paper's reproduction are available by name (``"r2"``, ``"r3"``, ``"r4"``)
-through :func:`reference_scenario`, :data:`REFERENCE_SCENARIOS` and :func:`load_scenario`.
-They use the paper's residual convention; reproduce the reference code's numbers with
+through :func:`reference_scenario`, :data:`REFERENCE_SCENARIOS` and :func:`load_scenario`, next
+to ``"r2-noisy"`` (R2 with normal noise 0.05 on every observed entry). They use the paper's
+residual convention; reproduce the reference code's numbers with
 ``reference_scenario("r2").with_overrides(residual_convention="reference-code")``.
 """
 
@@ -742,11 +743,19 @@ REFERENCE_SCENARIOS: dict[str, Scenario] = {
     ),
     "r3": _reference("r3-full-horizon", 120, None, _R3_SCHEDULE),
     "r4": _reference("r4-shifting-horizon", 120, 10, _R3_SCHEDULE),
+    # R2 seen through a noisy state estimate: normal noise 0.05 on every entry, R the true variance.
+    "r2-noisy": dataclasses.replace(
+        _reference(
+            "r2-noisy", 100, 10, ((0, (2.0, 10.0, 1.0)), (20, (10.0, 5.0, 1.0)), (60, (10.0, 10.0, 1.0)))
+        ),
+        noise=NoiseSpec(kind="normal", sigma=0.05, seed=0),
+        filter=FilterSpec(P0=1e-7, P0_goal_position=1.0, R=0.0025, Q=0.0, floor=1e-8),
+    ),
 }
 
 
 def reference_scenario(name: str) -> Scenario:
-    """The reference scenario ``name``: "r2", "r3" or "r4" (any case) or its full name."""
+    """The reference scenario ``name``: "r2", "r3", "r4" or "r2-noisy" (any case) or its full name."""
     if isinstance(name, str):
         key = name.strip().lower()
         if key in REFERENCE_SCENARIOS:
@@ -776,7 +785,7 @@ def _reject_duplicates(pairs):
 
 
 def load_scenario(path_or_name: str | os.PathLike) -> Scenario:
-    """A reference scenario by name ("r2", "r3", "r4") or the scenario file at a path.
+    """A reference scenario by name ("r2", "r3", "r4", "r2-noisy") or the scenario file at a path.
 
     Args:
         path_or_name: a reference name or the path of a scenario file.

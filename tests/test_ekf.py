@@ -72,3 +72,20 @@ def test_covariance_stays_symmetric_psd_and_zero_innovation_keeps_theta(seed, s,
     assert eigenvalues.min() >= -1e-10 * max(1.0, np.abs(P).max())
     # The posterior never exceeds the prior.
     assert np.linalg.eigvalsh(P - update.covariance).min() >= -1e-8 * max(1.0, np.abs(P).max())
+
+
+def test_a_held_entry_keeps_its_value_and_the_covariance_is_the_closed_form_schmidt_update():
+    """Two entries, the second observed (H = [0, 1]), the first held: K = [0, b / (b + r)], and the
+    Joseph form gives P+ = [[a, c r / (b + r)], [c r / (b + r), b r / (b + r)]]."""
+    a, b, c, r, e = 2.0, 0.5, 0.3, 0.25, 0.7
+    update = kalman_update(
+        np.array([1.0, -1.0]), np.array([[a, c], [c, b]]), np.array([[0.0, 1.0]]), np.array([e]),
+        np.array([[r]]), held=np.array([True, False]),
+    )  # fmt: skip
+    gain = b / (b + r)
+    np.testing.assert_allclose(update.theta, [1.0, -1.0 + gain * e], rtol=1e-14)
+    expected = np.array([[a, c * r / (b + r)], [c * r / (b + r), b * r / (b + r)]])
+    np.testing.assert_allclose(update.covariance, expected, rtol=1e-14)
+    free = kalman_update(np.array([1.0, -1.0]), np.array([[a, c], [c, b]]), np.array([[0.0, 1.0]]),
+                         np.array([e]), np.array([[r]]))  # fmt: skip
+    assert free.theta[0] != 1.0 and free.covariance[0, 0] < a

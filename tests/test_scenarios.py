@@ -90,7 +90,7 @@ def test_reference_r3_r4_match_design():
     assert r3.horizon == 120 and r3.memory is None and r3.goal_schedule == schedule
     assert r4.horizon == 120 and r4.memory == 10 and r4.goal_schedule == schedule
     assert r4 == r3.with_overrides(memory=10, name=r4.name)
-    assert set(REFERENCE_SCENARIOS) == {"r2", "r3", "r4"}
+    assert set(REFERENCE_SCENARIOS) == {"r2", "r3", "r4", "r2-noisy"}
     assert reference_scenario(r3.name) == r3
 
 

@@ -56,10 +56,11 @@ def test_every_shipped_scenario_file_is_valid_and_loads(path):
 
 
 def test_the_examples_ship_r2_r3_r4_and_a_noisy_scenario():
-    assert {path.stem for path in SHIPPED} >= {"r2", "r3", "r4", "r2_noisy"}
-    for name in ("r2", "r3", "r4"):
-        assert load_scenario(ROOT / "examples" / "scenarios" / f"{name}.json") == REFERENCE_SCENARIOS[name]
-    noisy = load_scenario(ROOT / "examples" / "scenarios" / "r2_noisy.json")
+    assert {path.stem for path in SHIPPED} >= {"r2", "r3", "r4", "r2_noisy", "r2_noisy_positions"}
+    for name in ("r2", "r3", "r4", "r2_noisy"):
+        path = ROOT / "examples" / "scenarios" / f"{name}.json"
+        assert load_scenario(path) == REFERENCE_SCENARIOS[name.replace("_", "-")]
+    noisy = load_scenario(ROOT / "examples" / "scenarios" / "r2_noisy_positions.json")
     assert noisy.noise.sigma > 0 and noisy.measurement == "position"
 
 

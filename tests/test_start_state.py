@@ -72,3 +72,23 @@ def test_bad_start_state_options_are_rejected(quadrotor):
             quadrotor, dt=0.15, horizon=20, memory=5, initial_theta=default_guess(quadrotor),
             filter_settings=replace(FilterSettings.from_scalars(quadrotor), reanchor_inflation=0.5),
         )  # fmt: skip
+    with pytest.raises(ValueError, match="start_noise_covariance"):
+        ShiftingHorizonEstimator(
+            quadrotor, dt=0.15, horizon=20, memory=5, initial_theta=default_guess(quadrotor),
+            filter_settings=replace(FilterSettings.from_scalars(quadrotor), start_noise_covariance=np.eye(3)),
+        )  # fmt: skip
+
+
+def test_a_start_state_known_to_the_sensor_noise_of_zero_follows_the_observed_start(quadrotor, r2_states):
+    """start_noise_covariance -> 0: xi's prior, Q_xi and the re-anchoring all trust the observation,
+    so the estimated start state reduces to the observed one (an independent check of the joint
+    filter: the two code paths differ in everything but the OCP)."""
+    from dataclasses import replace
+
+    settings = FilterSettings.from_scalars(quadrotor)
+    trusted = replace(settings, start_noise_covariance=1e-9 * settings.measurement_covariance)
+    observed = goal_errors(quadrotor, run(quadrotor, r2_states, 100, "observed", settings), R2_SCHEDULE)[0]
+    default = goal_errors(quadrotor, run(quadrotor, r2_states, 100, "estimated", settings), R2_SCHEDULE)[0]
+    estimated = goal_errors(quadrotor, run(quadrotor, r2_states, 100, "estimated", trusted), R2_SCHEDULE)[0]
+    np.testing.assert_allclose(estimated, observed, rtol=1e-3)
+    assert np.max(np.abs(default - observed) / observed) > 0.1
