@@ -1,0 +1,453 @@
+"""The parallel runner of the studies: trials as tasks of any executor, atomic trial files, resume.
+
+Each task (setting, trial index) is one simulation through the Drake diagram
+(:func:`oip_drake.diagrams.simulate`). The trials of a setting share one structure, so each
+process builds that diagram once and gives every trial a fresh Context with the trial's
+parameters (:func:`trial_diagram`); the results equal those of a diagram built per trial, bit for
+bit. The stored scenario dict of each trial file is checked against its spec on ``resume``.
+
+The runner (:func:`run_study`) submits the tasks to any :class:`concurrent.futures.Executor`
+(default: a process pool of ``os.cpu_count()`` spawned workers, one BLAS thread each), writes
+each finished trial atomically to ``OUT/trials/<setting>/<index>.json``, prints a progress line
+on stderr, and at the end writes the experiment's figures and summary table (``summary.json``,
+``summary.md``) into ``OUT``. Serial and parallel runs give identical trial files apart from
+their ``timing`` entries (wall-clock measurements).
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import json
+import math
+import multiprocessing
+import os
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from oip_drake.experiments.base import Experiment, TrialSpec
+from oip_drake.experiments.registry import get_experiment
+from oip_drake.experiments.summaries import Summary, markdown_table
+from oip_drake.scenarios import Scenario
+
+if TYPE_CHECKING:
+    from oip_drake.diagrams import SimulationResults
+
+
+_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+# --- compact per-trial records --------------------------------------------------------------------
+
+
+def _plain(array: Any) -> Any:
+    """Nested lists of floats with non-finite numbers as None (plain JSON)."""
+    array = np.asarray(array, dtype=float)
+    if array.ndim == 0:
+        return float(array) if np.isfinite(array) else None
+    if array.ndim == 1:
+        return [float(v) if np.isfinite(v) else None for v in array]
+    return [_plain(row) for row in array]
+
+
+def compact_record(spec: TrialSpec, results: SimulationResults, trajectory: bool) -> dict:
+    """What the summaries need of the simulation ``results`` of trial ``spec`` (not the whole
+    ``results.json``); with ``trajectory`` also the paths the top-view figures draw."""
+    model = results.scenario.model_instance()
+    positions = list(model.position_state_indices)
+    goal_positions = list(model.goal_position_indices)
+    record = {
+        "experiment": spec.experiment,
+        "setting": spec.setting,
+        "index": spec.index,
+        "base_seed": spec.base_seed,
+        "quick": spec.quick,
+        "scenario": results.scenario.to_dict(),
+        "switch_steps": [step for step, _ in results.scenario.goal_schedule[1:]],
+        "goal_error": _plain(results.goal_error),
+        "goal_position_error": _plain(results.goal_position_error),
+        "final_goal_estimate": _plain(results.goal_estimate[-1]),
+        "status": list(results.status),
+    }
+    if trajectory:
+        record["trajectory"] = {
+            "true_state": _plain(results.true_state[:, positions]),
+            "observation": _plain(results.observation[:, positions]),
+            "goal_estimate": _plain(results.goal_estimate[:, goal_positions]),
+            "true_goal": _plain(results.true_goal[:, goal_positions]),
+            "predicted": {
+                str(k): _plain(v[:, positions]) for k, v in sorted(results.predicted_trajectories.items())
+            },
+        }
+    record["timing"] = {
+        "update_seconds": _plain(results.update_seconds),
+        **{name: _plain(values) for name, values in results.timings.items()},
+    }
+    return record
+
+
+#: This process's built diagrams, by :func:`oip_drake.diagrams.structure_key` of their scenario.
+_DIAGRAMS: dict[tuple, Any] = {}
+
+
+def trial_diagram(scenario: Scenario):
+    """The simulation diagram for ``scenario``'s structure, built once per process.
+
+    Returns the :class:`~oip_drake.diagrams.SimulationDiagram`; a trial simulates it on a fresh
+    Context that carries the trial's own parameters.
+    """
+    from oip_drake.diagrams import build_intention_prediction_diagram, structure_key
+    from oip_drake.estimator import ESTIMATOR_SOLVER_OPTIONS
+
+    key = structure_key(scenario)
+    handles = _DIAGRAMS.get(key)
+    if handles is None:
+        handles = build_intention_prediction_diagram(scenario, solver_options=ESTIMATOR_SOLVER_OPTIONS)
+        _DIAGRAMS[key] = handles
+    return handles
+
+
+def built_diagrams() -> int:
+    """How many simulation diagrams this process has built for trials."""
+    return len(_DIAGRAMS)
+
+
+def run_trial(spec: TrialSpec, reuse_diagram: bool = True) -> dict:
+    """Builds the scenario of trial ``spec``, simulates it through the Drake diagram, returns its record.
+
+    With ``reuse_diagram`` (the default) the diagram of the trial's setting is built once per
+    process (:func:`trial_diagram`); without it, a diagram is built for this trial alone.
+    """
+    from oip_drake.diagrams import simulate
+    from oip_drake.estimator import ESTIMATOR_SOLVER_OPTIONS
+
+    experiment = get_experiment(spec.experiment)
+    start = time.perf_counter()
+    scenario = experiment.scenario(spec)
+    keep = spec.index < experiment.trajectory_trials
+    snapshots = experiment.snapshot_steps(scenario) if keep else ()
+    if reuse_diagram:
+        results = simulate(scenario, snapshot_steps=snapshots, handles=trial_diagram(scenario))
+    else:
+        results = simulate(scenario, snapshot_steps=snapshots, solver_options=ESTIMATOR_SOLVER_OPTIONS)
+    record = compact_record(spec, results, trajectory=keep)
+    record["timing"]["wall_seconds"] = time.perf_counter() - start
+    return record
+
+
+def deterministic_part(record: dict) -> dict:
+    """The record without its wall-clock ``timing`` entry (equal across serial and parallel runs)."""
+    return {key: value for key, value in record.items() if key != "timing"}
+
+
+# --- the runner -----------------------------------------------------------------------------------
+
+
+class SerialExecutor(cf.Executor):
+    """An executor that runs each task in the calling process when it is submitted."""
+
+    def submit(self, fn, /, *args, **kwargs) -> cf.Future:
+        future: cf.Future = cf.Future()
+        try:
+            future.set_result(fn(*args, **kwargs))
+        except BaseException as error:
+            if isinstance(error, (KeyboardInterrupt, SystemExit)):
+                raise
+            future.set_exception(error)
+        return future
+
+
+def process_pool(workers: int) -> cf.ProcessPoolExecutor:
+    """A pool of ``workers`` spawned processes, each with one BLAS / OpenMP thread."""
+    for variable in _THREAD_VARIABLES:
+        os.environ[variable] = "1"
+    os.environ.setdefault("MPLBACKEND", "Agg")
+    return cf.ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
+
+
+def write_json_atomic(path: Path, data: Any) -> Path:
+    """Writes ``data`` as JSON to ``path`` via a temporary file and ``os.replace``."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(handle, "w", encoding="utf-8") as stream:
+            json.dump(data, stream, allow_nan=False)
+        os.replace(temporary, path)
+    except BaseException:
+        Path(temporary).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def _load_trial(path: Path, spec: TrialSpec) -> dict | None:
+    """The stored record of ``spec`` if ``path`` holds a readable one, else None."""
+    try:
+        record = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    if not isinstance(record, dict):
+        return None
+    keys = ("experiment", "setting", "index", "base_seed", "quick")
+    if any(record.get(key) != getattr(spec, key) for key in keys):
+        return None
+    return record
+
+
+class _Progress:
+    """A progress line on stderr: count, rate, ETA (rewritten in place on a terminal)."""
+
+    def __init__(self, name: str, total: int, resumed: int, stream=None, every: float = 10.0):
+        self.name, self.total, self.resumed = name, total, resumed
+        self.stream = sys.stderr if stream is None else stream
+        self.every = every
+        self.start = time.monotonic()
+        self.done = 0
+        self.last = -math.inf
+        self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
+
+    def line(self) -> str:
+        elapsed = time.monotonic() - self.start
+        rate = self.done / elapsed if elapsed > 0 else 0.0
+        remaining = self.total - self.done
+        eta = remaining / rate if rate > 0 else math.inf
+        text = f"{self.name}: {self.done}/{self.total} trials"
+        if self.resumed:
+            text += f" (+{self.resumed} resumed)"
+        return text + f", {rate:.2f} trials/s, elapsed {_duration(elapsed)}, ETA {_duration(eta)}"
+
+    def update(self) -> None:
+        """One more trial finished."""
+        self.done += 1
+        now = time.monotonic()
+        if self.tty:
+            print("\r" + self.line(), end="", file=self.stream, flush=True)
+        elif now - self.last >= self.every or self.done == self.total:
+            print(self.line(), file=self.stream, flush=True)
+            self.last = now
+
+    def finish(self) -> None:
+        """Ends the line (on a terminal), or reports a study with nothing left to compute."""
+        if self.tty and self.done:
+            print(file=self.stream, flush=True)
+        elif not self.done:
+            print(self.line(), file=self.stream, flush=True)
+
+
+def _duration(seconds: float) -> str:
+    if not math.isfinite(seconds):
+        return "?"
+    seconds = round(seconds)
+    hours, rest = divmod(seconds, 3600)
+    minutes, secs = divmod(rest, 60)
+    return f"{hours}h{minutes:02d}m{secs:02d}s" if hours else f"{minutes}m{secs:02d}s"
+
+
+@dataclass
+class StudyResult:
+    """What :func:`run_study` produced.
+
+    Args:
+        out_dir: the study's folder.
+        records: setting -> the trial records.
+        computed: trials computed by this run.
+        resumed: trials kept from an earlier run.
+        wall_seconds: wall time of this run (s).
+        summary: the tables, notes and figures written.
+    """
+
+    out_dir: Path
+    records: dict[str, list[dict]]
+    computed: int
+    resumed: int
+    wall_seconds: float
+    summary: Summary
+
+
+def _positive_int(value: Any, name: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+        raise ValueError(f"{name}: expected an integer >= 1, got {value!r}")
+    return int(value)
+
+
+def run_study(
+    name: str,
+    trials: int,
+    out_dir: str | os.PathLike,
+    *,
+    workers: int | None = None,
+    executor: cf.Executor | None = None,
+    resume: bool = False,
+    base_seed: int = 0,
+    quick: bool = False,
+    progress: bool = True,
+    max_in_flight: int | None = None,
+) -> StudyResult:
+    """Runs ``trials`` cases of every setting of experiment ``name`` and writes its outputs.
+
+    ``executor`` (any :class:`concurrent.futures.Executor`, e.g. ``dask.distributed.Client(...)
+    .get_executor()``) runs the tasks; by default a process pool of ``workers`` (default
+    ``os.cpu_count()``) spawned processes, or this process when ``workers == 1``. Each finished
+    trial is written to ``out_dir/trials/`` as it completes. ``resume`` keeps the trial files of
+    a previous run of the same study (same experiment, base seed and size) and computes only the
+    missing ones; without it an ``out_dir`` that already holds trial files is an error.
+
+    ``base_seed`` seeds every trial's random case (trial i uses (base_seed, i)); ``quick`` runs a
+    scaled-down study (for tests); ``progress`` prints a progress line to stderr; at most
+    ``max_in_flight`` tasks are submitted at a time (default: two per worker of the own pool, all
+    at once on a given executor).
+    """
+    experiment = get_experiment(name)
+    trials = _positive_int(trials, "trials")
+    if workers is not None:
+        workers = _positive_int(workers, "workers")
+    if isinstance(base_seed, bool) or not isinstance(base_seed, (int, np.integer)) or base_seed < 0:
+        raise ValueError(f"seed: expected an integer >= 0, got {base_seed!r}")
+    out = Path(out_dir)
+    study_path = out / "study.json"
+    meta = {"experiment": name, "base_seed": int(base_seed), "quick": bool(quick)}
+    previous_seconds = 0.0
+    if study_path.exists() or (out / "trials").exists():
+        if not resume:
+            raise ValueError(
+                f"--out: {out} already holds a study; pass --resume to continue it or choose another folder"
+            )
+        try:
+            stored = json.loads(study_path.read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            stored = dict(meta)
+        if any(stored.get(key) != value for key, value in meta.items()):
+            raise ValueError(
+                f"--resume: {out} holds a different study ({stored.get('experiment')!r}, seed "
+                f"{stored.get('base_seed')}, quick {stored.get('quick')}); cannot resume it as {meta}"
+            )
+        previous_seconds = float(stored.get("wall_seconds", 0.0))
+    out.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(study_path, {**meta, "trials": trials, "wall_seconds": previous_seconds})
+
+    start = time.monotonic()
+    specs = [
+        TrialSpec(name, setting, index, int(base_seed), bool(quick))
+        for index in range(trials)
+        for setting in experiment.settings(quick)
+    ]
+    records: dict[tuple[str, int], dict] = {}
+    pending = []
+    for spec in specs:
+        path = out / spec.relative_path
+        record = None
+        if resume and path.exists():
+            record = _load_trial(path, spec)
+        if record is None:
+            pending.append(spec)
+        else:
+            records[(spec.setting, spec.index)] = record
+    resumed = len(records)
+
+    own_executor = executor is None
+    if own_executor:
+        count = workers or os.cpu_count() or 1
+        executor = SerialExecutor() if count == 1 else process_pool(count)
+        if max_in_flight is None and count > 1:
+            max_in_flight = 2 * count
+    if isinstance(executor, SerialExecutor):
+        max_in_flight = 1
+    meter = _Progress(name, len(pending), resumed) if progress else None
+    try:
+        _run_pending(executor, pending, out, records, meter, max_in_flight or len(pending) or 1)
+    finally:
+        if own_executor:
+            executor.shutdown(wait=True, cancel_futures=True)
+        write_json_atomic(
+            study_path,
+            {**meta, "trials": trials, "wall_seconds": previous_seconds + time.monotonic() - start},
+        )
+    by_setting = {
+        setting: [records[(setting, index)] for index in range(trials)]
+        for setting in experiment.settings(quick)
+    }
+    summary = experiment.summarize(by_setting, out, quick)
+    wall = previous_seconds + time.monotonic() - start
+    write_summary(experiment, summary, out, trials=trials, base_seed=base_seed, quick=quick, wall=wall)
+    write_json_atomic(study_path, {**meta, "trials": trials, "wall_seconds": wall})
+    return StudyResult(out, by_setting, len(pending), resumed, wall, summary)
+
+
+def _run_pending(executor, pending, out, records, meter, window: int) -> None:
+    queue = list(reversed(pending))
+    running: dict[cf.Future, TrialSpec] = {}
+    while queue or running:
+        while queue and len(running) < window:
+            spec = queue.pop()
+            running[executor.submit(run_trial, spec)] = spec
+        done, _ = cf.wait(running, return_when=cf.FIRST_COMPLETED)
+        for future in done:
+            spec = running.pop(future)
+            record = future.result()
+            write_json_atomic(out / spec.relative_path, record)
+            records[(spec.setting, spec.index)] = record
+            if meter is not None:
+                meter.update()
+    if meter is not None:
+        meter.finish()
+
+
+def write_summary(
+    experiment: Experiment,
+    summary: Summary,
+    out: Path,
+    *,
+    trials: int,
+    base_seed: int,
+    quick: bool,
+    wall: float,
+) -> tuple[Path, Path]:
+    """Writes ``summary.json`` and ``summary.md`` of a study into ``out``.
+
+    The ``experiment``, its ``summary``, the number of ``trials`` per setting, the ``base_seed``,
+    ``quick`` and the ``wall`` time (s) go into both files; returns their paths.
+    """
+    data = {
+        "experiment": experiment.name,
+        "description": experiment.description,
+        "trials_per_setting": trials,
+        "base_seed": base_seed,
+        "quick": quick,
+        "wall_seconds": wall,
+        "tables": [{"title": t, "headers": h, "rows": r} for t, h, r in summary.tables],
+        "numbers": summary.numbers,
+        "notes": summary.notes,
+        "figures": [path.name for path in summary.figures],
+    }
+    json_path = write_json_atomic(out / "summary.json", _jsonable(data))
+    lines = [
+        f"## {experiment.name}",
+        "",
+        f"{experiment.description}. {trials} trials per setting, base seed {base_seed}"
+        + (", quick (CI) size" if quick else "")
+        + f", wall time {_duration(wall)}.",
+        "",
+    ]
+    for title, headers, rows in summary.tables:
+        lines += [f"{title}:", "", markdown_table(headers, rows)]
+    lines += [note + "\n" for note in summary.notes]
+    lines += [f"![{path.stem}]({path.name})" for path in summary.figures]
+    md_path = out / "summary.md"
+    md_path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    return json_path, md_path
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, (np.floating, float)):
+        return float(value) if math.isfinite(value) else None
+    if isinstance(value, np.integer):
+        return int(value)
+    return value
