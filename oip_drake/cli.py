@@ -175,7 +175,8 @@ def _add_experiment_parser(commands) -> None:
         "finished trial to OUT/trials/; then write summary.md, summary.json and the study's figures.",
     )  # fmt: skip
     experiment.add_argument(
-        "name", help="noise | two-switches | three-switches | switch-interval | memory | timing"
+        "name",
+        help="noise | two-switches | three-switches | switch-interval | switch-tracking | memory | timing",
     )
     experiment.add_argument("--trials", type=int, default=100, help="random cases per setting (default: 100)")
     experiment.add_argument("--out", default=None, help="output folder (default: out/experiments/NAME)")

@@ -1,4 +1,4 @@
-"""The parameter filter: one extended-Kalman-filter update of theta (DESIGN section 2).
+"""The parameter filter: one extended-Kalman-filter update of theta.
 
 theta is the state of a random-walk system (theta_t = theta_{t-1}, process noise Q, zero in the
 paper) observed through the OCP solution: y_t = x_hat_t(theta) + v_t, linearised with
@@ -15,13 +15,21 @@ import numpy as np
 
 @dataclass
 class FilterUpdate:
-    """The result of :func:`kalman_update`."""
+    """The result of :func:`kalman_update`.
+
+    Args:
+        theta: the updated estimate.
+        covariance: its covariance (Joseph form).
+        gain: K (s x n).
+        innovation_covariance: S (n x n).
+        normalised_innovation: the innovation's squared Mahalanobis length e' S^-1 e (for
+            chi-square gating).
+    """
 
     theta: np.ndarray
     covariance: np.ndarray
-    gain: np.ndarray  # K (s x n)
-    innovation_covariance: np.ndarray  # S (n x n)
-    #: The innovation's squared Mahalanobis length e' S^-1 e (for chi-square gating).
+    gain: np.ndarray
+    innovation_covariance: np.ndarray
     normalised_innovation: float
 
 
@@ -36,7 +44,9 @@ def kalman_update(
 ) -> FilterUpdate:
     """theta^- = theta, P^- = P + Q, K = P^- C' S^-1, theta+ = theta^- + K e, Joseph-form P.
 
-    ``sensitivity`` is C (n x s), ``innovation`` e = y - x_hat (n,). ``held`` (a boolean mask
+    ``theta`` and ``covariance`` are the prior estimate and P, ``sensitivity`` C (n x s),
+    ``innovation`` e = y - x_hat (n,), ``measurement_covariance`` R and ``process_covariance``
+    Q (None: 0). ``held`` (a boolean mask
     of theta's entries) zeroes those rows of K (a Schmidt, or consider, update): the held
     entries keep their value and covariance, and the Joseph form keeps P the exact covariance
     of the estimate with that gain.
@@ -60,7 +70,8 @@ def kalman_update(
 
 
 def apply_floor(theta: np.ndarray, mask: np.ndarray, floor: float) -> np.ndarray:
-    """Keeps the entries selected by ``mask`` at or above ``floor`` (physical parameters, weights)."""
+    """A copy of ``theta`` with the entries selected by ``mask`` kept at or above ``floor``
+    (physical parameters and weights must stay positive)."""
     out = theta.copy()
     out[mask] = np.maximum(out[mask], floor)
     return out

@@ -57,26 +57,37 @@ STATUS_HORIZON_ENDED = "skipped-horizon-ended"
 
 @dataclass(frozen=True)
 class FilterSettings:
-    """Covariances and the floor of the parameter filter (full matrices)."""
+    """Covariances and the floor of the parameter filter (full matrices).
 
-    initial_covariance: np.ndarray  # P0 (s x s)
-    measurement_covariance: np.ndarray  # R (size of the measurement, square)
-    process_covariance: np.ndarray | None = None  # Q (s x s); None means 0
+    Args:
+        initial_covariance: P0 (s x s), the prior covariance of theta.
+        measurement_covariance: R (measurement size, square), the observation noise.
+        process_covariance: Q (s x s) added to theta's covariance at each update; None means 0.
+        floor: the lower bound kept on the non-goal entries of theta (masses, inertias, weights).
+        unmeasured_start_variance: with an estimated start state, the prior variance of xi's
+            entries that the observation does not measure (filled by the fill rules).
+        start_noise_covariance: the noise covariance of the observation as a measurement of the
+            agent's state (measured entries, square): xi's prior, the default Q_xi and the
+            re-anchoring use it. None: R. Close to 0, the estimated start state reduces to the
+            observed one.
+        start_process_covariance: Q_xi (n x n), added to xi's covariance at each window shift so
+            that the start state can follow an agent that re-planned. None: the start noise on
+            the measured entries, 0 on the others (a random walk on entries no observation
+            corrects would only soak up the innovations: measured on a replay measuring x, y
+            only, Q_xi = R I ended 2.78 m from the goal, R on x, y only 0.045 m).
+        reanchor_inflation: at each window shift, the observation at the new window start is
+            also fused into xi (xi only: theta is held), with the start noise multiplied by this
+            factor (a second use of that observation, hence the inflation); None: xi is only
+            propagated along the solution.
+    """
+
+    initial_covariance: np.ndarray
+    measurement_covariance: np.ndarray
+    process_covariance: np.ndarray | None = None
     floor: float = 1e-8
-    #: With an estimated start state: the variance of its prior on the entries the observation
-    #: does not measure (filled by the fill rules), and Q_xi (n x n), added at each window shift
-    #: so that the start state can follow an agent that re-planned; None: R on the measured
-    #: entries, 0 on the others (a random walk on entries no observation corrects would only
-    #: soak up the innovations: measured on a replay measuring x, y only, Q_xi = R I ended
-    #: 2.78 m from the goal, R on x, y only 0.045 m).
     unmeasured_start_variance: float = 1.0
-    #: The noise covariance of the observation as a measurement of the agent's state (measured
-    #: entries, square): xi's prior, the default Q_xi and the re-anchoring use it. None: R.
     start_noise_covariance: np.ndarray | None = None
     start_process_covariance: np.ndarray | None = None
-    #: At each window shift, the observation at the new window start is also fused into xi,
-    #: with R multiplied by this factor (a second use of that observation, hence the
-    #: inflation); None: xi is only propagated along the solution.
     reanchor_inflation: float | None = 2.0
 
     @classmethod
@@ -93,11 +104,12 @@ class FilterSettings:
     ) -> FilterSettings:
         """P0 = P0 I with ``P0_goal_position`` on the goal's position entries, R = R I, Q = Q I.
 
-        R has ``measurement_size`` rows (default: the state size, a full-state measurement).
-        ``Q_start`` sets Q_xi = Q_start I for an estimated start state (default: None, R on the
-        measured entries). Measured on R2 and R4: Q_xi = 0 leaves the start state on the old
-        plan after a switch (final err13 0.53 and 7.2 at noise 0), Q_xi = R ends at 0.0076 and
-        0.013.
+        ``model`` gives the sizes and the goal's position entries; ``floor`` is the lower bound
+        of the non-goal entries. R has ``measurement_size`` rows (default: the state size, a
+        full-state measurement). ``Q_start`` sets Q_xi = Q_start I for an estimated start state
+        (default: None, R on the measured entries). Measured on R2 and R4: Q_xi = 0 leaves the
+        start state on the old plan after a switch (final err13 0.51 and 7.1 at noise 0),
+        Q_xi = R ends at 0.0032 and 0.011.
         """
         s = model.parameter_size
         n = model.state_size if measurement_size is None else int(measurement_size)
@@ -126,6 +138,9 @@ class FilterSettings:
     ) -> FilterSettings:
         """Settings from the noise standard deviation of each measured entry: R = diag(sigma^2).
 
+        ``model`` gives the sizes; ``P0_goal_position`` is the prior variance of the goal's
+        position entries and ``floor`` the lower bound of the non-goal entries.
+
         ``sigma`` is one number or one per measured entry (``measurement`` as for the
         estimator). Defaults: P0 = 1e-4 on the dynamics parameters and weights (they are roughly
         known), 10 on the goal's position entries (a goal within a few metres), Q = 0 (theta is
@@ -147,13 +162,20 @@ class WarmStart:
     The next solve's initial guess is this solution shifted to the new window start and moved
     to first order in the theta correction and the new start state (the PDP predictor, one
     closed-loop rollout of the deviations); the multiple-shooting solver takes it as it is.
+
+    Args:
+        window_start: the absolute step of the solution's first state.
+        states: (N + 1, n) the solution's states.
+        controls: (N, m) its inputs.
+        costates: (N + 1, n) its costates.
+        riccati: gains and parameter columns at the solution, with its theta.
     """
 
     window_start: int
-    states: np.ndarray  # (N + 1, n)
-    controls: np.ndarray  # (N, m)
-    costates: np.ndarray  # (N + 1, n)
-    riccati: SolutionPass  # gains and parameter columns at the solution, with its theta
+    states: np.ndarray
+    controls: np.ndarray
+    costates: np.ndarray
+    riccati: SolutionPass
 
     @property
     def policy_states(self) -> np.ndarray:
@@ -163,24 +185,55 @@ class WarmStart:
 
 @dataclass
 class EstimatorState:
-    """Everything that changes between updates (kept in a Drake Context by the LeafSystem)."""
+    """Everything that changes between updates (kept in a Drake Context by the LeafSystem).
 
-    step: int  # index of the last observation received; -1 before the first
+    Args:
+        step: the index of the last observation received; -1 before the first.
+        theta: the current estimate of theta.
+        covariance: its covariance; with an estimated start state the joint covariance of
+            [theta; xi].
+        observations: (T + 1, measurement size), rows 0 .. step filled.
+        warm_start: what the next solve starts from, or None (a cold start).
+        start_estimate: with an estimated start state, xi, the estimate of the agent's state at
+            the window start ``start_window``.
+        start_window: the window start that ``start_estimate`` belongs to (-1: none yet).
+        failed_solves: updates skipped for a failed solve since the last successful one.
+    """
+
+    step: int
     theta: np.ndarray
     covariance: np.ndarray
-    observations: np.ndarray  # (T + 1, measurement size), rows 0..step filled
+    observations: np.ndarray
     warm_start: WarmStart | None = None
-    #: With an estimated start state: xi, the estimate of the agent's state at window start
-    #: ``start_window``; ``covariance`` is then the joint covariance of [theta; xi].
     start_estimate: np.ndarray | None = None
     start_window: int = -1
-    #: Updates skipped for a failed solve since the last successful one.
     failed_solves: int = 0
 
 
 @dataclass
 class UpdateReport:
-    """What one call of :meth:`ShiftingHorizonEstimator.advance` did."""
+    """What one call of :meth:`ShiftingHorizonEstimator.advance` did.
+
+    Args:
+        step: the step of the observation.
+        status: the outcome (one of the ``STATUS_*`` strings).
+        theta: theta after the step (held when the update was skipped).
+        covariance: theta's covariance after the step (s x s).
+        goal: the goal entries of ``theta``.
+        window_start: the window's first step.
+        prediction_index: the observation's index within the window (step - window_start).
+        predicted_states: (N + 1, n) the solution's states, absolute times window_start .. T.
+        innovation: the observation minus the prediction (measured entries).
+        normalised_innovation: e' S^-1 e of the innovation (what the chi-square gate compares),
+            when computed.
+        solver_iterations: Newton iterations of the step's solves.
+        converged: whether the solve converged.
+        state_estimate: the filtered estimate of the agent's state now (x_hat_t corrected by
+            this update).
+        state_covariance: its covariance.
+        start_state: the state at the window start that the OCP started from.
+        timings: wall time (s) of the OCP solve, PDP, the filter and the whole step.
+    """
 
     step: int
     status: str
@@ -189,14 +242,11 @@ class UpdateReport:
     goal: np.ndarray
     window_start: int = 0
     prediction_index: int = 0
-    predicted_states: np.ndarray | None = None  # (N + 1, n), absolute times window_start .. T
+    predicted_states: np.ndarray | None = None
     innovation: np.ndarray | None = None
-    #: e' S^-1 e of this update's innovation (what the chi-square gate compares), when computed.
     normalised_innovation: float = float("nan")
     solver_iterations: int = 0
     converged: bool = True
-    #: The filtered estimate of the agent's state now (x_hat_t corrected by this update) and its
-    #: covariance, and the estimate of the state at the window start that the OCP started from.
     state_estimate: np.ndarray | None = None
     state_covariance: np.ndarray | None = None
     start_state: np.ndarray | None = None
@@ -204,6 +254,7 @@ class UpdateReport:
 
     @property
     def skipped(self) -> bool:
+        """Whether this step made no update (skipped, or the initial step)."""
         return self.status.startswith("skipped") or self.status == STATUS_INITIAL
 
 
@@ -220,7 +271,9 @@ class ShiftingHorizonEstimator:
         memory: T_m, or None for the full-horizon OCIL baseline.
         initial_theta: the initial guess of theta.
         filter_settings: covariances and floor.
-        residual_convention: "paper" (default) or "reference-code" (DESIGN section 2).
+        residual_convention: "paper" (default; the residual of the observation at t against the
+            prediction from the window start) or "reference-code" (the authors' code's
+            convention, for reproducing its numbers; it always uses the observed start state).
         solver_options: settings of the Newton OCP solver (default
             :data:`ESTIMATOR_SOLVER_OPTIONS`).
         measurement: the measured state entries: None or "full" (default), "position", "xy",
@@ -233,6 +286,9 @@ class ShiftingHorizonEstimator:
             statistic is chi-square with as many degrees of freedom as measured entries; in
             practice the noise of the window's start state inflates it, so calibrate the
             threshold on data (e.g. a multiple of the largest value of a clean run).
+        start_state: where each window's OCP starts: "estimated" (default; xi estimated jointly
+            with theta) or "observed" (the observation at the window start, the fill rules for
+            unmeasured entries).
     """
 
     def __init__(
@@ -489,6 +545,7 @@ class ShiftingHorizonEstimator:
     # --- the stateful convenience -----------------------------------------------------------
 
     def reset(self) -> None:
+        """Returns the convenience state to the initial one (before the first observation)."""
         self.state = self.initial_state()
 
     def update(self, observation: np.ndarray) -> UpdateReport:
@@ -499,7 +556,8 @@ class ShiftingHorizonEstimator:
     def observed_start_state(
         self, state: EstimatorState, observations: np.ndarray, window_start: int, step: int
     ) -> np.ndarray:
-        """The OCP's start state for the window starting at ``window_start`` (see the module doc).
+        """The OCP's start state for the window starting at ``window_start`` (see the module doc),
+        from the ``observations`` received up to ``step`` and the warm start in ``state``.
 
         Measured, finite entries come from the observation at the window start; unmeasured
         velocities of measured positions from finite differences of the observed positions

@@ -14,8 +14,6 @@ import oip_drake
 NOT_YET_CHECKED = {
     "oip_drake.bench",
     "oip_drake.diagrams",
-    "oip_drake.ekf",
-    "oip_drake.estimator",
     "oip_drake.ocp",
     "oip_drake.pdp",
     "oip_drake.systems.estimator",

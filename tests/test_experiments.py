@@ -175,3 +175,23 @@ def test_bad_arguments_are_clear_errors(tmp_path, capsys):
         run_study("noise", 2, tmp_path / "y", base_seed=-1)
     assert main(["experiment", "noise", "--trials", "0", "--out", str(tmp_path / "z")]) == 2
     assert "trials" in capsys.readouterr().err
+
+
+def test_switch_tracking_pairs_share_their_case_and_differ_only_in_the_start_state():
+    experiment = get_experiment("switch-tracking")
+    for case in ("two-switches", "delta-20"):
+        for noise in ("normal-0", "normal-0.05"):
+            spec = {
+                s: TrialSpec("switch-tracking", f"{case}/{noise}/{s}", 2, 0, True)
+                for s in ("estimated", "observed")
+            }
+            estimated, observed = (experiment.scenario(spec[s]).to_dict() for s in ("estimated", "observed"))
+            assert estimated.pop("start_state", "estimated") == "estimated"
+            assert observed.pop("start_state") == "observed"
+            estimated.pop("name"), observed.pop("name")
+            assert estimated == observed
+            assert (estimated["noise"]["sigma"] > 0) == (noise != "normal-0")
+    other = experiment.scenario(
+        TrialSpec("switch-tracking", "two-switches/normal-0.05/estimated", 3, 0, True)
+    )
+    assert other.noise.seed != experiment.scenario(spec["estimated"]).noise.seed

@@ -9,6 +9,7 @@ from oip_drake.experiments.base import Experiment
 from oip_drake.experiments.memory import MemoryExperiment
 from oip_drake.experiments.noise import NoiseExperiment
 from oip_drake.experiments.switch_interval import SwitchIntervalExperiment
+from oip_drake.experiments.switch_tracking import SwitchTrackingExperiment
 from oip_drake.experiments.switching import ThreeSwitchesExperiment, TwoSwitchesExperiment
 from oip_drake.experiments.timing import TimingExperiment
 
@@ -18,6 +19,7 @@ EXPERIMENTS: dict[str, Callable[[], Experiment]] = {
     "two-switches": TwoSwitchesExperiment,
     "three-switches": ThreeSwitchesExperiment,
     "switch-interval": SwitchIntervalExperiment,
+    "switch-tracking": SwitchTrackingExperiment,
     "memory": MemoryExperiment,
     "timing": TimingExperiment,
 }

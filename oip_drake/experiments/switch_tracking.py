@@ -1,0 +1,137 @@
+"""The ``switch-tracking`` study: does estimating the start state cost switch tracking?
+
+The estimated start state (the default) against the observed one, on the two-switches schedule and
+on switch-interval cases with Delta = 20 and 30, at noise 0 and with normal noise 0.05 on every
+observed entry; the shifting horizon (T_m = 10) throughout. Each pair of runs shares its case:
+goals, initial guess and noise. The figure of merit is the mean err13 over the 10 steps after
+each switch.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from oip_drake.experiments.base import SAMPLE_PERIOD, Experiment, TrialSpec, case_seeds
+from oip_drake.experiments.noise import noise_filter
+from oip_drake.experiments.summaries import Summary, band, fmt, skipped_updates, trial_series
+from oip_drake.experiments.switch_interval import SwitchIntervalExperiment
+from oip_drake.experiments.switching import TwoSwitchesExperiment
+from oip_drake.scenarios import Scenario
+
+#: The cases: the two-switches schedule and switch-interval cases with these intervals (steps).
+TRACKING_CASES = ("two-switches", "delta-20", "delta-30")
+#: Normal noise (standard deviation) on every observed entry.
+TRACKING_NOISE = {"normal-0": 0.0, "normal-0.05": 0.05}
+START_METHODS = ("estimated", "observed")
+#: Steps after each switch over which err13 is averaged.
+AFTER_SWITCH_STEPS = 10
+
+
+class SwitchTrackingExperiment(Experiment):
+    """Estimated against observed start state after goal switches, at noise 0 and 0.05."""
+
+    name = "switch-tracking"
+    description = (
+        "estimated vs observed start state after goal switches: two-switches and switch-interval "
+        "(Delta = 20, 30), shifting horizon T_m = 10, noise 0 and normal 0.05 on all entries"
+    )
+    trajectory_trials = 0
+
+    def settings(self, quick: bool) -> tuple[str, ...]:
+        return tuple(
+            f"{case}/{noise}/{start}"
+            for case in TRACKING_CASES
+            for noise in TRACKING_NOISE
+            for start in START_METHODS
+        )
+
+    def scenario(self, spec: TrialSpec) -> Scenario:
+        case, noise, start = spec.setting.split("/")
+        if case == "two-switches":
+            base = TwoSwitchesExperiment().scenario(TrialSpec("two-switches", "shifting", spec.index,
+                                                              spec.base_seed, spec.quick))  # fmt: skip
+        else:
+            delta = int(case.split("-")[1])
+            delta = delta // 5 if spec.quick else delta
+            base = SwitchIntervalExperiment().scenario(
+                TrialSpec(
+                    "switch-interval", f"delta-{delta}-shifting", spec.index, spec.base_seed, spec.quick
+                )
+            )
+        sigma = TRACKING_NOISE[noise]
+        overrides: dict = {"name": f"switch-tracking-{case}-{noise}-{start}", "start_state": start}
+        if sigma > 0:
+            noise_seed, _, _ = case_seeds(spec.base_seed, spec.index)
+            overrides["noise"] = {"kind": "normal", "sigma": sigma, "seed": noise_seed}
+            overrides["filter"] = noise_filter("normal", sigma)
+        return base.with_overrides(**overrides)
+
+    def summarize(self, records: dict[str, list[dict]], out_dir: Path, quick: bool) -> Summary:
+        from oip_drake import plotting
+
+        summary = Summary()
+        rows, panels = [], []
+        length = max(1, AFTER_SWITCH_STEPS // 5) if quick else AFTER_SWITCH_STEPS
+        for case in TRACKING_CASES:
+            for noise in TRACKING_NOISE:
+                after, series, entry = {}, [], {}
+                for start in START_METHODS:
+                    trials = records[f"{case}/{noise}/{start}"]
+                    errors = trial_series(trials)
+                    switches = trials[0]["switch_steps"]
+                    after[start] = [float(np.nanmean(errors[:, s : s + length])) for s in switches]
+                    skipped, attempted = skipped_updates(trials)
+                    entry[start] = {
+                        "after_switch_mean": after[start],
+                        "before_first_switch_mean": float(np.nanmean(errors[:, switches[0] - 1])),
+                        "final_mean": float(np.nanmean(errors[:, -1])),
+                        "final_median": float(np.nanmedian(errors[:, -1])),
+                        "skipped_fraction": skipped / max(attempted, 1),
+                    }
+                    center, low, high = band(errors)
+                    series.append({"label": f"{start} start state", "steps": np.arange(errors.shape[1]),
+                                   "center": center, "low": low, "high": high})  # fmt: skip
+                ratios = [e / o for e, o in zip(after["estimated"], after["observed"], strict=True)]
+                entry["ratio"] = ratios
+                summary.numbers[f"{case}/{noise}"] = entry
+                for start in START_METHODS:
+                    values = entry[start]
+                    rows.append([
+                        case, noise, start, len(records[f"{case}/{noise}/{start}"]),
+                        " / ".join(fmt(v) for v in values["after_switch_mean"]),
+                        " / ".join(f"{r:.2f}" for r in ratios) if start == "estimated" else "",
+                        fmt(values["before_first_switch_mean"]), fmt(values["final_mean"]),
+                        f"{100 * values['skipped_fraction']:.1f} %",
+                    ])  # fmt: skip
+                switches = records[f"{case}/{noise}/estimated"][0]["switch_steps"]
+                panels.append(
+                    {
+                        "title": f"{case}, {noise}: err13 (median, 10-90 %)",
+                        "series": series,
+                        "vlines": switches,
+                    }
+                )
+        summary.tables.append((
+            f"Mean err13 over the {length} steps after each switch (per switch, mean over trials); ratio = "
+            "estimated / observed; before = the step before the first switch; final = the last step",
+            ["case", "noise", "start state", "trials", "after each switch", "ratio", "before first switch",
+             "final", "skipped updates"],
+            rows,
+        ))  # fmt: skip
+        summary.notes.append(
+            "Shifting horizon T_m = 10; the cases of two-switches and switch-interval (+-25 % non-goal "
+            "guesses). Noise 0: the switching-run filter (R 1e-7); noise 0.05: R = 0.0025 (the true "
+            "variance), P0 1e-4 and 10 on the goal position. Both start states see the same noise."
+        )
+        summary.figures.append(
+            plotting.plot_band_panels(
+                panels,
+                out_dir / "switch_tracking_err13.png",
+                f"err13 ({plotting.GOAL_ERROR_UNITS})",
+                ncols=2,
+                dt=SAMPLE_PERIOD,
+            )
+        )
+        return summary
