@@ -111,8 +111,8 @@ def structure_key(scenario: Scenario) -> tuple:
     settings = scenario.filter
     return (
         scenario.model, scenario.dt, scenario.horizon, scenario.memory, scenario.noise.kind,
-        scenario.noise.sigma, settings.R, settings.Q, settings.floor, scenario.residual_convention,
-        scenario.measurement, len(scenario.goal_schedule), scenario.start_state,
+        scenario.noise.sigma, scenario.noise.first_step, settings.R, settings.Q, settings.floor,
+        scenario.residual_convention, scenario.measurement, len(scenario.goal_schedule), scenario.start_state,
     )  # fmt: skip
 
 
@@ -146,7 +146,14 @@ def build_intention_prediction_diagram(
     measured = scenario.measurement_indices(model)
     noise = builder.AddNamedSystem(
         "observation_noise",
-        ObservationNoise(len(measured), dt, scenario.noise.kind, scenario.noise.sigma, scenario.noise.seed),
+        ObservationNoise(
+            len(measured),
+            dt,
+            scenario.noise.kind,
+            scenario.noise.sigma,
+            scenario.noise.seed,
+            scenario.noise.first_step,
+        ),
     )
     estimator = builder.AddNamedSystem(
         "intention_estimator",

@@ -205,18 +205,22 @@ class NoiseSpec:
         kind: "normal" or "uniform".
         sigma: the standard deviation or half-width, >= 0, on every measured entry.
         seed: the noise seed; the sample of step k is drawn from a generator seeded with (seed, k).
+        first_step: the first noisy sample; the observations before it are exact (1: the agent's
+            initial state is known, as in the authors' noise study).
     """
 
     kind: str = "normal"
     sigma: float = 0.0
     seed: int = 0
+    first_step: int = 0
 
-    KEYS = ("kind", "sigma", "seed")
+    KEYS = ("kind", "sigma", "seed", "first_step")
 
     def __post_init__(self) -> None:
         _set(self, "kind", _choice(self.kind, "noise.kind", NOISE_KINDS))
         _set(self, "sigma", _number(self.sigma, "noise.sigma", minimum=0.0, largest=MAX_MAGNITUDE))
         _set(self, "seed", _integer(self.seed, "noise.seed", 0))
+        _set(self, "first_step", _integer(self.first_step, "noise.first_step", 0))
 
     @classmethod
     def from_dict(cls, data: Any) -> NoiseSpec:
@@ -226,7 +230,10 @@ class NoiseSpec:
 
     def to_dict(self) -> dict:
         """The ``"noise"`` object of a scenario file."""
-        return {"kind": self.kind, "sigma": self.sigma, "seed": self.seed}
+        result = {"kind": self.kind, "sigma": self.sigma, "seed": self.seed}
+        if self.first_step:
+            result["first_step"] = self.first_step
+        return result
 
 
 @dataclass(frozen=True)

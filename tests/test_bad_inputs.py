@@ -147,6 +147,7 @@ BAD_INPUTS = [
     ("noise level", lambda: ObservationNoise(13, 0.15, "normal", -0.1, 0), ValueError, "level"),
     ("noise seed", lambda: ObservationNoise(13, 0.15, "normal", 0.1, -3), ValueError, "seed"),
     ("noise size", lambda: ObservationNoise(0, 0.15, "normal", 0.1, 0), ValueError, "size"),
+    ("noise first step", lambda: ObservationNoise(13, 0.15, "normal", 0.1, 0, -1), ValueError, "first_step"),
     ("agent dt", lambda: GoalSwitchingAgent(Q, 0.0, 100, THETA, [(0, GOAL)]), ValueError, "dt"),
     ("agent horizon", lambda: GoalSwitchingAgent(Q, 0.15, 0, THETA, [(0, GOAL)]), ValueError, "horizon"),
     (

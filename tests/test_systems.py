@@ -242,3 +242,20 @@ def test_results_json_satisfies_design_section_8(tmp_path):
     true_goal = np.array(data["true_goal"])
     np.testing.assert_allclose(data["goal_error"], np.sum((goal - true_goal) ** 2, axis=1), rtol=1e-12)
     np.testing.assert_allclose(true_goal[15, :3], (10, 5, 1))
+
+
+def test_observations_before_the_first_noisy_step_are_exact():
+    """noise.first_step = 1 (a known initial state): the observation at k = 0 is the true state,
+    the later ones carry the same noise as without first_step."""
+    scenario = reference_scenario("r2").with_overrides(
+        noise={"kind": "normal", "sigma": 0.1, "seed": 3},
+        horizon=8,
+        goal_schedule=[{"step": 0, "goal": [2.0, 10.0, 1.0]}],
+    )
+    known = simulate(scenario.with_overrides(noise={**scenario.noise.to_dict(), "first_step": 1}))
+    noisy = simulate(scenario)
+    np.testing.assert_array_equal(known.observation[0], known.true_state[0])
+    assert np.all(noisy.observation[0] != noisy.true_state[0])
+    np.testing.assert_array_equal(
+        known.observation[1:] - known.true_state[1:], noisy.observation[1:] - noisy.true_state[1:]
+    )

@@ -58,6 +58,10 @@ NOISE_LEVELS: dict[str, tuple[str, float]] = {
     "uniform-1.0": ("uniform", 1.0),
 }
 NOISE_METHODS = ("ocil", "shifting")
+#: The comparison the authors' noise study makes: OCIL handed the true initial state (the first
+#: observation exact, the OCP started from it), at these levels.
+KNOWN_START_METHOD = "ocil-x0"
+KNOWN_START_LEVELS = ("normal-0.2", "normal-0.5")
 
 
 def noise_filter(kind: str, level: float) -> dict:
@@ -73,6 +77,12 @@ def noise_filter(kind: str, level: float) -> dict:
     return {"P0": 1e-4, "P0_goal_position": 10.0, "R": variance, "Q": 0.0, "floor": 1e-8}
 
 
+def _label(method: str) -> str:
+    if method == KNOWN_START_METHOD:
+        return "OCIL, true x_0 given"
+    return method_label(method)
+
+
 class NoiseExperiment(Experiment):
     """The fixed-goal study: final goal error against the observation noise level."""
 
@@ -83,7 +93,9 @@ class NoiseExperiment(Experiment):
     )
 
     def settings(self, quick: bool) -> tuple[str, ...]:
-        return tuple(f"{level}/{method}" for level in NOISE_LEVELS for method in NOISE_METHODS)
+        return tuple(f"{level}/{method}" for level in NOISE_LEVELS for method in NOISE_METHODS) + tuple(
+            f"{level}/{KNOWN_START_METHOD}" for level in KNOWN_START_LEVELS
+        )
 
     def scenario(self, spec: TrialSpec) -> Scenario:
         noise_seed, guess_seed, rng = case_seeds(spec.base_seed, spec.index)
@@ -96,15 +108,17 @@ class NoiseExperiment(Experiment):
         velocity = rng.uniform(-1, 1, 3)
         level, method = spec.setting.split("/")
         kind, sigma = NOISE_LEVELS[level]
+        known_start = method == KNOWN_START_METHOD
         return Scenario(
             name=f"noise-{level}-{method}",
             horizon=20 if spec.quick else 80,
-            memory=method_memory(method),
+            memory=None if known_start else method_memory(method),
             initial_state=hover_with_velocity(velocity),
             goal_schedule=[{"step": 0, "goal": goal}],
-            noise={"kind": kind, "sigma": sigma, "seed": noise_seed},
+            noise={"kind": kind, "sigma": sigma, "seed": noise_seed, "first_step": 1 if known_start else 0},
             initial_guess={"relative_spread": RELATIVE_SPREAD, "seed": guess_seed},
             filter=noise_filter(kind, sigma),
+            start_state="observed" if known_start else "estimated",
         )
 
     def snapshot_steps(self, scenario: Scenario) -> tuple[int, ...]:
@@ -130,7 +144,7 @@ class NoiseExperiment(Experiment):
             ])  # fmt: skip
             mean, std = np.nanmean(errors, axis=0), np.nanstd(errors, axis=0)
             panels.setdefault(level, {"title": level.replace("-", " "), "series": []})["series"].append(
-                {"label": f"{method_label(method)}: mean err13, band +-3 std",
+                {"label": f"{_label(method)}: mean err13, band +-3 std",
                  "steps": np.arange(errors.shape[1]), "center": mean, "low": mean - 3 * std,
                  "high": mean + 3 * std}
             )  # fmt: skip
@@ -167,6 +181,9 @@ class NoiseExperiment(Experiment):
         summary.notes.append(
             "Uniform noise of level a is uniform on [-a, a]; normal noise of level s has standard "
             "deviation s; noise is added to all 13 observed state entries. The estimator estimates "
-            "the window's start state jointly with theta (start_state = estimated)."
+            "the window's start state jointly with theta (start_state = estimated). "
+            f"{KNOWN_START_METHOD}: the authors' recipe on the same trials, OCIL handed the true "
+            "initial state (the observation at k = 0 exact, the OCP started from it, start_state = "
+            "observed), which a user does not have."
         )
         return summary

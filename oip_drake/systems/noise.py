@@ -39,6 +39,7 @@ class ObservationNoise(LeafSystem):
         kind: "normal" or "uniform".
         level: the standard deviation (normal) or the half-width (uniform).
         seed: the default seed, an integer in [0, 2**52).
+        first_step: the first noisy sample; the samples before it are the state itself.
 
     .. pydrake_system::
 
@@ -49,7 +50,15 @@ class ObservationNoise(LeafSystem):
         - observation
     """
 
-    def __init__(self, size: int, dt: float, kind: str = "normal", level: float = 0.0, seed: int = 0):
+    def __init__(
+        self,
+        size: int,
+        dt: float,
+        kind: str = "normal",
+        level: float = 0.0,
+        seed: int = 0,
+        first_step: int = 0,
+    ):
         LeafSystem.__init__(self)
         if not (isinstance(size, int) and size >= 1):
             raise ValueError(f"size: expected an integer >= 1, got {size!r}")
@@ -60,6 +69,11 @@ class ObservationNoise(LeafSystem):
         if not (isinstance(level, (int, float)) and math.isfinite(level) and level >= 0):
             raise ValueError(f"level: expected a number >= 0, got {level!r}")
         _check_seed(seed)
+        if not (
+            isinstance(first_step, (int, np.integer)) and not isinstance(first_step, bool) and first_step >= 0
+        ):
+            raise ValueError(f"first_step: expected an integer >= 0, got {first_step!r}")
+        self.first_step = int(first_step)
         self.size = size
         self.dt = float(dt)
         self.kind = kind
@@ -83,9 +97,11 @@ class ObservationNoise(LeafSystem):
 
     def _calc_observation(self, context, output):
         state = self.GetInputPort("state").Eval(context)
-        noise = noise_sample(
-            self.kind, self.level, self.get_seed(context), self.sample_index(context.get_time()), self.size
-        )
+        step = self.sample_index(context.get_time())
+        if step < self.first_step:
+            output.SetFromVector(state)
+            return
+        noise = noise_sample(self.kind, self.level, self.get_seed(context), step, self.size)
         output.SetFromVector(state + noise)
 
 
