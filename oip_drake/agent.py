@@ -2,12 +2,14 @@
 
 This is the framework-free truth model; :class:`oip_drake.systems.agent.GoalSwitchingAgent` wraps
 it as a Drake system. At step 0 and at each switch the agent solves its OCP, with the true theta
-and the new goal, from its current state over the remaining horizon to the final time T.
+and the new goal, from its current state over the remaining horizon to the final time T
+(:func:`next_plan`, the one re-planning rule of both).
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -49,23 +51,93 @@ def normalise_goal_schedule(model: ControlModel, schedule: Sequence) -> list[tup
     return entries
 
 
-def goal_at(schedule: list[tuple[int, np.ndarray]], step: int) -> np.ndarray:
-    """The goal in force at ``step`` in a normalised ``schedule`` (see :func:`normalise_goal_schedule`)."""
-    current = schedule[0][1]
+def switch_goal(schedule: list[tuple[int, np.ndarray]], step: int) -> np.ndarray | None:
+    """The goal a normalised ``schedule`` (see :func:`normalise_goal_schedule`) switches to at
+    ``step``, or None when no entry is at ``step``."""
     for switch_step, goal in schedule:
-        if switch_step <= step:
-            current = goal
-    return current
+        if switch_step == step:
+            return goal
+    return None
+
+
+@dataclass(frozen=True)
+class AgentPlan:
+    """The agent's run-time state at ``step``: the plan in force, made at ``plan_start``, and its goal.
+
+    Args:
+        step: the current step k.
+        plan_start: the step at which the plan in force was made.
+        controls: that plan's controls (T - plan_start, m), from ``plan_start`` on.
+        goal: the full goal vector the plan heads for.
+    """
+
+    step: int
+    plan_start: int
+    controls: np.ndarray
+    goal: np.ndarray
+
+    def control(self) -> np.ndarray | None:
+        """The plan's control at ``step``, or None outside the plan."""
+        index = self.step - self.plan_start
+        return self.controls[index] if 0 <= index < self.controls.shape[0] else None
 
 
 def plan(
-    solver: NewtonOCPSolver, true_theta: np.ndarray, goal: np.ndarray, state: np.ndarray, remaining: int
+    solver: NewtonOCPSolver,
+    true_theta: np.ndarray,
+    goal: np.ndarray,
+    state: np.ndarray,
+    remaining: int,
+    initial_controls: np.ndarray | None = None,
 ) -> OCPSolution:
     """The agent's optimal plan from ``state`` over ``remaining`` steps to ``goal``, solved by
-    ``solver`` with ``true_theta`` (its goal block replaced by ``goal``)."""
-    theta = np.array(true_theta, dtype=float)
-    theta[solver.model.parameter_layout.goal_slice] = goal
-    return solver.solve(theta, state, remaining)
+    ``solver`` with ``true_theta`` (its goal block replaced by ``goal``), from ``initial_controls``
+    (None: the solver's cold start)."""
+    theta = solver.model.theta_with_goal(true_theta, goal)
+    return solver.solve(theta, state, remaining, initial_controls=initial_controls)
+
+
+def next_plan(
+    solver: NewtonOCPSolver,
+    true_theta: np.ndarray,
+    horizon: int,
+    step: int,
+    state: np.ndarray,
+    goal: np.ndarray | None,
+    current: AgentPlan | None = None,
+    warm_start: bool = False,
+) -> AgentPlan:
+    """The agent's plan at ``step``: its one re-planning rule, for the numpy loops and the Drake system.
+
+    When ``goal`` is given (the goal switches at ``step``, or step 0) and ``step`` < ``horizon``,
+    the agent plans anew from its ``state`` over the remaining T - step steps to the final time;
+    otherwise it keeps the ``current`` plan, one step on.
+
+    Args:
+        solver: the agent's OCP solver.
+        true_theta: the agent's true theta (its goal block is replaced by ``goal``).
+        horizon: T, the final time in steps.
+        step: the step k the plan is for.
+        state: the agent's state x[k].
+        goal: the full goal vector the agent switches to at ``step``, or None.
+        current: the plan in force at the previous step (None at step 0).
+        warm_start: start the solver from the rest of ``current``'s controls (default: cold).
+    """
+    if goal is None or step >= horizon:
+        if current is None:
+            raise ValueError(f"step {step}: the agent has no plan and no goal to plan to")
+        return AgentPlan(step, current.plan_start, current.controls, current.goal)
+    initial = current.controls[step - current.plan_start :] if warm_start and current is not None else None
+    solution = plan(solver, true_theta, goal, state, horizon - step, initial_controls=initial)
+    return AgentPlan(step, step, solution.controls, goal)
+
+
+def step_agent(solver: NewtonOCPSolver, true_theta: np.ndarray, state: np.ndarray, current: AgentPlan):
+    """The agent's next state x[k + 1] from ``state`` x[k] under the control of the ``current`` plan
+    at its step k, with the dynamics of ``true_theta`` (and the plan's goal), by ``solver``'s model."""
+    return solver.derivatives.step(
+        state, current.control(), solver.model.theta_with_goal(true_theta, current.goal)
+    )
 
 
 def simulate_agent(
@@ -84,7 +156,7 @@ def simulate_agent(
         horizon: T, the final time in steps.
         true_theta: the agent's true theta (its goal block is ignored).
         goal_schedule: (step, goal) pairs as for :func:`normalise_goal_schedule`; the agent
-            re-plans from its current state at each switch.
+            re-plans from its current state at each switch (:func:`next_plan`).
         initial_state: the start state; None for the model's default.
     """
     schedule = normalise_goal_schedule(model, goal_schedule)
@@ -92,21 +164,10 @@ def simulate_agent(
     state = model.default_initial_state() if initial_state is None else np.array(initial_state, dtype=float)
     states = [state]
     inputs = []
-    switches = {step: goal for step, goal in schedule if step < horizon}
-    current_plan = None
-    plan_start = 0
+    current = None
     for k in range(horizon):
-        if k in switches:
-            current_plan = plan(solver, true_theta, switches[k], state, horizon - k)
-            plan_start = k
-        u = current_plan.controls[k - plan_start]
-        state = solver.derivatives.step(state, u, _theta_with_goal(model, true_theta, goal_at(schedule, k)))
-        inputs.append(u)
+        current = next_plan(solver, true_theta, horizon, k, state, switch_goal(schedule, k), current)
+        inputs.append(current.control())
+        state = step_agent(solver, true_theta, state, current)
         states.append(state)
     return np.array(states), np.array(inputs)
-
-
-def _theta_with_goal(model: ControlModel, theta: np.ndarray, goal: np.ndarray) -> np.ndarray:
-    out = np.array(theta, dtype=float)
-    out[model.parameter_layout.goal_slice] = goal
-    return out

@@ -70,8 +70,7 @@ def machine_description() -> str:
 def run_estimator(name: str, horizon: int, memory: int | None, schedule, convention: str) -> EstimatorRun:
     model = get_model("quadrotor")
     states, _ = simulate_agent(model, 0.15, horizon, model.default_theta(), schedule)
-    theta0 = model.default_theta().copy()
-    theta0[model.parameter_layout.goal_slice] = model.default_goal_guess()
+    theta0 = model.theta_with_goal(model.default_theta(), model.default_goal_guess())
     estimator = ShiftingHorizonEstimator(
         model, dt=0.15, horizon=horizon, memory=memory, initial_theta=theta0,
         filter_settings=FilterSettings.from_scalars(model), residual_convention=convention,
@@ -120,8 +119,7 @@ def r3_theta_at(step: int) -> tuple[np.ndarray, np.ndarray]:
     ``step``, and R3's initial state: the data of the stiff late OCPs of that scenario."""
     model = get_model("quadrotor")
     states, _ = simulate_agent(model, 0.15, 120, model.default_theta(), R3_SCHEDULE)
-    theta0 = model.default_theta().copy()
-    theta0[model.parameter_layout.goal_slice] = model.default_goal_guess()
+    theta0 = model.theta_with_goal(model.default_theta(), model.default_goal_guess())
     estimator = ShiftingHorizonEstimator(
         model, dt=0.15, horizon=120, memory=None, initial_theta=theta0,
         filter_settings=FilterSettings.from_scalars(model), residual_convention="reference-code",
@@ -134,8 +132,7 @@ def r3_theta_at(step: int) -> tuple[np.ndarray, np.ndarray]:
 def cold_solves(max_iterations: int = 200) -> list[dict]:
     """Cold Newton solves (N = 100, true theta, goal (2, 10, 1); "r3-k105": N = 120)."""
     model = get_model("quadrotor")
-    theta = model.default_theta()
-    theta[model.parameter_layout.goal_slice] = model.goal_from_position((2, 10, 1))
+    theta = model.theta_with_goal(model.default_theta(), model.goal_from_position((2, 10, 1)))
     x0 = model.default_initial_state()
     hover = model.nominal_input(theta)
     rng = np.random.default_rng(COLD_SEED)
@@ -168,8 +165,7 @@ def solver_comparison(horizons=(20, 50), repeats: int = 3) -> list[tuple[int, fl
     from oip_drake.ocp_program import MathematicalProgramOCPSolver
 
     model = get_model("quadrotor")
-    theta = model.default_theta()
-    theta[model.parameter_layout.goal_slice] = model.goal_from_position((2, 10, 1))
+    theta = model.theta_with_goal(model.default_theta(), model.goal_from_position((2, 10, 1)))
     x0 = model.default_initial_state()
     newton = NewtonOCPSolver(model, 0.15, NewtonOptions(gradient_tolerance=1e-9))
     snopt = MathematicalProgramOCPSolver(model, 0.15, solver="snopt")

@@ -220,6 +220,13 @@ class ControlModel(abc.ABC):
         goal[list(self.goal_position_indices)] = position
         return goal
 
+    def theta_with_goal(self, theta: np.ndarray, goal: Sequence[float]) -> np.ndarray:
+        """A copy of ``theta`` (as floats) with its goal block replaced by the full goal vector ``goal``:
+        the theta an agent plans with when it heads for ``goal``."""
+        out = np.array(theta, dtype=float)
+        out[self.parameter_layout.goal_slice] = goal
+        return out
+
     def __repr__(self) -> str:
         sizes = f"n={self.state_size}, m={self.input_size}, s={self.parameter_size}"
         return f"<{type(self).__name__} {self.name!r}: {sizes}>"

@@ -292,9 +292,8 @@ def replay(
         isinstance(horizon, bool) or not isinstance(horizon, numbers.Integral) or horizon < 2
     ):
         raise ValueError(f"horizon: expected an integer >= 2 (steps), got {horizon!r}")
-    theta = np.array(model.default_theta(), dtype=float)
     goal = model.default_goal_guess() if settings.initial_goal is None else settings.initial_goal
-    theta[model.parameter_layout.goal_slice] = _full_goal(model, goal, "initial_goal")
+    theta = model.theta_with_goal(model.default_theta(), _full_goal(model, goal, "initial_goal"))
     if settings.true_goal is not None:
         _goal_position(model, settings.true_goal, "true_goal")
     if isinstance(recording, (str, os.PathLike)):

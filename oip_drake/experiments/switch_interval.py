@@ -48,12 +48,12 @@ def relative_goal_schedule(
     in a uniformly random direction (drawn from ``rng``), at height 1; the agent of ``scenario`` is
     simulated with its own planner to find those positions.
 
-    The agent is simulated as the diagram's agent behaves (:func:`oip_drake.agent.plan`'s OCP with
+    The agent is simulated as the diagram's agent behaves (:func:`oip_drake.agent.next_plan` with
     the agent's tolerances, here warm-started from the previous plan): it plans at step 0 and
     re-plans at each switch from its state then, over the remaining horizon; the next goal is
     drawn from its position at that switch.
     """
-    from oip_drake.agent import AGENT_SOLVER_OPTIONS
+    from oip_drake.agent import AGENT_SOLVER_OPTIONS, next_plan, step_agent
     from oip_drake.ocp import NewtonOCPSolver
 
     model = scenario.model_instance()
@@ -63,22 +63,19 @@ def relative_goal_schedule(
     positions = list(model.position_state_indices)
     switches = sorted(set(steps))
     schedule: list[tuple[int, tuple[float, float, float]]] = []
-    controls = None
+    current = None
     for k in range(scenario.horizon):
+        goal = None
         if k == 0 or k in switches:
             angle = rng.uniform(-math.pi, math.pi)
             x, y = state[positions[0]], state[positions[1]]
-            goal = (float(x + distance * math.cos(angle)), float(y + distance * math.sin(angle)), 1.0)
-            schedule.append((k, goal))
+            position = (float(x + distance * math.cos(angle)), float(y + distance * math.sin(angle)), 1.0)
+            schedule.append((k, position))
             if k >= (switches[-1] if switches else 0):
                 break
-            goal_theta = theta.copy()
-            goal_theta[model.parameter_layout.goal_slice] = model.goal_from_position(goal)
-            controls = solver.solve(
-                goal_theta, state, scenario.horizon - k, initial_controls=controls
-            ).controls
-        state = solver.derivatives.step(state, controls[0], goal_theta)
-        controls = controls[1:]
+            goal = model.goal_from_position(position)
+        current = next_plan(solver, theta, scenario.horizon, k, state, goal, current, warm_start=True)
+        state = step_agent(solver, theta, state, current)
     return schedule
 
 

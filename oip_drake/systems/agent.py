@@ -3,28 +3,16 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
 
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from oip_drake.agent import AGENT_SOLVER_OPTIONS, goal_at, normalise_goal_schedule, plan
+from oip_drake.agent import AGENT_SOLVER_OPTIONS, AgentPlan, next_plan, normalise_goal_schedule, switch_goal
 from oip_drake.model import ControlModel
 from oip_drake.ocp import NewtonOCPSolver
 from oip_drake.systems.lifetime import weak_method
 from oip_drake.validation import positive_number
-
-
-@dataclass(frozen=True)
-class AgentPlan:
-    """The agent's run-time state: the current ``step``, the plan in force (its ``controls``
-    from step ``plan_start`` on) and the ``goal`` it plans to."""
-
-    step: int
-    plan_start: int
-    controls: np.ndarray  # (T - plan_start, m)
-    goal: np.ndarray
 
 
 class GoalSwitchingAgent(LeafSystem):
@@ -32,9 +20,10 @@ class GoalSwitchingAgent(LeafSystem):
 
     At step 0 (an initialization event) and at each switch step k of ``goal_schedule`` it solves
     its OCP with the true theta and the new goal from the plant's current state over the remaining
-    horizon T - k. Its plan is abstract state in the Context. The re-planning event fires half a
-    period before each sample time, once the plant has reached x[k], so that the plant's update
-    at k dt already uses the new plan.
+    horizon T - k (:func:`oip_drake.agent.next_plan`). Its plan (an
+    :class:`~oip_drake.agent.AgentPlan`) is abstract state in the Context. The re-planning event
+    fires half a period before each sample time, once the plant has reached x[k], so that the
+    plant's update at k dt already uses the new plan.
 
     The true theta and the goal schedule are numeric parameters of the Context
     (:meth:`set_true_theta`, :meth:`set_goal_schedule`; the constructor's values are the
@@ -148,32 +137,24 @@ class GoalSwitchingAgent(LeafSystem):
             self._flat_schedule(schedule)
         )
 
-    def _plan_from(self, context, step: int) -> AgentPlan:
-        goal = goal_at(self.get_goal_schedule(context), step)
-        state = np.array(self.GetInputPort("state").Eval(context))
-        solution = plan(self._solver, self.get_true_theta(context), goal, state, self.horizon - step)
-        return AgentPlan(step, step, solution.controls, goal)
+    def _next_plan(self, context, step: int, current: AgentPlan | None) -> AgentPlan:
+        goal = switch_goal(self.get_goal_schedule(context), step)
+        state = None if goal is None else np.array(self.GetInputPort("state").Eval(context))
+        return next_plan(self._solver, self.get_true_theta(context), self.horizon, step, state, goal, current)
 
     def _initialize(self, context, state):
-        state.get_mutable_abstract_state(self._plan_index).set_value(self._plan_from(context, 0))
+        state.get_mutable_abstract_state(self._plan_index).set_value(self._next_plan(context, 0, None))
 
     def _advance(self, context, state):
         current = self.get_plan(context)
-        step = current.step + 1
-        switch_steps = {switch for switch, _ in self.get_goal_schedule(context)}
-        if step in switch_steps and step < self.horizon:
-            new = self._plan_from(context, step)
-        else:
-            new = AgentPlan(step, current.plan_start, current.controls, current.goal)
+        new = self._next_plan(context, current.step + 1, current)
         state.get_mutable_abstract_state(self._plan_index).set_value(new)
 
     def _calc_input(self, context, output):
-        current = self.get_plan(context)
-        index = current.step - current.plan_start
-        if 0 <= index < current.controls.shape[0]:
-            output.SetFromVector(current.controls[index])
-        else:
-            output.SetFromVector(self.model.nominal_input(self.get_true_theta(context)))
+        control = self.get_plan(context).control()
+        if control is None:
+            control = self.model.nominal_input(self.get_true_theta(context))
+        output.SetFromVector(control)
 
     def _calc_goal(self, context, output):
         output.SetFromVector(self.get_plan(context).goal)
