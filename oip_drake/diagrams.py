@@ -34,6 +34,7 @@ from pydrake.trajectories import PiecewisePolynomial
 from oip_drake.measurement import selection_matrix
 from oip_drake.model import ControlModel
 from oip_drake.ocp import NewtonOptions
+from oip_drake.plain_json import plain
 from oip_drake.scenarios import Scenario
 from oip_drake.systems.agent import GoalSwitchingAgent
 from oip_drake.systems.estimator import STATUS_FIELDS, STATUS_NAMES, IntentionEstimator
@@ -325,49 +326,37 @@ class SimulationResults:
         return {
             "scenario": self.scenario.to_dict(),
             "steps": self.steps.tolist(),
-            "goal_estimate": _plain(self.goal_estimate),
-            "true_goal": _plain(self.true_goal),
-            "goal_error": _plain(self.goal_error),
-            "goal_position_error": _plain(self.goal_position_error),
-            "update_seconds": _plain(self.update_seconds),
+            "goal_estimate": plain(self.goal_estimate),
+            "true_goal": plain(self.true_goal),
+            "goal_error": plain(self.goal_error),
+            "goal_position_error": plain(self.goal_position_error),
+            "update_seconds": plain(self.update_seconds),
             "solver_iterations": [int(i) for i in self.solver_iterations],
-            "theta": _plain(self.theta),
-            "parameter_variance": _plain(self.parameter_variance),
+            "theta": plain(self.theta),
+            "parameter_variance": plain(self.parameter_variance),
             "status": list(self.status),
-            "true_state": _plain(self.true_state),
-            "observation": _plain(self.observation),
+            "true_state": plain(self.true_state),
+            "observation": plain(self.observation),
             "switch_steps": switch_steps,
             "dt": self.scenario.dt,
             "position_state_indices": list(model.position_state_indices),
             "goal_position_indices": list(model.goal_position_indices),
             "parameter_labels": list(model.parameter_layout.labels),
-            "predicted_trajectories": {str(k): _plain(v) for k, v in self.predicted_trajectories.items()},
+            "predicted_trajectories": {str(k): plain(v) for k, v in self.predicted_trajectories.items()},
             **self._state_estimate_json(),
-            **{name: _plain(values) for name, values in self.timings.items()},
+            **{name: plain(values) for name, values in self.timings.items()},
         }
 
     def _state_estimate_json(self) -> dict:
         if self.state_estimate is None:
             return {}
-        return {"state_estimate": _plain(self.state_estimate), "state_variance": _plain(self.state_variance)}
+        return {"state_estimate": plain(self.state_estimate), "state_variance": plain(self.state_variance)}
 
     def write_json(self, path: str | Path) -> Path:
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps(self.to_json_dict(), allow_nan=False))
         return path
-
-
-def _plain(array) -> list:
-    """A nested list with non-finite numbers replaced by None."""
-    array = np.asarray(array, dtype=float)
-    if array.ndim == 0:
-        return None if not np.isfinite(array) else float(array)
-    return (
-        [_plain(row) for row in array]
-        if array.ndim > 1
-        else [float(v) if np.isfinite(v) else None for v in array]
-    )
 
 
 def simulate(

@@ -21,11 +21,12 @@ from pathlib import Path
 import numpy as np
 from pydrake.systems.analysis import Simulator
 
-from oip_drake.diagrams import _plain, build_replay_diagram, logged
+from oip_drake.diagrams import build_replay_diagram, logged
 from oip_drake.estimator import FilterSettings
 from oip_drake.measurement import measurement_indices
 from oip_drake.model import ControlModel
 from oip_drake.models import get_model
+from oip_drake.plain_json import plain
 from oip_drake.recordings import Recording, SampledRecording, read_recording
 from oip_drake.systems.estimator import STATUS_FIELDS, STATUS_NAMES, IntentionEstimator
 from oip_drake.systems.lifetime import release
@@ -215,36 +216,36 @@ class ReplayResults:
             "residual_convention": settings.residual_convention,
             "timing": sampled.timing.to_dict(),
             "steps": list(range(self.steps)),
-            "times": _plain(sampled.times[: self.steps]),
-            "goal_estimate": _plain(self.goal_estimate),
-            "goal_position_covariance": _plain(self.goal_position_covariance()),
-            "theta": _plain(self.theta),
-            "parameter_variance": _plain(self.covariance.reshape(self.steps, s * s)[:, :: s + 1]),
+            "times": plain(sampled.times[: self.steps]),
+            "goal_estimate": plain(self.goal_estimate),
+            "goal_position_covariance": plain(self.goal_position_covariance()),
+            "theta": plain(self.theta),
+            "parameter_variance": plain(self.covariance.reshape(self.steps, s * s)[:, :: s + 1]),
             "parameter_labels": list(model.parameter_layout.labels),
             "status": list(self.status),
             "skipped_steps": skipped,
-            "update_seconds": _plain(self.update_seconds),
+            "update_seconds": plain(self.update_seconds),
             "solver_iterations": [int(i) for i in self.solver_iterations],
-            "observation": _plain(self.observation),
-            "recorded_state": _plain(self.recorded_state),
-            "recorded_path": _plain(sampled.recorded_positions),
+            "observation": plain(self.observation),
+            "recorded_state": plain(self.recorded_state),
+            "recorded_path": plain(sampled.recorded_positions),
             "state_names": list(names),
             "position_state_indices": list(model.position_state_indices),
             "goal_position_indices": list(model.goal_position_indices),
-            "last_recorded_position": _plain(self.last_position),
-            "distance_to_last_position": _plain(self.distance_to_last_position()),
-            "predicted_trajectories": {str(k): _plain(v) for k, v in self.predicted_trajectories.items()},
-            "true_goal": None if truth is None else _plain(truth),
-            "goal_distance": None if truth is None else _plain(self.goal_distance()),
-            "planar_goal_distance": None if truth is None else _plain(self.planar_goal_distance()),
-            "goal_position_error": None if truth is None else _plain(self.goal_distance() ** 2),
+            "last_recorded_position": plain(self.last_position),
+            "distance_to_last_position": plain(self.distance_to_last_position()),
+            "predicted_trajectories": {str(k): plain(v) for k, v in self.predicted_trajectories.items()},
+            "true_goal": None if truth is None else plain(truth),
+            "goal_distance": None if truth is None else plain(self.goal_distance()),
+            "planar_goal_distance": None if truth is None else plain(self.planar_goal_distance()),
+            "goal_position_error": None if truth is None else plain(self.goal_distance() ** 2),
         }
         result["final"] = {
             "step": self.steps - 1,
-            "goal_position_estimate": _plain(self.goal_position_estimate[-1]),
-            "distance_to_last_position": _plain(self.distance_to_last_position()[-1]),
-            "goal_distance": None if truth is None else _plain(self.goal_distance()[-1]),
-            "planar_goal_distance": None if truth is None else _plain(self.planar_goal_distance()[-1]),
+            "goal_position_estimate": plain(self.goal_position_estimate[-1]),
+            "distance_to_last_position": plain(self.distance_to_last_position()[-1]),
+            "goal_distance": None if truth is None else plain(self.goal_distance()[-1]),
+            "planar_goal_distance": None if truth is None else plain(self.planar_goal_distance()[-1]),
         }
         return result
 

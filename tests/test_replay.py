@@ -285,9 +285,11 @@ def test_cli_columns_duplicates_and_the_memory_default(tmp_path, capsys):
 
 
 def test_replay_shares_plain_and_the_hardware_quadrotor_checks_its_constant():
+    from oip_drake import plain_json
     from oip_drake import replay as replay_module
+    from oip_drake.experiments import runner
 
-    assert replay_module._plain is diagrams._plain
+    assert replay_module.plain is diagrams.plain is runner.plain is plain_json.plain
     model = QuadrotorHardware()
     assert "nominal_input" not in QuadrotorHardware.__dict__  # the quadrotor's, with g = 9.81
     np.testing.assert_allclose(model.nominal_input(model.default_theta()), 1.1 * 9.81 / 4)

@@ -33,6 +33,7 @@ import numpy as np
 from oip_drake.experiments.base import Experiment, TrialSpec
 from oip_drake.experiments.registry import get_experiment
 from oip_drake.experiments.summaries import Summary, markdown_table
+from oip_drake.plain_json import plain
 from oip_drake.scenarios import Scenario
 
 if TYPE_CHECKING:
@@ -43,16 +44,6 @@ _THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS
 
 
 # --- compact per-trial records --------------------------------------------------------------------
-
-
-def _plain(array: Any) -> Any:
-    """Nested lists of floats with non-finite numbers as None (plain JSON)."""
-    array = np.asarray(array, dtype=float)
-    if array.ndim == 0:
-        return float(array) if np.isfinite(array) else None
-    if array.ndim == 1:
-        return [float(v) if np.isfinite(v) else None for v in array]
-    return [_plain(row) for row in array]
 
 
 def compact_record(spec: TrialSpec, results: SimulationResults, trajectory: bool) -> dict:
@@ -69,24 +60,24 @@ def compact_record(spec: TrialSpec, results: SimulationResults, trajectory: bool
         "quick": spec.quick,
         "scenario": results.scenario.to_dict(),
         "switch_steps": [step for step, _ in results.scenario.goal_schedule[1:]],
-        "goal_error": _plain(results.goal_error),
-        "goal_position_error": _plain(results.goal_position_error),
-        "final_goal_estimate": _plain(results.goal_estimate[-1]),
+        "goal_error": plain(results.goal_error),
+        "goal_position_error": plain(results.goal_position_error),
+        "final_goal_estimate": plain(results.goal_estimate[-1]),
         "status": list(results.status),
     }
     if trajectory:
         record["trajectory"] = {
-            "true_state": _plain(results.true_state[:, positions]),
-            "observation": _plain(results.observation[:, positions]),
-            "goal_estimate": _plain(results.goal_estimate[:, goal_positions]),
-            "true_goal": _plain(results.true_goal[:, goal_positions]),
+            "true_state": plain(results.true_state[:, positions]),
+            "observation": plain(results.observation[:, positions]),
+            "goal_estimate": plain(results.goal_estimate[:, goal_positions]),
+            "true_goal": plain(results.true_goal[:, goal_positions]),
             "predicted": {
-                str(k): _plain(v[:, positions]) for k, v in sorted(results.predicted_trajectories.items())
+                str(k): plain(v[:, positions]) for k, v in sorted(results.predicted_trajectories.items())
             },
         }
     record["timing"] = {
-        "update_seconds": _plain(results.update_seconds),
-        **{name: _plain(values) for name, values in results.timings.items()},
+        "update_seconds": plain(results.update_seconds),
+        **{name: plain(values) for name, values in results.timings.items()},
     }
     return record
 
