@@ -39,6 +39,20 @@ def _command(commands, name: str, summary: str, description: str) -> argparse.Ar
     return commands.add_parser(name, help=summary, description=description)
 
 
+def _add_run_outputs(parser: argparse.ArgumentParser, run: str, memory_default: str) -> None:
+    """The options that ``simulate`` and ``replay`` share: --memory (its default described by
+    ``memory_default``), --no-plots and --meshcat-html (recording the ``run``)."""
+    parser.add_argument(
+        "--memory", type=_memory, default=argparse.SUPPRESS,
+        help=f"memory T_m in steps, or 'none' for the full horizon (default: {memory_default})",
+    )  # fmt: skip
+    parser.add_argument("--no-plots", action="store_true", help="write results.json only (default: off)")
+    parser.add_argument(
+        "--meshcat-html", default=None, metavar="FILE",
+        help=f"also record the {run} into a self-contained Meshcat HTML file (default: none)",
+    )  # fmt: skip
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="oip-drake",
@@ -55,23 +69,13 @@ def _parser() -> argparse.ArgumentParser:
     )  # fmt: skip
     simulate.add_argument("scenario", help="path of a scenario JSON file, or r2 / r3 / r4")
     simulate.add_argument("--out", default=None, help="output folder (default: out/<scenario name>)")
-    simulate.add_argument("--no-plots", action="store_true", help="write results.json only (default: off)")
-    simulate.add_argument(
-        "--memory", type=_memory, default=argparse.SUPPRESS,
-        help="memory T_m in steps, or 'none' for the full horizon (default: the scenario's)",
-    )  # fmt: skip
+    _add_run_outputs(simulate, "run", "the scenario's")
     simulate.add_argument(
         "--residual-convention", choices=("paper", "reference-code"), default=None,
         help="which prediction the observation is compared with (default: the scenario's)",
     )  # fmt: skip
     simulate.add_argument(
         "--seed", type=int, default=None, help="noise seed (default: the scenario's noise.seed)"
-    )
-    simulate.add_argument(
-        "--meshcat-html",
-        default=None,
-        metavar="FILE",
-        help="also record the run into a self-contained Meshcat HTML file (default: none)",
     )
 
     demo = _command(
@@ -241,12 +245,7 @@ def _add_replay_parser(commands) -> None:
         "--horizon", type=int, default=None, help="T in steps (default: the resampled steps of the window)"
     )
     # Default: oip_drake.replay.DEFAULT_MEMORY (not imported here: it would load pydrake to parse).
-    replay.add_argument(
-        "--memory",
-        type=_memory,
-        default=argparse.SUPPRESS,
-        help="memory T_m in steps, or 'none' for the full horizon (default: 10)",
-    )
+    _add_run_outputs(replay, "replay", "10")
     replay.add_argument(
         "--interpolation", choices=("nearest", "linear"), default="nearest",
         help="how samples are resampled at the period (default: nearest)",
@@ -265,13 +264,6 @@ def _add_replay_parser(commands) -> None:
         "--P0-goal", type=float, default=None, help="P0 on the goal's position entries (default: 0.01)"
     )
     replay.add_argument("--R", type=float, default=None, help="measurement variance, R = R I (default: 1e-4)")
-    replay.add_argument("--no-plots", action="store_true", help="write results.json only (default: off)")
-    replay.add_argument(
-        "--meshcat-html",
-        default=None,
-        metavar="FILE",
-        help="also record the replay into a self-contained Meshcat HTML file (default: none)",
-    )
 
 
 def _column_map(text: str | None) -> dict | None:

@@ -105,6 +105,22 @@ def _png_figure(path: str | Path, size: tuple[float, float]) -> Iterator[tuple[p
         plt.close(fig)
 
 
+def _draw_goal_track(fig, ax, results: Mapping[str, Any], track: np.ndarray, label: str, size: float):
+    """Draws the goal estimate's x-y ``track`` (K, 2) on ``ax``: a faint line, and a marker of area
+    ``size`` per step coloured by its step (legend entry ``label``, a colour bar on ``fig``).
+    Returns the steps of the track (from ``results``)."""
+    steps = _steps(results, track.shape[0])
+    ax.plot(track[:, 0], track[:, 1], "-", color="tab:blue", linewidth=0.7, alpha=0.5, label="estimate track")
+    markers = ax.scatter(track[:, 0], track[:, 1], c=steps, cmap="viridis", s=size, zorder=3, label=label)
+    fig.colorbar(markers, ax=ax, label="step k of the estimate (count)", shrink=0.8)
+    return steps
+
+
+def _draw_true_goal(ax, x: float, y: float, label: str | None, markersize: float = 18, zorder: float = 4):
+    """Draws a true goal at (``x``, ``y``) on ``ax`` as a gold star (legend entry ``label``)."""
+    ax.plot(x, y, "*", color="gold", markersize=markersize, markeredgecolor="k", zorder=zorder, label=label)
+
+
 def plot_goal_error(results: Mapping[str, Any], path: str | Path) -> Path:
     """Plots err13 and err3 against the step on a log scale, with the goal switches marked.
 
@@ -195,21 +211,7 @@ def plot_top_view(results: Mapping[str, Any], path: str | Path) -> Path:
                 )
 
         if estimate.size:
-            steps = _steps(results, estimate.shape[0])
-            ax.plot(
-                estimate[:, gx], estimate[:, gy], "-", color="tab:blue", linewidth=0.7, alpha=0.5,
-                label="estimate track",
-            )  # fmt: skip
-            track = ax.scatter(
-                estimate[:, gx],
-                estimate[:, gy],
-                c=steps,
-                cmap="viridis",
-                s=14,
-                zorder=3,
-                label="estimated goal",
-            )
-            fig.colorbar(track, ax=ax, label="step k of the estimate (count)", shrink=0.8)
+            steps = _draw_goal_track(fig, ax, results, estimate[:, [gx, gy]], "estimated goal", 14)
             finite = np.flatnonzero(np.isfinite(estimate[:, gx]) & np.isfinite(estimate[:, gy]))
             if finite.size:
                 last = finite[-1]
@@ -226,16 +228,7 @@ def plot_top_view(results: Mapping[str, Any], path: str | Path) -> Path:
 
         if true_goal.size:
             for i, (step, goal) in enumerate(_goal_segments(true_goal, _steps(results, true_goal.shape[0]))):
-                ax.plot(
-                    goal[gx],
-                    goal[gy],
-                    "*",
-                    color="gold",
-                    markersize=18,
-                    markeredgecolor="k",
-                    zorder=4,
-                    label="true goal" if i == 0 else None,
-                )
+                _draw_true_goal(ax, goal[gx], goal[gy], "true goal" if i == 0 else None)
                 ax.annotate(
                     f"from k = {int(step)}",
                     (goal[gx], goal[gy]),
@@ -294,16 +287,7 @@ def _replay_common(results: Mapping[str, Any]):
 def _draw_goals(ax, results: Mapping[str, Any], sx: int, sy: int) -> None:
     truth = results.get("true_goal")
     if truth is not None:
-        ax.plot(
-            truth[0],
-            truth[1],
-            "*",
-            color="gold",
-            markersize=18,
-            markeredgecolor="k",
-            zorder=5,
-            label="true goal",
-        )
+        _draw_true_goal(ax, truth[0], truth[1], "true goal", zorder=5)
     last = results.get("last_recorded_position")
     if last is not None and None not in last[:2]:
         ax.plot(last[0], last[1], "s", color="0.3", markersize=7, zorder=4, label="last recorded position")
@@ -321,21 +305,7 @@ def plot_replay_top_view(results: Mapping[str, Any], path: str | Path, ellipses:
         if state.size:
             ax.plot(state[:, sx], state[:, sy], ".", color="k", markersize=3, label="resampled samples")
         if estimate.size:
-            steps = _steps(results, estimate.shape[0])
-            ax.plot(
-                estimate[:, gx], estimate[:, gy], "-", color="tab:blue", linewidth=0.7, alpha=0.5,
-                label="estimate track",
-            )  # fmt: skip
-            track = ax.scatter(
-                estimate[:, gx],
-                estimate[:, gy],
-                c=steps,
-                cmap="viridis",
-                s=12,
-                zorder=3,
-                label="goal estimate",
-            )
-            fig.colorbar(track, ax=ax, label="step k of the estimate (count)", shrink=0.8)
+            _draw_goal_track(fig, ax, results, estimate[:, [gx, gy]], "goal estimate", 12)
             if covariance.size:
                 chosen = np.unique(np.linspace(1, estimate.shape[0] - 1, ellipses).round().astype(int))
                 for i, k in enumerate(chosen):
@@ -588,8 +558,7 @@ def plot_top_view_panels(panels: Sequence[Mapping[str, Any]], path: str | Path) 
                         zorder=5, label=f"{label}: goal estimate")  # fmt: skip
             goal = panel.get("goal")
             if goal is not None:
-                ax.plot(goal[0], goal[1], "*", color="gold", markersize=16, markeredgecolor="k", zorder=4,
-                        label="true goal")  # fmt: skip
+                _draw_true_goal(ax, goal[0], goal[1], "true goal", markersize=16)
             ax.set_aspect("equal", adjustable="datalim")
             ax.set_title(panel.get("title", ""), fontsize="medium")
             ax.set_xlabel("x (m)")
