@@ -294,7 +294,31 @@ def logged(handles: SimulationDiagram, context, name: str, steps: int) -> np.nda
 
 @dataclass
 class SimulationResults:
-    """The arrays of DESIGN section 8, indexed by step k = 0 .. T - 1 (after the update at k)."""
+    """The outcome of one simulation: the arrays of ``results.json`` (docs/results-file.md), each
+    indexed by step k = 0 .. T - 1 and holding the values after the estimator's update at k.
+
+    Args:
+        scenario: the scenario simulated.
+        steps: 0 .. T - 1.
+        goal_estimate: (T, g) the goal block of the estimate theta.
+        true_goal: (T, g) the agent's goal in force at k.
+        goal_error: (T,) err13, the squared norm of ``goal_estimate - true_goal``.
+        goal_position_error: (T,) err3, the same over the goal's position entries.
+        update_seconds: (T,) the wall time of the update at k (s).
+        solver_iterations: (T,) the Newton iterations of the update's OCP solve.
+        theta: (T, s) the whole estimate.
+        parameter_variance: (T, s) the diagonal of its covariance P.
+        status: (T,) each step's outcome (``initial``, ``updated`` or a ``skipped-...`` reason).
+        true_state: (T, n) the agent's state at k.
+        observation: (T, n) what the estimator saw (noise included; NaN where not measured).
+        predicted_trajectories: step -> the OCP's predicted trajectory (N + 1, n) at that step.
+        timings: the per-step seconds of the update's parts ("ocp_seconds", "pdp_seconds",
+            "filter_seconds").
+        parameter_covariance: (T, s, s) the full covariance P after each update, or None.
+        state_estimate: (T, n) the estimator's filtered estimate of the agent's current state, or
+            None.
+        state_variance: (T, n) the diagonal of that estimate's covariance, or None.
+    """
 
     scenario: Scenario
     steps: np.ndarray
@@ -310,12 +334,8 @@ class SimulationResults:
     true_state: np.ndarray
     observation: np.ndarray
     predicted_trajectories: dict[int, np.ndarray] = field(default_factory=dict)
-    #: Per-step seconds of the update's parts: "ocp_seconds", "pdp_seconds", "filter_seconds".
     timings: dict[str, np.ndarray] = field(default_factory=dict)
-    #: The full covariance P after the update at each step (steps, s, s).
     parameter_covariance: np.ndarray | None = None
-    #: The estimator's filtered estimate of the agent's current state (steps, n) and the
-    #: diagonal of its covariance (steps, n), after the update at each step.
     state_estimate: np.ndarray | None = None
     state_variance: np.ndarray | None = None
 

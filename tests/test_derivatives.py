@@ -63,7 +63,7 @@ def test_hamiltonian_hessians_match_finite_differences_of_autodiff_gradients():
         np.testing.assert_allclose((gu_p - gu_m) / (2 * h), H_utheta[:, j], atol=1e-6)
 
 
-def test_quadrotor_equations_match_design_section_4():
+def test_quadrotor_equations_match_the_documented_model():
     """Spot values of the quadrotor model (hover, pure roll moment, attitude cost)."""
     model = get_model("quadrotor")
     theta = model.default_theta()

@@ -12,11 +12,8 @@ DOCS = sorted((ROOT / "docs").glob("*.md"))
 PAGES_IN_PROGRESS = {"docs/drake-systems.md"}
 #: Modules being rewritten that still cite the internal design brief; remove each once fixed.
 CITATIONS_NOT_YET_REMOVED = {
-    "oip_drake/diagrams.py",
     "oip_drake/ekf.py",
     "oip_drake/estimator.py",
-    "oip_drake/pdp.py",
-    "oip_drake/systems/plant.py",
 }
 
 

@@ -42,7 +42,7 @@ def test_reference_round_trip_through_a_file(name, tmp_path):
     assert load_scenario(name.upper()) == scenario
 
 
-def _common_section_6(scenario: Scenario) -> None:
+def _common_reference_settings(scenario: Scenario) -> None:
     assert scenario.model == "quadrotor"
     assert scenario.dt == 0.15
     assert scenario.initial_state is None and scenario.true_theta is None
@@ -72,9 +72,9 @@ def _common_section_6(scenario: Scenario) -> None:
         np.testing.assert_array_equal(goal[3:], [0, 0, 0, 1, 0, 0, 0, 0, 0, 0])
 
 
-def test_reference_r2_matches_design():
+def test_reference_r2_matches_its_documented_definition():
     r2 = reference_scenario("r2")
-    _common_section_6(r2)
+    _common_reference_settings(r2)
     assert r2.horizon == 100 and r2.memory == 10
     assert r2.goal_schedule == ((0, (2.0, 10.0, 1.0)), (20, (10.0, 5.0, 1.0)), (60, (10.0, 10.0, 1.0)))
     reproduction = r2.with_overrides(residual_convention="reference-code")
@@ -82,10 +82,10 @@ def test_reference_r2_matches_design():
     assert reproduction.with_overrides(residual_convention="paper") == r2
 
 
-def test_reference_r3_r4_match_design():
+def test_reference_r3_r4_match_their_documented_definitions():
     r3, r4 = reference_scenario("r3"), reference_scenario("r4")
-    _common_section_6(r3)
-    _common_section_6(r4)
+    _common_reference_settings(r3)
+    _common_reference_settings(r4)
     schedule = ((0, (2.0, 10.0, 1.0)), (50, (10.0, 8.0, 1.0)), (80, (0.0, 5.0, 1.0)))
     assert r3.horizon == 120 and r3.memory is None and r3.goal_schedule == schedule
     assert r4.horizon == 120 and r4.memory == 10 and r4.goal_schedule == schedule

@@ -227,7 +227,7 @@ def test_port_names_and_size_mismatch_caught_at_build_time(quadrotor):
         builder.Connect(plant.GetOutputPort("state"), estimator.get_input_port(0))
 
 
-def test_results_json_satisfies_design_section_8(tmp_path):
+def test_results_json_has_the_documented_keys_and_shapes(tmp_path):
     results = simulate(SHORT)
     path = results.write_json(tmp_path / "results.json")
     data = json.loads(path.read_text())
