@@ -35,8 +35,20 @@ R3_SCHEDULE = [(0, (2, 10, 1)), (50, (10, 8, 1)), (80, (0, 5, 1))]
 
 @dataclass
 class EstimatorRun:
+    """The timings of one estimator run, per update k >= 1.
+
+    Args:
+        name: the run's label in the tables.
+        total: the seconds of each update.
+        ocp: the seconds of its OCP solve ...
+        pdp: ... of PDP ...
+        filter: ... and of the filter step.
+        iterations: the Newton iterations of each update's solve.
+        final_goal_error: err13 after the last update.
+    """
+
     name: str
-    total: np.ndarray  # seconds per update
+    total: np.ndarray
     ocp: np.ndarray
     pdp: np.ndarray
     filter: np.ndarray
@@ -45,6 +57,8 @@ class EstimatorRun:
 
 
 def machine_description() -> str:
+    """One line on the machine the figures come from: CPU, cores, Python, drake and numpy
+    versions and the BLAS thread setting."""
     cpu = platform.processor() or platform.machine()
     try:
         with open("/proc/cpuinfo") as cpuinfo:
@@ -68,6 +82,16 @@ def machine_description() -> str:
 
 
 def run_estimator(name: str, horizon: int, memory: int | None, schedule, convention: str) -> EstimatorRun:
+    """Times the estimator on the quadrotor fed the agent's exact states (no noise, goal guess the
+    origin, true non-goal parameters).
+
+    Args:
+        name: the run's label.
+        horizon: T in steps.
+        memory: T_m, or None for the full horizon.
+        schedule: the agent's goal schedule, (step, goal position) pairs.
+        convention: the residual convention ("paper" or "reference-code").
+    """
     model = get_model("quadrotor")
     states, _ = simulate_agent(model, 0.15, horizon, model.default_theta(), schedule)
     theta0 = model.theta_with_goal(model.default_theta(), model.default_goal_guess())
@@ -130,7 +154,9 @@ def r3_theta_at(step: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def cold_solves(max_iterations: int = 200) -> list[dict]:
-    """Cold Newton solves (N = 100, true theta, goal (2, 10, 1); "r3-k105": N = 120)."""
+    """Cold Newton solves (N = 100, true theta, goal (2, 10, 1); "r3-k105": N = 120) from each
+    start of :data:`COLD_STARTS` and :data:`NOISY_STARTS`, at most ``max_iterations`` each; one
+    row (the ``--json`` ``cold_solves`` entry) per start."""
     model = get_model("quadrotor")
     theta = model.theta_with_goal(model.default_theta(), model.goal_from_position((2, 10, 1)))
     x0 = model.default_initial_state()
@@ -161,7 +187,8 @@ def cold_solves(max_iterations: int = 200) -> list[dict]:
 
 
 def solver_comparison(horizons=(20, 50), repeats: int = 3) -> list[tuple[int, float, float, float]]:
-    """(N, Newton median s, SNOPT median s, max |u difference|) for cold solves from hover."""
+    """(N, Newton median s, SNOPT median s, max |u difference|) for cold solves from hover to
+    (2, 10, 1), one row per N in ``horizons``, each the median of ``repeats`` solves."""
     from oip_drake.ocp_program import MathematicalProgramOCPSolver
 
     model = get_model("quadrotor")
@@ -196,8 +223,8 @@ def resident_megabytes() -> float:
 
 
 def memory_soak(scenarios) -> list[float]:
-    """Simulates each scenario in turn (Drake diagram and Simulator, one process); returns the
-    resident size in MB after each, to show that consecutive runs do not accumulate memory."""
+    """Simulates each of ``scenarios`` in turn (Drake diagram and Simulator, one process); returns
+    the resident size in MB after each, to show that consecutive runs do not accumulate memory."""
     import gc
 
     from oip_drake.diagrams import simulate
@@ -224,13 +251,16 @@ def _soak_report(runs: int) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """``python -m oip_drake.bench``: parses ``argv`` (default: ``sys.argv[1:]``) and runs
+    :func:`run`; returns the exit status."""
     parser = argparse.ArgumentParser(prog="oip-drake bench", description=__doc__.splitlines()[0])
     add_bench_arguments(parser)
     return run(parser.parse_args(argv))
 
 
 def run(arguments: argparse.Namespace) -> int:
-    """Runs the benchmark with options parsed by :func:`add_bench_arguments`; prints the tables."""
+    """Runs the benchmark with the parsed ``arguments`` (the options of
+    :func:`~oip_drake.bench_options.add_bench_arguments`); prints the tables, returns 0."""
     machine = machine_description()
     print(f"machine: {machine}")
     runs = [

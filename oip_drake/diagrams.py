@@ -47,7 +47,22 @@ DIAGRAM_NAMES = ("simulation", "replay")
 
 @dataclass
 class SimulationDiagram:
-    """A built diagram and named handles to its systems and loggers."""
+    """A built diagram and named handles to its systems and loggers, so that callers need not
+    look systems up by name; the systems a diagram lacks are None.
+
+    Args:
+        diagram: the built Drake diagram.
+        model: the agent's control model.
+        scenario: the scenario it was built for (None for a replay diagram).
+        plant: the plant system.
+        agent: the :class:`~oip_drake.systems.agent.GoalSwitchingAgent`.
+        noise: the :class:`~oip_drake.systems.noise.ObservationNoise`.
+        source: the ``TrajectorySource`` of recorded states (replay diagram).
+        estimator: the :class:`~oip_drake.systems.estimator.IntentionEstimator`.
+        loggers: logger name -> its ``VectorLogSink`` (see :func:`logged`).
+        own_plant: True when the plant is the scenario's own (not one the caller supplied):
+            :meth:`create_context` then sets its dynamics parameters and start state.
+    """
 
     diagram: Diagram
     model: ControlModel
@@ -58,9 +73,6 @@ class SimulationDiagram:
     source: TrajectorySource | None = None
     estimator: IntentionEstimator | None = None
     loggers: dict[str, VectorLogSink] = field(default_factory=dict)
-
-    #: True when the plant is the scenario's own (not a user-supplied one): create_context then
-    #: sets its dynamics parameters and start state.
     own_plant: bool = True
 
     def create_context(self, seed: int | None = None, scenario: Scenario | None = None):
@@ -259,7 +271,9 @@ def build_replay_diagram(
 
 
 def run_to_end(handles: SimulationDiagram, steps: int, context=None):
-    """Runs the Simulator through the updates at 0 .. (steps - 1) dt; returns the context.
+    """Runs the Simulator on the diagram of ``handles`` through the updates at 0 .. (steps - 1) dt
+    from ``context`` (default: a fresh one of :meth:`SimulationDiagram.create_context`); returns
+    the context at the end.
 
     It stops at steps * dt, where the loggers publish the result of the last update.
     """
@@ -275,7 +289,8 @@ _AFTER_UPDATE = {"goal_estimate", "parameter_estimate", "parameter_covariance", 
 
 
 def logged(handles: SimulationDiagram, context, name: str, steps: int) -> np.ndarray:
-    """Logger ``name`` per step k = 0 .. steps - 1 as a (steps, size) array.
+    """Logger ``name`` of ``handles`` in the simulated ``context``, per step k = 0 .. steps - 1,
+    as a (steps, size) array (NaN where nothing was logged).
 
     Signals (state, observation, true goal) are taken at k dt; estimator outputs after the
     update at k, i.e. at (k + 1) dt.
@@ -373,6 +388,7 @@ class SimulationResults:
         return {"state_estimate": plain(self.state_estimate), "state_variance": plain(self.state_variance)}
 
     def write_json(self, path: str | Path) -> Path:
+        """Writes :meth:`to_json_dict` to ``path`` (folders created) as ``results.json``; returns it."""
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps(self.to_json_dict(), allow_nan=False))
@@ -426,6 +442,9 @@ def _full_size(observation: np.ndarray, handles: SimulationDiagram) -> np.ndarra
 
 
 def results_from_logs(handles: SimulationDiagram, context, steps: int, predicted=None) -> SimulationResults:
+    """The :class:`SimulationResults` of ``steps`` steps read from the loggers of ``handles`` in
+    the simulated ``context``, with the ``predicted`` trajectories (step -> (N + 1, n)) kept
+    during the run; the errors, variances and status names are derived from the logs."""
     model = handles.model
     goal_estimate = logged(handles, context, "goal_estimate", steps)
     true_goal = logged(handles, context, "true_goal", steps)

@@ -51,29 +51,36 @@ _SPECULATION_GRADIENT = 1e-4
 
 @dataclass(frozen=True)
 class NewtonOptions:
-    """Settings of :class:`NewtonOCPSolver`."""
+    """Settings of :class:`NewtonOCPSolver`; checked when made (a ValueError names the field).
 
-    #: Converged when max_k |dJ/du_k| (the reduced gradient) is below this ...
+    Args:
+        gradient_tolerance: converged when max_k |dJ/du_k| (the reduced gradient) is below this ...
+        feasibility_tolerance: ... and every dynamics gap max_k |F(x_k, u_k) - x_{k+1}| is below this.
+        max_iterations: the cap on Newton iterations of a cold solve.
+        warm_max_iterations: the cap when the solve is warm-started (``initial_states`` or
+            ``initial_policy`` given); None: the same as ``max_iterations``. A warm start that
+            needs many iterations is usually a lost cause.
+        armijo: the Armijo sufficient-decrease constant, in (0, 0.5).
+        step_sizes: the line search's step factors, tried in order.
+        initial_regularisation: added to the Hessian's diagonal when some Q_uu is not positive
+            definite or no step is accepted; it starts here ...
+        regularisation_growth: ... grows by this factor ...
+        max_regularisation: ... up to this, where the solve gives up.
+        max_exact_regularisation: beyond this regularisation the exact-Hessian step gives way to
+            Gauss-Newton.
+        cold_state_guess: the state guess of a cold solve, one of :data:`COLD_STATE_GUESSES`.
+    """
+
     gradient_tolerance: float = 1e-9
-    #: ... and every dynamics gap max_k |F(x_k, u_k) - x_{k+1}| is below this.
     feasibility_tolerance: float = 1e-9
     max_iterations: int = 100
-    #: The cap when the solve is warm-started (``initial_states`` or ``initial_policy`` given);
-    #: None: the same as ``max_iterations``. A warm start that needs many iterations is usually
-    #: a lost cause.
     warm_max_iterations: int | None = None
-    #: Armijo sufficient-decrease constant.
     armijo: float = 1e-4
-    #: Line-search step factors tried in order.
     step_sizes: tuple[float, ...] = (1.0, 0.5, 0.25, 0.1, 0.03, 0.01, 1e-3)
-    #: Regularisation added to the Hessian's diagonal when some Q_uu is not positive definite
-    #: or no step is accepted: it starts here and grows by ``regularisation_growth``.
     initial_regularisation: float = 1e-6
     regularisation_growth: float = 10.0
     max_regularisation: float = 1e10
-    #: The exact-Hessian step gives way to Gauss-Newton beyond this regularisation.
     max_exact_regularisation: float = 0.0
-    #: The state guess of a cold solve, one of :data:`COLD_STATE_GUESSES`.
     cold_state_guess: str = "hold"
 
     def __post_init__(self) -> None:
@@ -102,11 +109,18 @@ class NewtonOptions:
 
 @dataclass
 class Policy:
-    """A feedback policy over N stages: u_k = controls[k] + gains[k] (x_k - states[k])."""
+    """A feedback policy over N stages: u_k = controls[k] + gains[k] (x_k - states[k]); a solve
+    warm-started from it rolls it out in closed loop.
 
-    controls: np.ndarray  # (N, m)
-    states: np.ndarray  # (N, n): the reference state at the start of each stage
-    gains: np.ndarray  # (N, m, n)
+    Args:
+        controls: (N, m) the reference inputs.
+        states: (N, n) the reference state at the start of each stage.
+        gains: (N, m, n) the feedback gains.
+    """
+
+    controls: np.ndarray
+    states: np.ndarray
+    gains: np.ndarray
 
     def shifted(self, offset: int) -> Policy:
         """The same policy with its first ``offset`` stages dropped."""
@@ -115,33 +129,56 @@ class Policy:
 
 @dataclass
 class OCPSolution:
-    """The solution of one OCP: N stages, states and costates at N + 1 times."""
+    """The solution of one OCP over N stages (the best iterate when not converged).
 
-    states: np.ndarray  # (N + 1, n)
-    controls: np.ndarray  # (N, m)
-    costates: np.ndarray  # (N + 1, n): lambda_0 .. lambda_N
-    feedback_gains: np.ndarray  # (N, m, n)
+    Args:
+        states: (N + 1, n) x_0 .. x_N.
+        controls: (N, m) u_0 .. u_{N-1}.
+        costates: (N + 1, n) lambda_0 .. lambda_N.
+        feedback_gains: (N, m, n) the gains K_k of u = u_k + K_k (x - x_k): of the Riccati pass
+            at the solution when converged, else of the last Newton step.
+        cost: the total cost J.
+        iterations: the Newton iterations taken.
+        converged: whether the gradient and feasibility tolerances were met.
+        gradient_norm: max_k |dJ/du_k| at the returned iterate.
+        message: why the solve stopped short, or a note on a converged solve ("" when none).
+        first_order: the stage derivatives at the returned iterate (PDP reuses them), or None.
+        gap_norm: max_k |F(x_k, u_k) - x_{k+1}| at the returned iterate.
+        solution_pass: the Riccati pass at the solution (gains and, when requested, PDP's
+            parameter columns), or None.
+    """
+
+    states: np.ndarray
+    controls: np.ndarray
+    costates: np.ndarray
+    feedback_gains: np.ndarray
     cost: float
     iterations: int
     converged: bool
     gradient_norm: float
     message: str = ""
     first_order: StageFirstOrder | None = field(default=None, repr=False)
-    #: max_k |F(x_k, u_k) - x_{k+1}| at the returned iterate.
     gap_norm: float = 0.0
-    #: The Riccati pass at the solution (gains and, when requested, PDP's parameter columns).
     solution_pass: SolutionPass | None = field(default=None, repr=False)
 
     @property
     def horizon(self) -> int:
+        """N, the number of stages."""
         return self.controls.shape[0]
 
     def policy(self) -> Policy:
+        """The solution as a feedback :class:`Policy` around its states and controls (to warm-start
+        a later solve)."""
         return Policy(self.controls, self.states[:-1], self.feedback_gains)
 
 
 def adjoint_costates(first_order: StageFirstOrder, final_gradient: np.ndarray) -> np.ndarray:
-    """lambda_N = h_x, lambda_k = l_x + F' lambda_{k+1}: the costates at times 0 .. N."""
+    """lambda_N = h_x, lambda_k = l_x + F' lambda_{k+1}: the costates at times 0 .. N (N + 1, n).
+
+    Args:
+        first_order: the stage derivatives (l_x and F = dF/dx per stage) along a trajectory.
+        final_gradient: h_x, the final cost's gradient at x_N.
+    """
     horizon = first_order.F.shape[0]
     costates = np.empty((horizon + 1, final_gradient.shape[0]))
     costates[horizon] = final_gradient
@@ -152,7 +189,12 @@ def adjoint_costates(first_order: StageFirstOrder, final_gradient: np.ndarray) -
 
 
 def reduced_gradient(first_order: StageFirstOrder, costates: np.ndarray) -> np.ndarray:
-    """dJ/du_k = l_u + G' lambda_{k+1} (N, m): the first-order optimality measure of the OCP."""
+    """dJ/du_k = l_u + G' lambda_{k+1} (N, m): the first-order optimality measure of the OCP.
+
+    Args:
+        first_order: the stage derivatives (l_u and G = dF/du per stage) along a trajectory.
+        costates: (N + 1, n) the costates along it (:func:`adjoint_costates`).
+    """
     return first_order.l_u + np.einsum("kij,ki->kj", first_order.G, costates[1:])
 
 
@@ -209,7 +251,7 @@ class NewtonOCPSolver:
         parameter_sensitivity: bool = False,
         initial_costates: np.ndarray | None = None,
     ) -> OCPSolution:
-        """Solves the OCP from ``initial_state`` over ``horizon`` stages.
+        """Solves the OCP with parameters ``theta`` from ``initial_state`` over ``horizon`` stages.
 
         The initial guess, in order of precedence:
 
@@ -255,7 +297,8 @@ class NewtonOCPSolver:
             return self._newton(theta, iterate, cap, parameter_sensitivity, multipliers)
 
     def rollout(self, theta: np.ndarray, initial_state: np.ndarray, controls: np.ndarray) -> np.ndarray:
-        """Open-loop states (N + 1, n) under ``controls`` (N, m)."""
+        """The open-loop states (N + 1, n) from ``initial_state`` under ``controls`` (N, m), with
+        the dynamics of ``theta``."""
         step = self.derivatives.step
         states = np.empty((controls.shape[0] + 1, initial_state.shape[0]))
         states[0] = initial_state
@@ -264,11 +307,14 @@ class NewtonOCPSolver:
         return states
 
     def total_cost(self, theta: np.ndarray, states: np.ndarray, controls: np.ndarray) -> float:
+        """The cost J of ``states`` (N + 1, n) and ``controls`` (N, m) under ``theta``: the running
+        costs of the N stages plus the final cost."""
         running = self.derivatives.running_cost(states[:-1], controls, theta)
         return float(np.sum(running) + self.derivatives.final(states[-1], theta)[0])
 
     def gaps(self, theta: np.ndarray, states: np.ndarray, controls: np.ndarray) -> np.ndarray:
-        """The dynamics gaps F(x_k, u_k) - x_{k+1} (N, n) of a state and input trajectory."""
+        """The dynamics gaps F(x_k, u_k) - x_{k+1} (N, n) of ``states`` (N + 1, n) and ``controls``
+        (N, m) under ``theta``."""
         step = self.derivatives.step
         gaps = np.empty((controls.shape[0], states.shape[1]))
         for k in range(controls.shape[0]):

@@ -39,30 +39,50 @@ class PDPError(RuntimeError):
 
 @dataclass
 class SolutionPass:
-    """The Riccati pass at a solution: feedback gains and, optionally, the parameter columns."""
+    """The Riccati pass at a solution: feedback gains and, optionally, the parameter columns.
 
-    theta: np.ndarray  # the theta the solution was solved with
-    dynamics: np.ndarray  # (N, n, m + n): [G_k F_k]
-    gains: np.ndarray  # (N, m, n): K_k
-    #: (N, m, s) feedforward of each parameter column and (N, n, s) E_k; None without them.
+    Kept with the solution so that PDP (:func:`solution_sensitivity`) and the next warm start
+    (:func:`predicted_solution`) need no second backward pass.
+
+    Args:
+        theta: the theta the solution was solved with.
+        dynamics: (N, n, m + n) the linearised dynamics [G_k F_k].
+        gains: (N, m, n) the feedback gains K_k.
+        parameter_feedforward: (N, m, s) the feedforward of each parameter column; None without
+            the columns.
+        parameter_forcing: (N, n, s) E_k = dF/dtheta; None without the columns.
+        value_hessian: (N + 1, n, n) the value function's Hessian S_k = d lambda_k / d x_k, or None.
+        parameter_value_gradient: (N + 1, n, s) W_k = d lambda_k / d theta (with the parameter
+            columns), or None.
+    """
+
+    theta: np.ndarray
+    dynamics: np.ndarray
+    gains: np.ndarray
     parameter_feedforward: np.ndarray | None = None
     parameter_forcing: np.ndarray | None = None
-    #: The value function's Hessian S_k = d lambda_k / d x_k (N + 1, n, n) and, with the
-    #: parameter columns, W_k = d lambda_k / d theta (N + 1, n, s).
     value_hessian: np.ndarray | None = None
     parameter_value_gradient: np.ndarray | None = None
 
 
 @dataclass
 class Sensitivity:
-    """dx/dtheta and du/dtheta of an OCP solution up to the requested index (and dx/dx_0)."""
+    """dx/dtheta and du/dtheta of an OCP solution up to the requested index K (and dx/dx_0): what
+    the filter's measurement Jacobian is made of.
 
-    state: np.ndarray  # (K + 1, n, s): X_0 .. X_K
-    control: np.ndarray  # (K, m, s): U_0 .. U_{K-1}
-    #: The auxiliary LQ problem's solution as a feedback law U_k = gains[k] X_k + feedforward[k].
-    gains: np.ndarray  # (N, m, n)
-    feedforward: np.ndarray  # (N, m, s)
-    #: Phi_k = dx_k/dx_0 (K + 1, n, n) and du_k/dx_0 (K, m, n), when requested.
+    Args:
+        state: (K + 1, n, s) X_0 .. X_K, X_k = dx_k/dtheta.
+        control: (K, m, s) U_0 .. U_{K-1}, U_k = du_k/dtheta.
+        gains: (N, m, n) the auxiliary LQ problem's feedback law U_k = gains[k] X_k + feedforward[k] ...
+        feedforward: (N, m, s) ... and its feedforward.
+        initial_state: (K + 1, n, n) Phi_k = dx_k/dx_0, when requested, else None.
+        initial_state_control: (K, m, n) du_k/dx_0, when requested, else None.
+    """
+
+    state: np.ndarray
+    control: np.ndarray
+    gains: np.ndarray
+    feedforward: np.ndarray
     initial_state: np.ndarray | None = None
     initial_state_control: np.ndarray | None = None
 
@@ -70,7 +90,15 @@ class Sensitivity:
 def parameter_columns(
     derivatives: ModelDerivatives, states: np.ndarray, controls: np.ndarray, costates: np.ndarray, theta
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """PDP's right-hand sides along a trajectory: (H_xtheta, H_utheta, E, h_xtheta)."""
+    """PDP's right-hand sides along a trajectory: (H_xtheta, H_utheta, E, h_xtheta).
+
+    Args:
+        derivatives: the model's compiled derivatives.
+        states: (N + 1, n) the trajectory's states.
+        controls: (N, m) its inputs.
+        costates: (N + 1, n) its costates (the Hamiltonian's multipliers).
+        theta: the parameters.
+    """
     E, H_xtheta, H_utheta = derivatives.parameter_terms(states[:-1], controls, costates[1:], theta)
     _, _, _, h_xtheta = derivatives.final(states[-1], theta)
     return H_xtheta, H_utheta, E, h_xtheta
@@ -86,7 +114,7 @@ def solution_pass(
     hessians: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
 ) -> SolutionPass:
     """The Riccati pass at a solution (``states``, ``controls``, ``costates`` under ``theta``)
-    with the parameter columns.
+    with the parameter columns, from the model's compiled ``derivatives``.
 
     ``first_order`` and ``hessians`` (H_xx, H_xu, H_uu) at the solution, when already evaluated.
     Raises :class:`PDPError` when some Q_uu is not positive definite (not a strict minimum).
@@ -120,7 +148,8 @@ def solution_sensitivity(
     stop_index: int | None = None,
     initial_state: bool = False,
 ) -> Sensitivity:
-    """Differentiates ``solution`` (solved with ``theta``) with respect to theta (and x_0).
+    """Differentiates ``solution`` (solved with ``theta``) with respect to theta (and x_0), with
+    the model's compiled ``derivatives``.
 
     Uses the Riccati pass the solver left at the solution when it has the parameter columns
     for this theta, else runs that pass here. ``stop_index`` (0 .. N) ends the forward pass at

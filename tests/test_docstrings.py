@@ -1,5 +1,6 @@
 """Every public module, class, function and method has a docstring that names its arguments."""
 
+import dataclasses
 import importlib
 import inspect
 import pkgutil
@@ -12,14 +13,8 @@ import oip_drake
 #: Modules being rewritten; their docstring gaps are tracked outside this test. Remove a module
 #: from here once its public API is documented.
 NOT_YET_CHECKED = {
-    "oip_drake.bench",
-    "oip_drake.diagrams",
     "oip_drake.ekf",
     "oip_drake.estimator",
-    "oip_drake.ocp",
-    "oip_drake.pdp",
-    "oip_drake.systems.estimator",
-    "oip_drake.systems.plant",
 }
 MODULES = sorted(
     name
@@ -33,6 +28,8 @@ def _gaps(obj, name: str) -> list[str]:
     doc = (own if inspect.isclass(obj) else inspect.getdoc(obj)) or ""
     if not doc.strip():
         return [f"{name}: no docstring"]
+    if dataclasses.is_dataclass(obj) and doc.startswith(f"{obj.__name__}("):
+        return [f"{name}: only the signature dataclasses generate"]
     try:
         parameters = inspect.signature(obj).parameters.values()
     except (TypeError, ValueError):
@@ -63,6 +60,8 @@ def test_public_api_is_documented(module_name):
                     continue
                 if isinstance(member, (staticmethod, classmethod)):
                     member = member.__func__
+                if inspect.isfunction(member) and member.__module__ != module_name:
+                    continue  # added by a framework, e.g. pydrake's scalar conversion (ToAutoDiffXd)
                 if inspect.isfunction(member):
                     gaps += _gaps(member, f"{attribute}.{member_name}")
                 elif isinstance(member, property) and not (member.__doc__ or "").strip():

@@ -37,18 +37,28 @@ STATUS_NAMES = {code: name for name, code in STATUS_CODES.items()}
 
 @dataclass(frozen=True)
 class EstimatorMemory:
-    """The estimator system's abstract state: the core state and what the last update produced."""
+    """The estimator system's abstract state: the core state and what the last update produced
+    (one value, so that a Context holds all of the estimator's run-time state).
+
+    Args:
+        state: the core estimator's state (theta, covariance, observation memory, warm start).
+        status: the ``status`` output's entries (:data:`STATUS_FIELDS`).
+        predicted_trajectory: (N + 1, n) the last solved prediction; empty before the first update.
+        state_estimate: (n,) the filtered estimate of the agent's current state after the last
+            successful update; zeros before it.
+        state_covariance: (n, n) its covariance; zeros before it.
+    """
 
     state: EstimatorState
-    status: np.ndarray  # STATUS_FIELDS
-    predicted_trajectory: np.ndarray  # (N + 1, n), empty before the first update
-    #: The filtered estimate of the agent's current state and its covariance (n x n) after the
-    #: last successful update; zeros before it.
+    status: np.ndarray
+    predicted_trajectory: np.ndarray
     state_estimate: np.ndarray | None = None
     state_covariance: np.ndarray | None = None
 
 
 def status_vector(report: UpdateReport | None) -> np.ndarray:
+    """The ``status`` output (:data:`STATUS_FIELDS`) of an update's ``report``; None gives the
+    status before the first observation. A non-finite normalised innovation is written as 0."""
     if report is None:
         return np.array([STATUS_CODES[STATUS_WAITING], -1.0, 0.0, 0.0, 0.0])
     return np.array(
@@ -79,9 +89,12 @@ class UpdateProfile:
     records: dict[int, dict[str, float]] = field(default_factory=dict)
 
     def clear(self) -> None:
+        """Forgets every record (call it before a run)."""
         self.records.clear()
 
     def add(self, step: int, timings: dict[str, float]) -> None:
+        """Records the ``timings`` of the update at ``step`` (an update report's ``timings``:
+        "total", "ocp", "pdp", "filter" in seconds) as ``<part>_seconds``."""
         self.records[int(step)] = {
             "update_seconds": timings["total"],
             **{f"{part}_seconds": timings[part] for part in TIMING_PARTS[1:]},
@@ -133,6 +146,22 @@ class IntentionEstimator(LeafSystem):
     abstract numpy array (N + 1, n) of the last solved prediction; ``status`` holds
     :data:`STATUS_FIELDS` (``code`` from :data:`STATUS_CODES`; ``normalised_innovation`` is
     e' S^-1 e of the step's innovation, 0 when the step computed none, since no output is NaN).
+
+    Args:
+        model: the agent's control model.
+        dt: the sample period (s).
+        horizon: T, the agent's final time in steps.
+        memory: T_m, or None for the full-horizon OCIL baseline.
+        initial_theta: the default initial guess theta_0 (a Context parameter).
+        filter_settings: covariances and floor; its P0 is the default initial covariance.
+        residual_convention: "paper" (default) or "reference-code": which prediction the
+            observation is compared with.
+        solver_options: settings of the Newton OCP solver (default
+            :data:`~oip_drake.estimator.ESTIMATOR_SOLVER_OPTIONS`).
+        measurement: the measured state entries (None or "full", "position", "xy" or indices);
+            the ``observation`` port has that size.
+        innovation_gate: a chi-square threshold above which an update is skipped (None: off).
+        start_state: "estimated" (default) or "observed", as above.
     """
 
     def __init__(
@@ -203,10 +232,12 @@ class IntentionEstimator(LeafSystem):
     # --- per-context parameters -------------------------------------------------------------
 
     def get_initial_theta(self, context) -> np.ndarray:
+        """The initial guess theta_0 in ``context``."""
         return context.get_numeric_parameter(self._theta0_index).CopyToVector()
 
     def set_initial_theta(self, context, theta) -> None:
-        """Sets theta_0 in ``context`` (used when the first observation arrives)."""
+        """Sets the initial guess theta_0 (``theta``, s finite numbers) in ``context``; it is used
+        when the first observation arrives."""
         s = self.model.parameter_size
         theta = np.array(theta, dtype=float).reshape(-1)
         if theta.shape != (s,) or not np.all(np.isfinite(theta)):
@@ -214,11 +245,13 @@ class IntentionEstimator(LeafSystem):
         context.get_mutable_numeric_parameter(self._theta0_index).SetFromVector(theta)
 
     def get_initial_covariance(self, context) -> np.ndarray:
+        """The initial covariance P0 (s x s) in ``context``."""
         s = self.model.parameter_size
         return context.get_numeric_parameter(self._covariance0_index).CopyToVector().reshape(s, s)
 
     def set_initial_covariance(self, context, covariance) -> None:
-        """Sets P0 (s x s, symmetric positive semi-definite) in ``context``."""
+        """Sets the initial covariance P0 to ``covariance`` (s x s, symmetric positive
+        semi-definite) in ``context``."""
         s = self.model.parameter_size
         matrix = np.array(covariance, dtype=float)
         if matrix.shape != (s, s) or not np.all(np.isfinite(matrix)):
@@ -244,6 +277,7 @@ class IntentionEstimator(LeafSystem):
     # --- state and outputs ------------------------------------------------------------------
 
     def get_memory(self, context) -> EstimatorMemory:
+        """The estimator's run-time state in ``context`` (an :class:`EstimatorMemory`)."""
         return context.get_abstract_state(self._memory_index).get_value()
 
     def current_state(self, context) -> EstimatorState:

@@ -42,6 +42,14 @@ def ModelPlant_(T):
         context has its own; the state is the discrete state. Converts to AutoDiffXd and
         Expression.
 
+        Args:
+            model: the agent's control model.
+            dt: the period (s).
+            initial_state: the default state x[0] (default: the model's).
+            dynamics_parameters: the default p (default: the dynamics block of the model's
+                ``default_theta()``).
+            converter: Drake's scalar converter (used by the scalar conversion, not by callers).
+
         .. pydrake_system::
 
             name: ModelPlant
@@ -90,14 +98,17 @@ def ModelPlant_(T):
             return context.get_numeric_parameter(self._parameter_index).CopyToVector()
 
         def set_dynamics_parameters(self, context, p) -> None:
+            """Sets the dynamics parameters ``p`` (the model's ``dynamics`` block) in ``context``."""
             context.get_mutable_numeric_parameter(self._parameter_index).SetFromVector(
                 _checked_parameters(self.model, p)
             )
 
         def get_state(self, context) -> np.ndarray:
+            """The plant's state x in ``context``."""
             return context.get_discrete_state(self._state_index).CopyToVector()
 
         def set_state(self, context, x) -> None:
+            """Sets the plant's state to ``x`` (n numbers) in ``context``."""
             x = np.asarray(x)
             if x.shape != (self.model.state_size,):
                 raise ValueError(f"x: expected {self.model.state_size} numbers, got shape {x.shape}")
@@ -123,7 +134,9 @@ def make_plant(model: ControlModel, dt: float, initial_state=None, dynamics_para
     """The plant of ``model`` at period ``dt``: a :class:`ModelPlant`, or for a model adapted from
     a Drake system, that system discretised by Drake (see ``DrakeSystemModel.make_plant``).
 
-    Its input port is named ``model.input_port_name``, its state output ``model.state_port_name``.
+    Its input port is named ``model.input_port_name``, its state output
+    :func:`plant_state_port_name`. ``initial_state`` and ``dynamics_parameters`` are its
+    defaults (None: the model's start state and the dynamics block of its default theta).
     """
     maker = getattr(model, "make_plant", None)
     if maker is not None:
@@ -132,7 +145,7 @@ def make_plant(model: ControlModel, dt: float, initial_state=None, dynamics_para
 
 
 def plant_state_port_name(model: ControlModel) -> str:
-    """The name of the plant's state output port."""
+    """The name of the state output port of ``model``'s plant ("state" unless the model names it)."""
     return getattr(model, "state_port_name", "state")
 
 
@@ -146,13 +159,13 @@ def set_plant_parameters(model: ControlModel, plant: System, context, p) -> None
 
 
 def get_plant_parameters(model: ControlModel, plant: System, context) -> np.ndarray:
-    """The dynamics parameters p in the plant's ``context``."""
+    """The dynamics parameters p of ``model`` in the ``plant``'s ``context``."""
     getter = getattr(model, "get_plant_parameters", None)
     return getter(plant, context) if getter is not None else plant.get_dynamics_parameters(context)
 
 
 def set_plant_state(model: ControlModel, plant: System, context, x) -> None:
-    """Sets the plant's state in ``context``."""
+    """Sets the state of ``model``'s ``plant`` to ``x`` (n numbers) in ``context``."""
     x = np.asarray(x, dtype=float)
     if x.shape != (model.state_size,):
         raise ValueError(f"x: expected {model.state_size} numbers, got shape {x.shape}")
