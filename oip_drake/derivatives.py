@@ -26,6 +26,7 @@ from pydrake.autodiffutils import AutoDiffXd, ExtractGradient, ExtractValue, Ini
 from pydrake.symbolic import Expression, ExpressionKind, Jacobian, MakeVectorVariable
 
 from oip_drake.model import ControlModel
+from oip_drake.validation import parses_as_float
 
 _UNARY_FUNCTIONS = {
     ExpressionKind.Sin: "sin",
@@ -81,15 +82,6 @@ _GENERIC_NAMESPACE = {
 
 
 _ZERO = repr(0.0)
-
-
-def _is_literal(code: str) -> bool:
-    """Whether generated code is a number literal (an expression folded to a constant)."""
-    try:
-        float(code)
-    except ValueError:
-        return False
-    return True
 
 
 def _is_zero(expression: Expression) -> bool:
@@ -215,7 +207,7 @@ class _Compiler:
                     template[index] = entry.Evaluate()
                     continue
                 code = self.emit(entry)
-                if _is_literal(code):
+                if parses_as_float(code):
                     template[index] = float(code)
                     continue
                 assignments.append((index, code))
@@ -265,10 +257,16 @@ def _literal(nested) -> str:
     return nested
 
 
-def _compile(inputs, outputs, signature, function_name, vectorised, namespace):
-    float_inputs = namespace is not _GENERIC_NAMESPACE
-    compiler = _Compiler(inputs, vectorised, float_inputs)
-    return compiler.compile(function_name, outputs, signature, namespace)
+#: The kinds of generated function: per-sample numpy arrays ("vector"), Python floats of one
+#: sample ("float"), or any scalar type, AutoDiffXd and Expression included ("generic").
+_NAMESPACES = {"vector": _VECTOR_NAMESPACE, "float": _FLOAT_NAMESPACE, "generic": _GENERIC_NAMESPACE}
+
+
+def _compile(function_name: str, inputs: dict[str, np.ndarray], outputs: dict[str, np.ndarray], kind: str):
+    """The function ``function_name(<inputs' names>)`` of the given ``kind`` (see :data:`_NAMESPACES`)
+    returning the symbolic ``outputs`` of the symbolic ``inputs``."""
+    compiler = _Compiler(inputs, vectorised=kind == "vector", float_inputs=kind != "generic")
+    return compiler.compile(function_name, outputs, ", ".join(inputs), _NAMESPACES[kind])
 
 
 @dataclass
@@ -351,54 +349,26 @@ class ModelDerivatives:
         costate_inputs = dict(x=x, u=u, lam=lam, theta=theta)
         final_inputs = dict(x=x, theta=theta)
 
-        self._step = _compile(
-            sample_inputs, dict(x_next=step), "x, u, theta", "step", False, _FLOAT_NAMESPACE
-        )
-        self._running_cost = _compile(
-            sample_inputs, dict(cost=running[0]), "x, u, theta", "running_cost", True, _VECTOR_NAMESPACE
-        )
+        self._step = _compile("step", sample_inputs, dict(x_next=step), "float")
+        self._running_cost = _compile("running_cost", sample_inputs, dict(cost=running[0]), "vector")
         self._first_order = _compile(
+            "first_order",
             sample_inputs,
             dict(cost=running[0], F=F, G=G, l_x=l_x, l_u=l_u, x_next=step),
-            "x, u, theta",
-            "first_order",
-            True,
-            _VECTOR_NAMESPACE,
+            "vector",
         )
-        self._hessians = _compile(
-            costate_inputs,
-            dict(H_xx=H_xx, H_xu=H_xu, H_uu=H_uu),
-            "x, u, lam, theta",
-            "hessians",
-            True,
-            _VECTOR_NAMESPACE,
-        )
+        self._hessians = _compile("hessians", costate_inputs, dict(H_xx=H_xx, H_xu=H_xu, H_uu=H_uu), "vector")
         self._parameter_terms = _compile(
-            costate_inputs,
-            dict(E=E, H_xtheta=H_xtheta, H_utheta=H_utheta),
-            "x, u, lam, theta",
-            "parameter_terms",
-            True,
-            _VECTOR_NAMESPACE,
+            "parameter_terms", costate_inputs, dict(E=E, H_xtheta=H_xtheta, H_utheta=H_utheta), "vector"
         )
         self._final = _compile(
-            final_inputs,
-            dict(h=final[0], h_x=h_x, h_xx=h_xx, h_xtheta=h_xtheta),
-            "x, theta",
-            "final",
-            False,
-            _FLOAT_NAMESPACE,
+            "final", final_inputs, dict(h=final[0], h_x=h_x, h_xx=h_xx, h_xtheta=h_xtheta), "float"
         )
         self._generic_gradients = _compile(
-            costate_inputs,
-            dict(H_x=H_x, H_u=H_u),
-            "x, u, lam, theta",
-            "generic_gradients",
-            False,
-            _GENERIC_NAMESPACE,
+            "generic_gradients", costate_inputs, dict(H_x=H_x, H_u=H_u), "generic"
         )
         self._generic_final_gradient = _compile(
-            final_inputs, dict(h_x=h_x), "x, theta", "generic_final_gradient", False, _GENERIC_NAMESPACE
+            "generic_final_gradient", final_inputs, dict(h_x=h_x), "generic"
         )
 
     # --- evaluators used by the solvers -----------------------------------------------------

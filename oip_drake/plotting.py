@@ -105,15 +105,39 @@ def _png_figure(path: str | Path, size: tuple[float, float]) -> Iterator[tuple[p
         plt.close(fig)
 
 
+def _top_view_axes(ax, title: str, **title_style) -> None:
+    """Sets ``ax`` up as a top view titled ``title`` (``title_style``: e.g. its font size): equal
+    scales, x and y in metres, a light grid."""
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_title(title, **title_style)
+    ax.grid(True, alpha=0.3)
+
+
+def _plot_xy(ax, points: np.ndarray, fmt: str, x: int = 0, y: int = 1, **style) -> None:
+    """Plots column ``y`` against column ``x`` of ``points`` (K, >= 2) on ``ax`` in the format
+    ``fmt`` with the line ``style`` (colour, width, label ...)."""
+    ax.plot(points[:, x], points[:, y], fmt, **style)
+
+
 def _draw_goal_track(fig, ax, results: Mapping[str, Any], track: np.ndarray, label: str, size: float):
     """Draws the goal estimate's x-y ``track`` (K, 2) on ``ax``: a faint line, and a marker of area
     ``size`` per step coloured by its step (legend entry ``label``, a colour bar on ``fig``).
     Returns the steps of the track (from ``results``)."""
     steps = _steps(results, track.shape[0])
-    ax.plot(track[:, 0], track[:, 1], "-", color="tab:blue", linewidth=0.7, alpha=0.5, label="estimate track")
+    _plot_xy(ax, track, "-", color="tab:blue", linewidth=0.7, alpha=0.5, label="estimate track")
     markers = ax.scatter(track[:, 0], track[:, 1], c=steps, cmap="viridis", s=size, zorder=3, label=label)
     fig.colorbar(markers, ax=ax, label="step k of the estimate (count)", shrink=0.8)
     return steps
+
+
+def _draw_goal_estimate(
+    ax, x: float, y: float, label: str, colour: str = "tab:red", size: float = 10, **style
+):
+    """Draws a goal estimate at (``x``, ``y``) on ``ax`` as a cross of ``colour`` and ``size``
+    (legend entry ``label``; ``style``: further line properties, e.g. zorder)."""
+    ax.plot(x, y, "X", color=colour, markersize=size, markeredgecolor="k", label=label, **style)
 
 
 def _draw_true_goal(ax, x: float, y: float, label: str | None, markersize: float = 18, zorder: float = 4):
@@ -185,46 +209,25 @@ def plot_top_view(results: Mapping[str, Any], path: str | Path) -> Path:
 
     with _png_figure(path, TOP_VIEW_SIZE) as (fig, ax):
         if true_state.size:
-            ax.plot(true_state[:, sx], true_state[:, sy], "-", color="k", linewidth=1.5, label="true path")
+            _plot_xy(ax, true_state, "-", sx, sy, color="k", linewidth=1.5, label="true path")
         if observation.size:
-            ax.plot(
-                observation[:, sx],
-                observation[:, sy],
-                ".",
-                color="0.45",
-                markersize=3,
-                label="observations",
-            )
+            _plot_xy(ax, observation, ".", sx, sy, color="0.45", markersize=3, label="observations")
 
         predictions = results.get("predicted_trajectories") or {}
         colours = plt.get_cmap("tab10")
         for i, key in enumerate(sorted(predictions, key=lambda k: int(float(k)))):
             predicted = _float_array(predictions[key], 2)
             if predicted.size:
-                ax.plot(
-                    predicted[:, sx],
-                    predicted[:, sy],
-                    "--",
-                    color=colours((i + 2) % 10),
-                    linewidth=0.9,
-                    label=f"prediction at k = {int(float(key))}",
-                )
+                _plot_xy(ax, predicted, "--", sx, sy, color=colours((i + 2) % 10), linewidth=0.9,
+                         label=f"prediction at k = {int(float(key))}")  # fmt: skip
 
         if estimate.size:
             steps = _draw_goal_track(fig, ax, results, estimate[:, [gx, gy]], "estimated goal", 14)
             finite = np.flatnonzero(np.isfinite(estimate[:, gx]) & np.isfinite(estimate[:, gy]))
             if finite.size:
                 last = finite[-1]
-                ax.plot(
-                    estimate[last, gx],
-                    estimate[last, gy],
-                    "X",
-                    color="tab:red",
-                    markersize=11,
-                    markeredgecolor="k",
-                    zorder=5,
-                    label=f"final estimate (k = {int(steps[last])})",
-                )
+                label = f"final estimate (k = {int(steps[last])})"
+                _draw_goal_estimate(ax, estimate[last, gx], estimate[last, gy], label, size=11, zorder=5)
 
         if true_goal.size:
             for i, (step, goal) in enumerate(_goal_segments(true_goal, _steps(results, true_goal.shape[0]))):
@@ -237,11 +240,7 @@ def plot_top_view(results: Mapping[str, Any], path: str | Path) -> Path:
                     fontsize=SMALL_FONT,
                 )
 
-        ax.set_aspect("equal", adjustable="datalim")
-        ax.set_xlabel("x (m)")
-        ax.set_ylabel("y (m)")
-        ax.set_title(f"{_title(results)}: top view")
-        ax.grid(True, alpha=0.3)
+        _top_view_axes(ax, f"{_title(results)}: top view")
     return Path(path)
 
 
@@ -301,9 +300,9 @@ def plot_replay_top_view(results: Mapping[str, Any], path: str | Path, ellipses:
     sx, sy, gx, gy, recorded, state, estimate, covariance = _replay_common(results)
     with _png_figure(path, TOP_VIEW_SIZE) as (fig, ax):
         if recorded.size:
-            ax.plot(recorded[:, 0], recorded[:, 1], "-", color="0.6", linewidth=1.0, label="recorded path")
+            _plot_xy(ax, recorded, "-", color="0.6", linewidth=1.0, label="recorded path")
         if state.size:
-            ax.plot(state[:, sx], state[:, sy], ".", color="k", markersize=3, label="resampled samples")
+            _plot_xy(ax, state, ".", sx, sy, color="k", markersize=3, label="resampled samples")
         if estimate.size:
             _draw_goal_track(fig, ax, results, estimate[:, [gx, gy]], "goal estimate", 12)
             if covariance.size:
@@ -311,22 +310,12 @@ def plot_replay_top_view(results: Mapping[str, Any], path: str | Path, ellipses:
                 for i, k in enumerate(chosen):
                     points = _ellipse_points(estimate[k, [gx, gy]], covariance[k])
                     if points is not None:
-                        ax.plot(
-                            points[:, 0],
-                            points[:, 1],
-                            "-",
-                            color="tab:red",
-                            linewidth=0.9,
-                            label="2-sigma ellipse (k = " + ", ".join(map(str, chosen)) + ")"
-                            if i == 0
-                            else None,
+                        label = "2-sigma ellipse (k = " + ", ".join(map(str, chosen)) + ")"
+                        _plot_xy(
+                            ax, points, "-", color="tab:red", linewidth=0.9, label=label if i == 0 else None
                         )
         _draw_goals(ax, results, sx, sy)
-        ax.set_aspect("equal", adjustable="datalim")
-        ax.set_xlabel("x (m)")
-        ax.set_ylabel("y (m)")
-        ax.set_title(f"replay of {Path(str(results.get('source', 'recording'))).name}: top view")
-        ax.grid(True, alpha=0.3)
+        _top_view_axes(ax, f"replay of {Path(str(results.get('source', 'recording'))).name}: top view")
     return Path(path)
 
 
@@ -345,43 +334,21 @@ def plot_replay_predictions(results: Mapping[str, Any], path: str | Path) -> Pat
         for ax, key in zip(axes[0], keys, strict=False):
             k = int(float(key))
             if recorded.size:
-                ax.plot(
-                    recorded[:, 0], recorded[:, 1], "-", color="0.8", linewidth=1.0, label="recorded path"
-                )
+                _plot_xy(ax, recorded, "-", color="0.8", linewidth=1.0, label="recorded path")
             if state.size:
-                ax.plot(
-                    state[: k + 1, sx], state[: k + 1, sy], "-", color="k", linewidth=1.5, label="seen so far"
-                )
+                _plot_xy(ax, state[: k + 1], "-", sx, sy, color="k", linewidth=1.5, label="seen so far")
             predicted = _float_array(predictions[key], 2)
             if predicted.size:
-                ax.plot(
-                    predicted[:, sx],
-                    predicted[:, sy],
-                    "--",
-                    color="tab:green",
-                    linewidth=1.2,
-                    label="predicted trajectory",
-                )
+                style = dict(color="tab:green", linewidth=1.2, label="predicted trajectory")
+                _plot_xy(ax, predicted, "--", sx, sy, **style)
             if estimate.size and k < estimate.shape[0]:
-                ax.plot(
-                    estimate[k, gx],
-                    estimate[k, gy],
-                    "X",
-                    color="tab:red",
-                    markersize=10,
-                    markeredgecolor="k",
-                    label="goal estimate",
-                )
+                _draw_goal_estimate(ax, estimate[k, gx], estimate[k, gy], "goal estimate")
                 points = _ellipse_points(estimate[k, [gx, gy]], covariance[k]) if covariance.size else None
                 if points is not None:
-                    ax.plot(points[:, 0], points[:, 1], "-", color="tab:red", linewidth=0.9, label="2-sigma")
+                    _plot_xy(ax, points, "-", color="tab:red", linewidth=0.9, label="2-sigma")
             _draw_goals(ax, results, sx, sy)
             dt = _dt(results)
-            ax.set_title(f"k = {k}" + ("" if dt is None else f" (t = {k * dt:.1f} s)"))
-            ax.set_aspect("equal", adjustable="datalim")
-            ax.set_xlabel("x (m)")
-            ax.set_ylabel("y (m)")
-            ax.grid(True, alpha=0.3)
+            _top_view_axes(ax, f"k = {k}" + ("" if dt is None else f" (t = {k * dt:.1f} s)"))
         axes[0][0].legend(loc="best", fontsize=SMALL_FONT)
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -538,32 +505,28 @@ def plot_top_view_panels(panels: Sequence[Mapping[str, Any]], path: str | Path) 
         for ax, panel in zip(axes, panels, strict=True):
             until = int(panel.get("path_until", len(panel["path"]) - 1))
             route = np.asarray(panel["path"], dtype=float)
-            ax.plot(route[:, 0], route[:, 1], "-", color="0.6", linewidth=0.8, label="true path (all)")
-            ax.plot(route[: until + 1, 0], route[: until + 1, 1], "-", color="k", linewidth=1.4,
-                    label=f"true path to k = {until}")  # fmt: skip
+            _plot_xy(ax, route, "-", color="0.6", linewidth=0.8, label="true path (all)")
+            _plot_xy(ax, route[: until + 1], "-", color="k", linewidth=1.4, label=f"true path to k = {until}")
             observations = np.asarray(panel.get("observations", np.empty((0, 2))), dtype=float)
             if observations.size:
-                ax.plot(observations[: until + 1, 0], observations[: until + 1, 1], ".", color="0.45",
-                        markersize=2.5, label="observations")  # fmt: skip
+                _plot_xy(
+                    ax, observations[: until + 1], ".", color="0.45", markersize=2.5, label="observations"
+                )
             for i, (label, predicted) in enumerate(panel.get("predictions", [])):
                 predicted = np.asarray(predicted, dtype=float)
-                ax.plot(predicted[:, 0], predicted[:, 1], "--", color=colours.get(i, "tab:orange"),
-                        linewidth=1.2, label=f"{label}: prediction")  # fmt: skip
+                _plot_xy(ax, predicted, "--", color=colours.get(i, "tab:orange"), linewidth=1.2,
+                         label=f"{label}: prediction")  # fmt: skip
             for i, (label, estimate, track) in enumerate(panel.get("estimates", [])):
                 track = np.asarray(track, dtype=float)
                 colour = colours.get(i, "tab:orange")
-                ax.plot(track[:, 0], track[:, 1], ":", color=colour, linewidth=0.8, alpha=0.7,
-                        label=f"{label}: estimate track")  # fmt: skip
-                ax.plot(estimate[0], estimate[1], "X", color=colour, markersize=10, markeredgecolor="k",
-                        zorder=5, label=f"{label}: goal estimate")  # fmt: skip
+                _plot_xy(
+                    ax, track, ":", color=colour, linewidth=0.8, alpha=0.7, label=f"{label}: estimate track"
+                )
+                _draw_goal_estimate(ax, estimate[0], estimate[1], f"{label}: goal estimate", colour, zorder=5)
             goal = panel.get("goal")
             if goal is not None:
                 _draw_true_goal(ax, goal[0], goal[1], "true goal", markersize=16)
-            ax.set_aspect("equal", adjustable="datalim")
-            ax.set_title(panel.get("title", ""), fontsize="medium")
-            ax.set_xlabel("x (m)")
-            ax.set_ylabel("y (m)")
-            ax.grid(True, alpha=0.3)
+            _top_view_axes(ax, panel.get("title", ""), fontsize="medium")
         axes[0].legend(loc="best", fontsize=SMALL_FONT)
     return Path(path)
 

@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from oip_drake.model import ControlModel
+from oip_drake.validation import parses_as_float
 
 #: The channels a recording can hold, in the order of the default 7-column layout.
 CHANNELS = ("time", "x", "y", "z", "roll", "pitch", "yaw")
@@ -523,7 +524,7 @@ def parse_recording(
     names = sorted(column_of, key=column_of.get)
     data = np.full((len(rows), len(CHANNELS)), np.nan)
     lines = np.empty(len(rows), dtype=int)
-    first_is_data = header is None and not all(_is_number(item) for item in rows[0][1])
+    first_is_data = header is None and not all(parses_as_float(item) for item in rows[0][1])
     for r, (number, items) in enumerate(rows):
         if len(items) < needed:
             raise ValueError(
@@ -576,14 +577,6 @@ def _split(line: str, delimiter: str | None) -> list[str]:
     return [item.strip() for item in line.split(delimiter)]
 
 
-def _is_number(item: str) -> bool:
-    try:
-        float(item)
-    except ValueError:
-        return False
-    return True
-
-
 def _header_name(name: str) -> str:
     """Header names match case-insensitively, ignoring surrounding blanks."""
     return name.strip().lower()
@@ -595,7 +588,7 @@ def _is_header(items: list[str], columns: Mapping[str, int | str] | None) -> boo
 
     Any other row with an item that is no number is a data row with a typo (reported as such).
     """
-    if not any(_is_number(item) for item in items):
+    if not any(parses_as_float(item) for item in items):
         return True
     names = {_header_name(item) for item in items}
     if columns is None:

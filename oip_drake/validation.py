@@ -27,3 +27,12 @@ def positive_number(value, name: str, allow_zero: bool = False) -> float:
     if not np.isfinite(number) or number < 0 or (number == 0 and not allow_zero):
         raise ValueError(f"{name}: expected {expected}, got {value!r}")
     return number
+
+
+def parses_as_float(text: str) -> bool:
+    """Whether ``text`` is a number Python's ``float`` reads (e.g. "1.5", "-2e-3", "nan")."""
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True

@@ -167,30 +167,21 @@ def test_estimator_fed_by_a_trajectory_source(quadrotor, r2_states):
             )
         )
     )
-    estimator = builder.AddSystem(
-        IntentionEstimator(
-            quadrotor,
-            dt=scenario.dt,
-            horizon=100,
-            memory=10,
-            initial_theta=scenario.initial_theta(quadrotor),
-            filter_settings=scenario.filter_settings(quadrotor),
-        )
-    )
-    builder.Connect(source.get_output_port(0), estimator.get_input_port(0))
-    status_logger = LogVectorOutput(estimator.GetOutputPort("status"), builder, scenario.dt)
-    diagram = builder.Build()
-    simulator = Simulator(diagram)
-    simulator.AdvanceTo(steps * scenario.dt)
-    context = estimator.GetMyContextFromRoot(simulator.get_context())
-    by_hand = ShiftingHorizonEstimator(
-        quadrotor,
+    settings = dict(
         dt=scenario.dt,
         horizon=100,
         memory=10,
         initial_theta=scenario.initial_theta(quadrotor),
         filter_settings=scenario.filter_settings(quadrotor),
     )
+    estimator = builder.AddSystem(IntentionEstimator(quadrotor, **settings))
+    builder.Connect(source.get_output_port(0), estimator.get_input_port(0))
+    status_logger = LogVectorOutput(estimator.GetOutputPort("status"), builder, scenario.dt)
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    simulator.AdvanceTo(steps * scenario.dt)
+    context = estimator.GetMyContextFromRoot(simulator.get_context())
+    by_hand = ShiftingHorizonEstimator(quadrotor, **settings)
     for k in range(steps):
         by_hand.update(r2_states[k])
     np.testing.assert_allclose(estimator.get_memory(context).state.theta, by_hand.state.theta, atol=1e-9)
