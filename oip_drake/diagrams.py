@@ -34,6 +34,7 @@ from pydrake.trajectories import PiecewisePolynomial
 from oip_drake.measurement import selection_matrix
 from oip_drake.model import ControlModel
 from oip_drake.ocp import NewtonOptions
+from oip_drake.plain_json import plain
 from oip_drake.scenarios import Scenario
 from oip_drake.systems.agent import GoalSwitchingAgent
 from oip_drake.systems.estimator import STATUS_FIELDS, STATUS_NAMES, IntentionEstimator
@@ -46,7 +47,22 @@ DIAGRAM_NAMES = ("simulation", "replay")
 
 @dataclass
 class SimulationDiagram:
-    """A built diagram and named handles to its systems and loggers."""
+    """A built diagram and named handles to its systems and loggers, so that callers need not
+    look systems up by name; the systems a diagram lacks are None.
+
+    Args:
+        diagram: the built Drake diagram.
+        model: the agent's control model.
+        scenario: the scenario it was built for (None for a replay diagram).
+        plant: the plant system.
+        agent: the :class:`~oip_drake.systems.agent.GoalSwitchingAgent`.
+        noise: the :class:`~oip_drake.systems.noise.ObservationNoise`.
+        source: the ``TrajectorySource`` of recorded states (replay diagram).
+        estimator: the :class:`~oip_drake.systems.estimator.IntentionEstimator`.
+        loggers: logger name -> its ``VectorLogSink`` (see :func:`logged`).
+        own_plant: True when the plant is the scenario's own (not one the caller supplied):
+            :meth:`create_context` then sets its dynamics parameters and start state.
+    """
 
     diagram: Diagram
     model: ControlModel
@@ -57,9 +73,6 @@ class SimulationDiagram:
     source: TrajectorySource | None = None
     estimator: IntentionEstimator | None = None
     loggers: dict[str, VectorLogSink] = field(default_factory=dict)
-
-    #: True when the plant is the scenario's own (not a user-supplied one): create_context then
-    #: sets its dynamics parameters and start state.
     own_plant: bool = True
 
     def create_context(self, seed: int | None = None, scenario: Scenario | None = None):
@@ -265,7 +278,9 @@ def build_replay_diagram(
 
 
 def run_to_end(handles: SimulationDiagram, steps: int, context=None):
-    """Runs the Simulator through the updates at 0 .. (steps - 1) dt; returns the context.
+    """Runs the Simulator on the diagram of ``handles`` through the updates at 0 .. (steps - 1) dt
+    from ``context`` (default: a fresh one of :meth:`SimulationDiagram.create_context`); returns
+    the context at the end.
 
     It stops at steps * dt, where the loggers publish the result of the last update.
     """
@@ -281,7 +296,8 @@ _AFTER_UPDATE = {"goal_estimate", "parameter_estimate", "parameter_covariance", 
 
 
 def logged(handles: SimulationDiagram, context, name: str, steps: int) -> np.ndarray:
-    """Logger ``name`` per step k = 0 .. steps - 1 as a (steps, size) array.
+    """Logger ``name`` of ``handles`` in the simulated ``context``, per step k = 0 .. steps - 1,
+    as a (steps, size) array (NaN where nothing was logged).
 
     Signals (state, observation, true goal) are taken at k dt; estimator outputs after the
     update at k, i.e. at (k + 1) dt.
@@ -300,7 +316,31 @@ def logged(handles: SimulationDiagram, context, name: str, steps: int) -> np.nda
 
 @dataclass
 class SimulationResults:
-    """The arrays of DESIGN section 8, indexed by step k = 0 .. T - 1 (after the update at k)."""
+    """The outcome of one simulation: the arrays of ``results.json`` (docs/results-file.md), each
+    indexed by step k = 0 .. T - 1 and holding the values after the estimator's update at k.
+
+    Args:
+        scenario: the scenario simulated.
+        steps: 0 .. T - 1.
+        goal_estimate: (T, g) the goal block of the estimate theta.
+        true_goal: (T, g) the agent's goal in force at k.
+        goal_error: (T,) err13, the squared norm of ``goal_estimate - true_goal``.
+        goal_position_error: (T,) err3, the same over the goal's position entries.
+        update_seconds: (T,) the wall time of the update at k (s).
+        solver_iterations: (T,) the Newton iterations of the update's OCP solve.
+        theta: (T, s) the whole estimate.
+        parameter_variance: (T, s) the diagonal of its covariance P.
+        status: (T,) each step's outcome (``initial``, ``updated`` or a ``skipped-...`` reason).
+        true_state: (T, n) the agent's state at k.
+        observation: (T, n) what the estimator saw (noise included; NaN where not measured).
+        predicted_trajectories: step -> the OCP's predicted trajectory (N + 1, n) at that step.
+        timings: the per-step seconds of the update's parts ("ocp_seconds", "pdp_seconds",
+            "filter_seconds").
+        parameter_covariance: (T, s, s) the full covariance P after each update, or None.
+        state_estimate: (T, n) the estimator's filtered estimate of the agent's current state, or
+            None.
+        state_variance: (T, n) the diagonal of that estimate's covariance, or None.
+    """
 
     scenario: Scenario
     steps: np.ndarray
@@ -316,12 +356,8 @@ class SimulationResults:
     true_state: np.ndarray
     observation: np.ndarray
     predicted_trajectories: dict[int, np.ndarray] = field(default_factory=dict)
-    #: Per-step seconds of the update's parts: "ocp_seconds", "pdp_seconds", "filter_seconds".
     timings: dict[str, np.ndarray] = field(default_factory=dict)
-    #: The full covariance P after the update at each step (steps, s, s).
     parameter_covariance: np.ndarray | None = None
-    #: The estimator's filtered estimate of the agent's current state (steps, n) and the
-    #: diagonal of its covariance (steps, n), after the update at each step.
     state_estimate: np.ndarray | None = None
     state_variance: np.ndarray | None = None
 
@@ -332,49 +368,38 @@ class SimulationResults:
         return {
             "scenario": self.scenario.to_dict(),
             "steps": self.steps.tolist(),
-            "goal_estimate": _plain(self.goal_estimate),
-            "true_goal": _plain(self.true_goal),
-            "goal_error": _plain(self.goal_error),
-            "goal_position_error": _plain(self.goal_position_error),
-            "update_seconds": _plain(self.update_seconds),
+            "goal_estimate": plain(self.goal_estimate),
+            "true_goal": plain(self.true_goal),
+            "goal_error": plain(self.goal_error),
+            "goal_position_error": plain(self.goal_position_error),
+            "update_seconds": plain(self.update_seconds),
             "solver_iterations": [int(i) for i in self.solver_iterations],
-            "theta": _plain(self.theta),
-            "parameter_variance": _plain(self.parameter_variance),
+            "theta": plain(self.theta),
+            "parameter_variance": plain(self.parameter_variance),
             "status": list(self.status),
-            "true_state": _plain(self.true_state),
-            "observation": _plain(self.observation),
+            "true_state": plain(self.true_state),
+            "observation": plain(self.observation),
             "switch_steps": switch_steps,
             "dt": self.scenario.dt,
             "position_state_indices": list(model.position_state_indices),
             "goal_position_indices": list(model.goal_position_indices),
             "parameter_labels": list(model.parameter_layout.labels),
-            "predicted_trajectories": {str(k): _plain(v) for k, v in self.predicted_trajectories.items()},
+            "predicted_trajectories": {str(k): plain(v) for k, v in self.predicted_trajectories.items()},
             **self._state_estimate_json(),
-            **{name: _plain(values) for name, values in self.timings.items()},
+            **{name: plain(values) for name, values in self.timings.items()},
         }
 
     def _state_estimate_json(self) -> dict:
         if self.state_estimate is None:
             return {}
-        return {"state_estimate": _plain(self.state_estimate), "state_variance": _plain(self.state_variance)}
+        return {"state_estimate": plain(self.state_estimate), "state_variance": plain(self.state_variance)}
 
     def write_json(self, path: str | Path) -> Path:
+        """Writes :meth:`to_json_dict` to ``path`` (folders created) as ``results.json``; returns it."""
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps(self.to_json_dict(), allow_nan=False))
         return path
-
-
-def _plain(array) -> list:
-    """A nested list with non-finite numbers replaced by None."""
-    array = np.asarray(array, dtype=float)
-    if array.ndim == 0:
-        return None if not np.isfinite(array) else float(array)
-    return (
-        [_plain(row) for row in array]
-        if array.ndim > 1
-        else [float(v) if np.isfinite(v) else None for v in array]
-    )
 
 
 def simulate(
@@ -424,6 +449,9 @@ def _full_size(observation: np.ndarray, handles: SimulationDiagram) -> np.ndarra
 
 
 def results_from_logs(handles: SimulationDiagram, context, steps: int, predicted=None) -> SimulationResults:
+    """The :class:`SimulationResults` of ``steps`` steps read from the loggers of ``handles`` in
+    the simulated ``context``, with the ``predicted`` trajectories (step -> (N + 1, n)) kept
+    during the run; the errors, variances and status names are derived from the logs."""
     model = handles.model
     goal_estimate = logged(handles, context, "goal_estimate", steps)
     true_goal = logged(handles, context, "true_goal", steps)

@@ -10,12 +10,6 @@ README = (ROOT / "README.md").read_text()
 DOCS = sorted((ROOT / "docs").glob("*.md"))
 #: Pages that another change adds; links to them are allowed before they exist.
 PAGES_IN_PROGRESS = {"docs/drake-systems.md"}
-#: Modules being rewritten that still cite the internal design brief; remove each once fixed.
-CITATIONS_NOT_YET_REMOVED = {
-    "oip_drake/diagrams.py",
-    "oip_drake/pdp.py",
-    "oip_drake/systems/plant.py",
-}
 
 
 def _quick_start_commands() -> list[str]:
@@ -52,8 +46,6 @@ def test_nothing_shipped_cites_documents_the_package_does_not_ship():
         *(ROOT / "examples").rglob("*"),
     ]
     for path in shipped:
-        if str(path.relative_to(ROOT)) in CITATIONS_NOT_YET_REMOVED:
-            continue
         if path.is_file() and path.suffix in (".md", ".py", ".json"):
             text = path.read_text()
             assert "DESIGN" not in text and "../shared" not in text, path
