@@ -306,7 +306,8 @@ class FilterSpec:
     entries of the goal's position (None: no replacement; it must be None when ``P0`` is a list,
     and in a file it defaults to null then). ``R`` is a scalar (R I) or the diagonal of R
     (n numbers, all > 0). ``Q`` is the scalar of Q = Q I; ``floor`` the lower bound of the non-goal
-    entries.
+    entries. ``R_start`` is the start state's noise covariance (``start_noise_covariance``), like
+    ``R`` a scalar or the diagonal; None (the default) means R.
     """
 
     P0: float | tuple[float, ...] = DEFAULT_P0
@@ -314,8 +315,9 @@ class FilterSpec:
     R: float | tuple[float, ...] = DEFAULT_R
     Q: float = DEFAULT_Q
     floor: float = DEFAULT_FLOOR
+    R_start: float | tuple[float, ...] | None = None
 
-    KEYS = ("P0", "P0_goal_position", "R", "Q", "floor")
+    KEYS = ("P0", "P0_goal_position", "R", "Q", "floor", "R_start")
 
     def __post_init__(self) -> None:
         _set(self, "P0", _scalar_or_vector(self.P0, "filter.P0", positive=False))
@@ -333,6 +335,8 @@ class FilterSpec:
         _set(self, "R", _scalar_or_vector(self.R, "filter.R", positive=True))
         _set(self, "Q", _number(self.Q, "filter.Q", minimum=0.0, largest=MAX_MAGNITUDE))
         _set(self, "floor", _number(self.floor, "filter.floor", minimum=0.0))
+        if self.R_start is not None:
+            _set(self, "R_start", _scalar_or_vector(self.R_start, "filter.R_start", positive=True))
 
     @classmethod
     def from_dict(cls, data: Any) -> FilterSpec:
@@ -348,13 +352,16 @@ class FilterSpec:
         def plain(value):
             return list(value) if isinstance(value, tuple) else value
 
-        return {
+        result = {
             "P0": plain(self.P0),
             "P0_goal_position": self.P0_goal_position,
             "R": plain(self.R),
             "Q": self.Q,
             "floor": self.floor,
         }
+        if self.R_start is not None:
+            result["R_start"] = plain(self.R_start)
+        return result
 
 
 def _part(value: Any, cls: type, path: str):
@@ -464,11 +471,13 @@ class Scenario:
             raise _fail("filter.P0", f"expected a number or {s} numbers, got {len(spec.P0)}")
         _set(self, "measurement", _measurement(self.measurement, model))
         measured = len(measurement_indices(model, self.measurement))
-        if isinstance(spec.R, tuple) and len(spec.R) != measured:
-            raise _fail(
-                "filter.R",
-                f"expected a number or {measured} numbers (the measurement's size), got {len(spec.R)}",
-            )
+        for name in ("R", "R_start"):
+            value = getattr(spec, name)
+            if isinstance(value, tuple) and len(value) != measured:
+                raise _fail(
+                    f"filter.{name}",
+                    f"expected a number or {measured} numbers (the measurement's size), got {len(value)}",
+                )
         _set(self, "filter", spec)
         _set(
             self,
@@ -608,8 +617,7 @@ class Scenario:
         mask = layout.non_goal_mask
         uniform = np.random.default_rng(guess.seed).uniform(size=int(mask.sum()))
         theta[mask] = theta[mask] * (1.0 + guess.relative_spread * 2.0 * (uniform - 0.5))
-        theta[layout.goal_slice] = expand_goal_guess(model, guess.goal)
-        return theta
+        return model.theta_with_goal(theta, expand_goal_guess(model, guess.goal))
 
     def measurement_indices(self, model: ControlModel | None = None) -> tuple[int, ...]:
         """The measured state indices (``measurement``: "full", "position", "xy" or indices;
@@ -634,6 +642,11 @@ class Scenario:
             settings = dataclasses.replace(settings, initial_covariance=np.diag(np.array(spec.P0)))
         if isinstance(spec.R, tuple):
             settings = dataclasses.replace(settings, measurement_covariance=np.diag(np.array(spec.R)))
+        if spec.R_start is not None:
+            diagonal = np.broadcast_to(
+                np.array(spec.R_start, dtype=float), (len(self.measurement_indices(model)),)
+            )
+            settings = dataclasses.replace(settings, start_noise_covariance=np.diag(diagonal))
         return settings
 
 

@@ -25,6 +25,16 @@ TRACKING_CASES = ("two-switches", "delta-20", "delta-30")
 #: Normal noise (standard deviation) on every observed entry.
 TRACKING_NOISE = {"normal-0": 0.0, "normal-0.05": 0.05}
 START_METHODS = ("estimated", "observed")
+#: At noise 0 also the estimated start state whose noise covariance (R_start) is R / 1000: the
+#: observation is nearly trusted as the state, as it is exact there.
+TIGHT_START = "estimated-tight"
+TIGHT_START_FACTOR = 1e-3
+
+
+def _start_methods(noise: str) -> tuple[str, ...]:
+    return (*START_METHODS, TIGHT_START) if noise == "normal-0" else START_METHODS
+
+
 #: Steps after each switch over which err13 is averaged.
 AFTER_SWITCH_STEPS = 10
 
@@ -35,7 +45,8 @@ class SwitchTrackingExperiment(Experiment):
     name = "switch-tracking"
     description = (
         "estimated vs observed start state after goal switches: two-switches and switch-interval "
-        "(Delta = 20, 30), shifting horizon T_m = 10, noise 0 and normal 0.05 on all entries"
+        "(Delta = 20, 30), shifting horizon T_m = 10, noise 0 and normal 0.05 on all entries; at noise 0 "
+        "also the estimated start state with R_start = R / 1000"
     )
     trajectory_trials = 0
 
@@ -44,7 +55,7 @@ class SwitchTrackingExperiment(Experiment):
             f"{case}/{noise}/{start}"
             for case in TRACKING_CASES
             for noise in TRACKING_NOISE
-            for start in START_METHODS
+            for start in _start_methods(noise)
         )
 
     def scenario(self, spec: TrialSpec) -> Scenario:
@@ -61,11 +72,16 @@ class SwitchTrackingExperiment(Experiment):
                 )
             )
         sigma = TRACKING_NOISE[noise]
-        overrides: dict = {"name": f"switch-tracking-{case}-{noise}-{start}", "start_state": start}
+        overrides: dict = {
+            "name": f"switch-tracking-{case}-{noise}-{start}",
+            "start_state": "observed" if start == "observed" else "estimated",
+        }
         if sigma > 0:
             noise_seed, _, _ = case_seeds(spec.base_seed, spec.index)
             overrides["noise"] = {"kind": "normal", "sigma": sigma, "seed": noise_seed}
             overrides["filter"] = noise_filter("normal", sigma)
+        if start == TIGHT_START:
+            overrides["filter"] = {**base.filter.to_dict(), "R_start": TIGHT_START_FACTOR * base.filter.R}
         return base.with_overrides(**overrides)
 
     def summarize(self, records: dict[str, list[dict]], out_dir: Path, quick: bool) -> Summary:
@@ -77,7 +93,8 @@ class SwitchTrackingExperiment(Experiment):
         for case in TRACKING_CASES:
             for noise in TRACKING_NOISE:
                 after, series, entry = {}, [], {}
-                for start in START_METHODS:
+                methods = [m for m in _start_methods(noise) if f"{case}/{noise}/{m}" in records]
+                for start in methods:
                     trials = records[f"{case}/{noise}/{start}"]
                     errors = trial_series(trials)
                     switches = trials[0]["switch_steps"]
@@ -93,15 +110,21 @@ class SwitchTrackingExperiment(Experiment):
                     center, low, high = band(errors)
                     series.append({"label": f"{start} start state", "steps": np.arange(errors.shape[1]),
                                    "center": center, "low": low, "high": high})  # fmt: skip
-                ratios = [e / o for e, o in zip(after["estimated"], after["observed"], strict=True)]
-                entry["ratio"] = ratios
+                ratios = {
+                    m: [e / o for e, o in zip(after[m], after["observed"], strict=True)]
+                    for m in methods
+                    if m != "observed"
+                }
+                entry["ratio"] = ratios["estimated"]
+                if TIGHT_START in ratios:
+                    entry[f"ratio_{TIGHT_START}"] = ratios[TIGHT_START]
                 summary.numbers[f"{case}/{noise}"] = entry
-                for start in START_METHODS:
+                for start in methods:
                     values = entry[start]
                     rows.append([
                         case, noise, start, len(records[f"{case}/{noise}/{start}"]),
                         " / ".join(fmt(v) for v in values["after_switch_mean"]),
-                        " / ".join(f"{r:.2f}" for r in ratios) if start == "estimated" else "",
+                        " / ".join(f"{r:.2f}" for r in ratios[start]) if start in ratios else "",
                         fmt(values["before_first_switch_mean"]), fmt(values["final_mean"]),
                         f"{100 * values['skipped_fraction']:.1f} %",
                     ])  # fmt: skip
@@ -123,7 +146,8 @@ class SwitchTrackingExperiment(Experiment):
         summary.notes.append(
             "Shifting horizon T_m = 10; the cases of two-switches and switch-interval (+-25 % non-goal "
             "guesses). Noise 0: the switching-run filter (R 1e-7); noise 0.05: R = 0.0025 (the true "
-            "variance), P0 1e-4 and 10 on the goal position. Both start states see the same noise."
+            "variance), P0 1e-4 and 10 on the goal position. Every start state sees the same noise. "
+            f"{TIGHT_START} (noise 0 only): the estimated start state with R_start = R / 1000."
         )
         summary.figures.append(
             plotting.plot_band_panels(
