@@ -79,8 +79,9 @@ def _parser() -> argparse.ArgumentParser:
     )
 
     demo = _command(
-        commands, "demo", "run scenario R2 and write its results and figures",
-        "Simulate the reference scenario R2 (two goal switches) and write results.json, "
+        commands, "demo", "run scenario R2 with noisy and with exact observations; write results and figures",
+        "Simulate the reference scenario R2 (two goal switches) observed with normal noise 0.05 on every "
+        "entry (r2-noisy, into OUT/noisy/) and observed exactly (into OUT/); each writes results.json, "
         "goal_error.png and top_view.png.",
     )  # fmt: skip
     demo.add_argument("--out", default="out/demo", help="output folder (default: out/demo)")
@@ -377,8 +378,10 @@ def main(argv: list[str] | None = None) -> int:
                 arguments.meshcat_html,
             )  # fmt: skip
         elif arguments.command == "demo":
+            noisy_dir = _simulate("r2-noisy", str(Path(arguments.out) / "noisy"), True, {}, None)
             out_dir = _simulate("r2", arguments.out, True, {}, None)
-            print(f"demo: results and figures of scenario R2 are in {out_dir.resolve()}/", file=sys.stderr)
+            print(f"demo: results and figures of scenario R2 are in {out_dir.resolve()}/, "
+                  f"with noisy observations in {noisy_dir.resolve()}/", file=sys.stderr)  # fmt: skip
         elif arguments.command == "diagram":
             _diagram(arguments.out)
         elif arguments.command == "replay":

@@ -117,3 +117,16 @@ def test_diagram_without_graphviz_says_so_and_writes_the_same_dot(tmp_path, monk
     assert not list(tmp_path.glob("*.svg"))
     for name in ("simulation", "replay"):
         assert (tmp_path / f"{name}.dot").read_text() == (ROOT / "diagrams" / f"{name}.dot").read_text()
+
+
+def test_the_demo_writes_the_noisy_and_the_exact_run(tmp_path, capsys):
+    assert main(["demo", "--out", str(tmp_path)]) == 0
+    for folder in (tmp_path / "noisy", tmp_path):
+        results = json.loads((folder / "results.json").read_text())
+        assert {"goal_error.png", "top_view.png"} <= {p.name for p in folder.iterdir()}
+        assert all(status in ("initial", "updated") for status in results["status"])
+    noisy = json.loads((tmp_path / "noisy" / "results.json").read_text())
+    assert noisy["scenario"]["noise"]["sigma"] == 0.05
+    # Measured: final err13 0.0059 (noisy) and 0.0032 (exact).
+    assert noisy["goal_error"][-1] < 0.05
+    assert "with noisy observations in" in capsys.readouterr().err
