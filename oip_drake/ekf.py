@@ -46,11 +46,17 @@ def kalman_update(
 
     ``theta`` and ``covariance`` are the prior estimate and P, ``sensitivity`` C (n x s),
     ``innovation`` e = y - x_hat (n,), ``measurement_covariance`` R and ``process_covariance``
-    Q (None: 0). ``held`` (a boolean mask
-    of theta's entries) zeroes those rows of K (a Schmidt, or consider, update): the held
-    entries keep their value and covariance, and the Joseph form keeps P the exact covariance
-    of the estimate with that gain.
+    Q (None: 0). ``held`` (a boolean mask of theta's entries) zeroes those rows of K (a Schmidt,
+    or consider, update): the held entries keep their value and, with Q = 0, their covariance
+    block, and the Joseph form keeps P the covariance of the estimate with that gain (exactly so
+    when the measurement noise is independent of the prior's error).
     """
+    if held is not None:
+        held = np.asarray(held)
+        if held.dtype != bool or held.shape != theta.shape:
+            raise ValueError(
+                f"held: expected a boolean mask of shape {theta.shape}, got {held.dtype} {held.shape}"
+            )
     prior = covariance if process_covariance is None else covariance + process_covariance
     C = sensitivity
     PCt = prior @ C.T

@@ -72,7 +72,9 @@ class FilterSettings:
             observed one.
         start_process_covariance: Q_xi (n x n), added to xi's covariance at each window shift so
             that the start state can follow an agent that re-planned. None: the start noise on
-            the measured entries, 0 on the others (a random walk on entries no observation
+            the measured entries, 0 on the others (resolved when the estimator is built: a
+            ``replace`` of ``start_noise_covariance`` on an estimator's validated settings keeps
+            its resolved Q_xi) (a random walk on entries no observation
             corrects would only soak up the innovations: measured on a replay measuring x, y
             only, Q_xi = R I ended 2.78 m from the goal, R on x, y only 0.045 m).
         reanchor_inflation: at each window shift, the observation at the new window start is
@@ -107,9 +109,9 @@ class FilterSettings:
         ``model`` gives the sizes and the goal's position entries; ``floor`` is the lower bound
         of the non-goal entries. R has ``measurement_size`` rows (default: the state size, a
         full-state measurement). ``Q_start`` sets Q_xi = Q_start I for an estimated start state
-        (default: None, R on the measured entries). Measured on R2 and R4: Q_xi = 0 leaves the
-        start state on the old plan after a switch (final err13 0.51 and 7.1 at noise 0),
-        Q_xi = R ends at 0.0032 and 0.011.
+        (default: None, the start noise, i.e. R, on the measured entries). Measured on R2 and
+        R4: Q_xi = 0 leaves the start state on the old plan after a switch (final err13 0.51
+        and 7.1 at noise 0), Q_xi = R ends at 0.0032 and 0.011.
         """
         s = model.parameter_size
         n = model.state_size if measurement_size is None else int(measurement_size)
@@ -144,8 +146,8 @@ class FilterSettings:
         ``sigma`` is one number or one per measured entry (``measurement`` as for the
         estimator). Defaults: P0 = 1e-4 on the dynamics parameters and weights (they are roughly
         known), 10 on the goal's position entries (a goal within a few metres), Q = 0 (theta is
-        constant between switches), Q_xi = R on the measured entries (the start state may drift
-        by a measurement's noise per window shift).
+        constant between switches), Q_xi = R (the start noise) on the measured entries (the
+        start state may drift by a measurement's noise per window shift).
         """
         size = len(measurement_indices(model, measurement))
         sigmas = np.broadcast_to(np.asarray(sigma, dtype=float), (size,))
@@ -640,8 +642,9 @@ class ShiftingHorizonEstimator:
 
     def _anchored(self, state: EstimatorState, observations: np.ndarray, window_start: int, step: int):
         """``state`` with xi taken from the observations at ``window_start`` (the fill rules for
-        unmeasured entries) and its prior covariance: R on the measured entries, the settings'
-        unmeasured variance elsewhere, no correlation with theta."""
+        unmeasured entries) and its prior covariance: the start noise covariance (default R) on
+        the measured entries, the settings' unmeasured variance elsewhere, no correlation with
+        theta."""
         n, s = self.model.state_size, self.model.parameter_size
         start = self.model.normalised_state(
             self.observed_start_state(state, observations, window_start, step)
@@ -656,7 +659,9 @@ class ShiftingHorizonEstimator:
         return replace(state, start_estimate=start, start_window=window_start, covariance=covariance)
 
     def _reanchor(self, start, theta, covariance, observation):
-        """Fuses ``observation`` of the state at the new window start into xi (inflated R)."""
+        """Fuses ``observation`` of the state at the new window start into xi (the start noise
+        times ``reanchor_inflation``); theta and its covariance are held. An update that would
+        make xi or P non-finite or P indefinite is dropped (xi stays propagated)."""
         s, n = self.model.parameter_size, self.model.state_size
         measured = list(self.measurement)
         H = np.zeros((len(measured), s + n))
@@ -670,6 +675,8 @@ class ShiftingHorizonEstimator:
                 np.concatenate([theta, start]), covariance, H, innovation, noise, held=held
             )
         except np.linalg.LinAlgError:
+            return start, covariance
+        if not (_is_finite(update.theta) and _is_finite(update.covariance) and _is_psd(update.covariance)):
             return start, covariance
         return self.model.normalised_state(update.theta[s:]), update.covariance
 

@@ -9,10 +9,10 @@ the simulation code needs.
 Every validation failure raises :class:`ScenarioError` whose message starts with the path of the
 offending field, e.g. ``"noise.sigma: expected a number >= 0, got -1"``.
 
-The reference scenarios of the paper's reproduction are available by name (``"r2"``, ``"r3"``, ``"r4"``)
-through :func:`reference_scenario`, :data:`REFERENCE_SCENARIOS` and :func:`load_scenario`, next
-to ``"r2-noisy"`` (R2 with normal noise 0.05 on every observed entry). They use the paper's
-residual convention; reproduce the reference code's numbers with
+The reference scenarios of the paper's reproduction (``"r2"``, ``"r3"``, ``"r4"``) and ``"r2-noisy"``
+(R2 with normal noise 0.05 on every observed entry; not one of the paper's) are available by name
+through :func:`reference_scenario`, :data:`REFERENCE_SCENARIOS` and :func:`load_scenario`. They
+use the paper's residual convention; reproduce the reference code's numbers with
 ``reference_scenario("r2").with_overrides(residual_convention="reference-code")``.
 """
 

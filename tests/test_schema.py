@@ -99,3 +99,18 @@ def _is_strict_json(data) -> bool:
     except ValueError:
         return False
     return True
+
+
+def test_noise_first_step_and_filter_r_start_are_valid_and_wrong_types_are_not():
+    base = REFERENCE_SCENARIOS["r2"]
+    scenario = base.with_overrides(
+        noise={"kind": "normal", "sigma": 0.1, "seed": 1, "first_step": 1},
+        filter={**base.filter.to_dict(), "R_start": [1e-4] * 13},
+    )
+    document = scenario.to_dict()
+    VALIDATOR.validate(document)
+    assert document["noise"]["first_step"] == 1 and len(document["filter"]["R_start"]) == 13
+    for path, bad in (("noise", {"first_step": -1}), ("filter", {"R_start": 0.0})):
+        broken = json.loads(json.dumps(document))
+        broken[path].update(bad)
+        assert not VALIDATOR.is_valid(broken), (path, bad)

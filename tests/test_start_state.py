@@ -92,3 +92,28 @@ def test_a_start_state_known_to_the_sensor_noise_of_zero_follows_the_observed_st
     estimated = goal_errors(quadrotor, run(quadrotor, r2_states, 100, "estimated", trusted), R2_SCHEDULE)[0]
     np.testing.assert_allclose(estimated, observed, rtol=1e-3)
     assert np.max(np.abs(default - observed) / observed) > 0.1
+
+
+def test_re_anchoring_moves_xi_towards_the_observation_and_holds_theta_and_its_covariance(
+    quadrotor, r2_states
+):
+    settings = FilterSettings.from_noise(quadrotor, 0.05)
+    estimator = ShiftingHorizonEstimator(
+        quadrotor, dt=0.15, horizon=100, memory=10, initial_theta=default_guess(quadrotor),
+        filter_settings=settings,
+    )  # fmt: skip
+    s, n = quadrotor.parameter_size, quadrotor.state_size
+    rng = np.random.default_rng(3)
+    A = rng.normal(size=(s + n, s + n))
+    covariance = 1e-3 * A @ A.T + np.diag(np.full(s + n, 1e-3))
+    start = quadrotor.normalised_state(r2_states[10] + np.r_[np.full(3, 0.1), np.zeros(n - 3)])
+    theta = default_guess(quadrotor)
+    new_start, new_covariance = estimator._reanchor(start, theta, covariance, r2_states[10])
+    np.testing.assert_allclose(new_covariance[:s, :s], covariance[:s, :s], rtol=1e-12, atol=1e-18)
+    before, after = (np.linalg.norm(x[:3] - r2_states[10, :3]) for x in (start, new_start))
+    assert after < 0.9 * before, (before, after)
+    assert np.trace(new_covariance[s:, s:]) < np.trace(covariance[s:, s:])
+    with pytest.raises(ValueError, match="held"):
+        from oip_drake.ekf import kalman_update
+
+        kalman_update(theta, covariance[:s, :s], np.eye(s)[:2], np.zeros(2), np.eye(2), held=np.array([0, 1]))
