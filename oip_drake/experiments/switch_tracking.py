@@ -92,16 +92,21 @@ class SwitchTrackingExperiment(Experiment):
         length = max(1, AFTER_SWITCH_STEPS // 5) if quick else AFTER_SWITCH_STEPS
         for case in TRACKING_CASES:
             for noise in TRACKING_NOISE:
-                after, series, entry = {}, [], {}
+                after, series, entry, trial_means = {}, [], {}, {}
                 methods = [m for m in _start_methods(noise) if f"{case}/{noise}/{m}" in records]
                 for start in methods:
                     trials = records[f"{case}/{noise}/{start}"]
                     errors = trial_series(trials)
                     switches = trials[0]["switch_steps"]
-                    after[start] = [float(np.nanmean(errors[:, s : s + length])) for s in switches]
+                    per_trial = np.stack(
+                        [np.nanmean(errors[:, s : s + length], axis=1) for s in switches], axis=1
+                    )
+                    trial_means[start] = per_trial
+                    after[start] = [float(v) for v in np.nanmean(per_trial, axis=0)]
                     skipped, attempted = skipped_updates(trials)
                     entry[start] = {
                         "after_switch_mean": after[start],
+                        "after_switch_median": [float(v) for v in np.nanmedian(per_trial, axis=0)],
                         "before_first_switch_mean": float(np.nanmean(errors[:, switches[0] - 1])),
                         "final_mean": float(np.nanmean(errors[:, -1])),
                         "final_median": float(np.nanmedian(errors[:, -1])),
@@ -115,7 +120,12 @@ class SwitchTrackingExperiment(Experiment):
                     for m in methods
                     if m != "observed"
                 }
+                wins = {
+                    m: [float(v) for v in np.mean(trial_means[m] < trial_means["observed"], axis=0)]
+                    for m in ratios
+                }
                 entry["ratio"] = ratios["estimated"]
+                entry["better_than_observed_fraction"] = wins["estimated"]
                 if TIGHT_START in ratios:
                     entry[f"ratio_{TIGHT_START}"] = ratios[TIGHT_START]
                 summary.numbers[f"{case}/{noise}"] = entry
@@ -124,7 +134,9 @@ class SwitchTrackingExperiment(Experiment):
                     rows.append([
                         case, noise, start, len(records[f"{case}/{noise}/{start}"]),
                         " / ".join(fmt(v) for v in values["after_switch_mean"]),
+                        " / ".join(fmt(v) for v in values["after_switch_median"]),
                         " / ".join(f"{r:.2f}" for r in ratios[start]) if start in ratios else "",
+                        " / ".join(f"{100 * w:.0f} %" for w in wins[start]) if start in wins else "",
                         fmt(values["before_first_switch_mean"]), fmt(values["final_mean"]),
                         f"{100 * values['skipped_fraction']:.1f} %",
                     ])  # fmt: skip
@@ -137,10 +149,12 @@ class SwitchTrackingExperiment(Experiment):
                     }
                 )
         summary.tables.append((
-            f"Mean err13 over the {length} steps after each switch (per switch, mean over trials); ratio = "
-            "estimated / observed; before = the step before the first switch; final = the last step",
-            ["case", "noise", "start state", "trials", "after each switch", "ratio", "before first switch",
-             "final", "skipped updates"],
+            f"err13 after each switch s: per trial the mean over k = s .. s + {length - 1}, then the mean "
+            "and the median over trials (one number per switch); ratio = the mean against the observed start "
+            "state's; better = the fraction of trials in which it is below the observed start state's; "
+            "before = mean err13 at the step before the first switch; final = mean err13 at the last step",
+            ["case", "noise", "start state", "trials", "after each switch, mean", "median", "ratio of means",
+             "better than observed", "before first switch", "final", "skipped updates"],
             rows,
         ))  # fmt: skip
         summary.notes.append(
