@@ -16,8 +16,10 @@ import numpy as np
 from oip_drake.model import ControlModel
 from oip_drake.ocp import NewtonOCPSolver, NewtonOptions, OCPSolution
 
-#: The agent plans with a tight tolerance: its trajectory is the ground truth.
-AGENT_SOLVER_OPTIONS = NewtonOptions(gradient_tolerance=1e-10, max_iterations=300)
+#: The agent plans with a tight tolerance: its trajectory is the ground truth. It keeps the
+#: "hold" cold state guess, with which every recorded and simulated trajectory of the tests and
+#: studies was made (its plans converge to 1e-10 either way).
+AGENT_SOLVER_OPTIONS = NewtonOptions(gradient_tolerance=1e-10, max_iterations=300, cold_state_guess="hold")
 
 
 def normalise_goal_schedule(model: ControlModel, schedule: Sequence) -> list[tuple[int, np.ndarray]]:

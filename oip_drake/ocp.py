@@ -40,9 +40,13 @@ from oip_drake.pdp import PDPError, SolutionPass, parameter_columns, solution_pa
 from oip_drake.riccati import LQPolicy, backward_pass, forward_pass, stage_problem
 from oip_drake.validation import finite_vector, positive_number
 
-#: How cold solves guess the state trajectory: "hold" repeats the initial state (an infeasible
-#: guess that multiple shooting closes), "rollout" simulates the initial controls.
-COLD_STATE_GUESSES = ("hold", "rollout")
+#: How cold solves guess the state trajectory: "line" interpolates linearly from the initial
+#: state to the goal state of theta (when the goal is a whole state; else "hold"), "hold" repeats
+#: the initial state (both infeasible guesses that multiple shooting closes), "rollout" simulates
+#: the initial controls. Measured on the bench's cold solves (iterations, hold -> line): noisy
+#: starts 27 -> 23 (sigma 0.2) and 29 -> 13 (0.5); hover, zero and double thrust 4-5 either way;
+#: R3's OCP at k = 105 166 -> 247.
+COLD_STATE_GUESSES = ("line", "hold", "rollout")
 
 #: After a full step from an iterate whose gradient was below this, the next iterate is most
 #: likely converged (quadratic convergence), so its backward pass carries PDP's columns.
@@ -81,7 +85,7 @@ class NewtonOptions:
     regularisation_growth: float = 10.0
     max_regularisation: float = 1e10
     max_exact_regularisation: float = 0.0
-    cold_state_guess: str = "hold"
+    cold_state_guess: str = "line"
 
     def __post_init__(self) -> None:
         for name in ("gradient_tolerance", "feasibility_tolerance"):
@@ -351,7 +355,11 @@ class NewtonOCPSolver:
             if not np.all(np.isfinite(states)):
                 raise ValueError("initial_states: expected finite numbers")
             states[0] = x0
-        elif self.options.cold_state_guess == "hold":
+        elif self.options.cold_state_guess == "line" and self.model.goal_size == n:
+            goal = np.asarray(theta, dtype=float)[self.model.parameter_layout.goal_slice]
+            fraction = np.linspace(0.0, 1.0, horizon + 1)[:, None]
+            states = (1.0 - fraction) * x0 + fraction * goal
+        elif self.options.cold_state_guess in ("line", "hold"):
             states = np.tile(x0, (horizon + 1, 1))
         else:
             states = self.rollout(theta, x0, controls)

@@ -91,3 +91,24 @@ def test_bad_options_are_rejected():
         NewtonOptions(feasibility_tolerance=0.0)
     with pytest.raises(ValueError, match="cold_state_guess"):
         NewtonOptions(cold_state_guess="zeros")
+
+
+@pytest.mark.parametrize("sigma", [0.2, 0.5])
+def test_every_cold_state_guess_reaches_the_same_solution_from_a_noisy_start(sigma):
+    """N = 100 from hover plus noise on all 13 entries (quaternion not renormalised), as the
+    bench's cold solves (another seed). Measured iterations (hold, line): 23, 8 at sigma 0.2 and
+    44, 16 at 0.5; the line guess is the default."""
+    model = get_model("quadrotor")
+    theta = model.theta_with_goal(model.default_theta(), model.goal_from_position((2, 10, 1)))
+    x0 = model.default_initial_state() + np.random.default_rng(11).normal(0.0, sigma, 13)
+    solutions = {
+        guess: NewtonOCPSolver(model, 0.15, NewtonOptions(max_iterations=200, cold_state_guess=guess)).solve(
+            theta, x0, 100
+        )
+        for guess in ("hold", "line")
+    }
+    assert all(solution.converged for solution in solutions.values())
+    np.testing.assert_allclose(solutions["line"].controls, solutions["hold"].controls, atol=1e-7)
+    np.testing.assert_allclose(solutions["line"].states, solutions["hold"].states, atol=1e-7)
+    assert solutions["line"].iterations <= 25
+    assert NewtonOptions().cold_state_guess == "line"
