@@ -63,16 +63,20 @@ def _parser() -> argparse.ArgumentParser:
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     simulate = _command(
-        commands, "simulate", "simulate a scenario file or reference scenario (r2, r3, r4)",
+        commands, "simulate", "simulate a scenario file or built-in scenario (r2, r3, r4, r2-noisy)",
         "Run one scenario through the Drake simulation diagram (agent, plant, observation noise, "
         "estimator) and write results.json and two figures (goal error, top view).",
     )  # fmt: skip
-    simulate.add_argument("scenario", help="path of a scenario JSON file, or r2 / r3 / r4")
+    simulate.add_argument("scenario", help="path of a scenario JSON file, or r2 / r3 / r4 / r2-noisy")
     simulate.add_argument("--out", default=None, help="output folder (default: out/<scenario name>)")
     _add_run_outputs(simulate, "run", "the scenario's")
     simulate.add_argument(
         "--residual-convention", choices=("paper", "reference-code"), default=None,
         help="which prediction the observation is compared with (default: the scenario's)",
+    )  # fmt: skip
+    simulate.add_argument(
+        "--start-state", choices=("estimated", "observed"), default=None,
+        help="where each window's OCP starts (default: the scenario's start_state)",
     )  # fmt: skip
     simulate.add_argument(
         "--seed", type=int, default=None, help="noise seed (default: the scenario's noise.seed)"
@@ -373,6 +377,8 @@ def main(argv: list[str] | None = None) -> int:
                 overrides["memory"] = arguments.memory
             if arguments.residual_convention:
                 overrides["residual_convention"] = arguments.residual_convention
+            if arguments.start_state:
+                overrides["start_state"] = arguments.start_state
             _simulate(
                 arguments.scenario, arguments.out, not arguments.no_plots, overrides, arguments.seed,
                 arguments.meshcat_html,

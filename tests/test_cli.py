@@ -130,3 +130,11 @@ def test_the_demo_writes_the_noisy_and_the_exact_run(tmp_path, capsys):
     # Measured: final err13 0.0059 (noisy) and 0.0032 (exact).
     assert noisy["goal_error"][-1] < 0.05
     assert "with noisy observations in" in capsys.readouterr().err
+
+
+def test_simulate_start_state_option_overrides_the_scenario(tmp_path):
+    assert (
+        main(["simulate", "r2-noisy", "--start-state", "observed", "--no-plots", "--out", str(tmp_path)]) == 0
+    )
+    results = json.loads((tmp_path / "results.json").read_text())
+    assert results["scenario"]["start_state"] == "observed"

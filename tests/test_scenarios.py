@@ -507,7 +507,7 @@ def test_r_start_sets_the_start_noise_covariance_and_round_trips():
     scenario = base.with_overrides(filter={**base.filter.to_dict(), "R_start": 1e-10})
     np.testing.assert_array_equal(scenario.filter_settings().start_noise_covariance, 1e-10 * np.eye(13))
     assert Scenario.from_dict(scenario.to_dict()) == scenario and "R_start" not in base.to_dict()["filter"]
-    with pytest.raises(ScenarioError, match="filter.R_start"):
+    with pytest.raises(ScenarioError, match=r"filter\.R_start"):
         base.with_overrides(filter={**base.filter.to_dict(), "R_start": [1.0, 2.0]})
-    with pytest.raises(ScenarioError, match="filter.R_start"):
+    with pytest.raises(ScenarioError, match=r"filter\.R_start"):
         base.with_overrides(filter={**base.filter.to_dict(), "R_start": 0.0})
