@@ -145,24 +145,15 @@ def test_constructor_rejects_bad_arguments(quadrotor, kwargs, field):
         ShiftingHorizonEstimator(**arguments)
 
 
-def test_bad_filter_matrices_are_rejected(quadrotor):
-    bad = FilterSettings(initial_covariance=-np.eye(24), measurement_covariance=np.eye(13))
-    with pytest.raises(ValueError, match="P0"):
+@pytest.mark.parametrize(
+    "P0, R, message",
+    [(-np.eye(24), np.eye(13), "P0"), (np.eye(24), np.zeros((13, 13)), "R")],
+    ids=["P0 indefinite", "R singular"],
+)
+def test_bad_filter_matrices_are_rejected(quadrotor, P0, R, message):
+    bad = FilterSettings(initial_covariance=P0, measurement_covariance=R)
+    with pytest.raises(ValueError, match=message):
         ShiftingHorizonEstimator(
-            quadrotor,
-            dt=0.15,
-            horizon=100,
-            memory=10,
-            initial_theta=default_guess(quadrotor),
+            quadrotor, dt=0.15, horizon=100, memory=10, initial_theta=default_guess(quadrotor),
             filter_settings=bad,
-        )
-    bad = FilterSettings(initial_covariance=np.eye(24), measurement_covariance=np.zeros((13, 13)))
-    with pytest.raises(ValueError, match="R"):
-        ShiftingHorizonEstimator(
-            quadrotor,
-            dt=0.15,
-            horizon=100,
-            memory=10,
-            initial_theta=default_guess(quadrotor),
-            filter_settings=bad,
-        )
+        )  # fmt: skip

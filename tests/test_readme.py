@@ -8,8 +8,6 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 README = (ROOT / "README.md").read_text()
 DOCS = sorted((ROOT / "docs").glob("*.md"))
-#: Pages that another change adds; links to them are allowed before they exist.
-PAGES_IN_PROGRESS = {"docs/drake-systems.md"}
 
 
 def _quick_start_commands() -> list[str]:
@@ -53,10 +51,17 @@ def test_nothing_shipped_cites_documents_the_package_does_not_ship():
 
 @pytest.mark.parametrize("page", [ROOT / "README.md", *DOCS], ids=lambda path: path.name)
 def test_relative_links_resolve(page):
-    for target in re.findall(r"\]\(([^)#\s]+)(?:#[^)]*)?\)", page.read_text()):
+    for target, anchor in re.findall(r"\]\(([^)#\s]+)(?:#([^)]*))?\)", page.read_text()):
         if "://" in target:
             continue
         resolved = (page.parent / target).resolve()
-        if str(resolved.relative_to(ROOT)) in PAGES_IN_PROGRESS:
-            continue
         assert resolved.exists(), f"{page.name}: {target}"
+        if anchor and resolved.suffix == ".md":
+            assert anchor in _heading_anchors(resolved), f"{page.name}: {target}#{anchor}"
+
+
+def _heading_anchors(page: Path) -> set[str]:
+    """The anchors GitHub gives the headings of ``page``: lower case, punctuation dropped, spaces
+    as hyphens."""
+    headings = re.findall(r"^#+ (.+)$", page.read_text(), flags=re.M)
+    return {re.sub(r"[^\w\- ]", "", heading.strip().lower()).replace(" ", "-") for heading in headings}
