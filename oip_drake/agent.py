@@ -17,9 +17,11 @@ from oip_drake.model import ControlModel
 from oip_drake.ocp import NewtonOCPSolver, NewtonOptions, OCPSolution
 
 #: The agent plans with a tight tolerance: its trajectory is the ground truth. It keeps the
-#: "hold" cold state guess, with which every recorded and simulated trajectory of the tests and
-#: studies was made (its plans converge to 1e-10 either way).
-AGENT_SOLVER_OPTIONS = NewtonOptions(gradient_tolerance=1e-10, max_iterations=300, cold_state_guess="hold")
+#: solver settings with which every recorded and simulated trajectory of the tests and studies
+#: was made ("hold" cold state guess, no short-step rule; its plans converge to 1e-10 either way).
+AGENT_SOLVER_OPTIONS = NewtonOptions(
+    gradient_tolerance=1e-10, max_iterations=300, cold_state_guess="hold", short_step=0.0
+)
 
 
 def normalise_goal_schedule(model: ControlModel, schedule: Sequence) -> list[tuple[int, np.ndarray]]:

@@ -43,9 +43,12 @@ START_STATES = ("estimated", "observed")
 #: and in up to about 40 under noise, so a warm solve still unconverged after 40 is counted as
 #: failed (the update is skipped). Cold solves (the first one, and after a failed solve) from a
 #: noisy start state need up to about 130 (measured at uniform noise 1.0), so they may take 300.
-#: Cold solves keep the "hold" state guess, with which every study was measured (the solver's
-#: default "line" needs fewer iterations from noisy starts, but is not yet measured here).
-ESTIMATOR_SOLVER_OPTIONS = NewtonOptions(max_iterations=300, warm_max_iterations=40, cold_state_guess="hold")
+#: The estimator keeps the "hold" cold state guess and no short-step rule, the solver settings
+#: with which every study was measured; the solver's defaults ("line", short_step 0.2) need
+#: fewer iterations on the bench's cold solves but are not yet measured in the studies.
+ESTIMATOR_SOLVER_OPTIONS = NewtonOptions(
+    max_iterations=300, warm_max_iterations=40, cold_state_guess="hold", short_step=0.0
+)
 
 #: Status strings reported by each update.
 STATUS_INITIAL = "initial"

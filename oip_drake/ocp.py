@@ -73,6 +73,12 @@ class NewtonOptions:
         max_exact_regularisation: beyond this regularisation the exact-Hessian step gives way to
             Gauss-Newton.
         cold_state_guess: the state guess of a cold solve, one of :data:`COLD_STATE_GUESSES`.
+        short_step: an accepted step shorter than this (step size below it) raises the
+            regularisation for the next iteration instead of lowering it, as a
+            Levenberg-Marquardt trust region would; 0 turns the rule off. Measured on the bench's
+            cold solves (iterations, 0 -> 0.2): R3's OCP at k = 105 247 -> 18 (Gauss-Newton
+            steps of size 0.001 otherwise crawl along a stiff valley), noisy starts 23 -> 20
+            (sigma 0.2) and 13 -> 13 (0.5), hover, zero and double thrust unchanged (4-5).
     """
 
     gradient_tolerance: float = 1e-9
@@ -86,6 +92,7 @@ class NewtonOptions:
     max_regularisation: float = 1e10
     max_exact_regularisation: float = 0.0
     cold_state_guess: str = "line"
+    short_step: float = 0.2
 
     def __post_init__(self) -> None:
         for name in ("gradient_tolerance", "feasibility_tolerance"):
@@ -108,6 +115,10 @@ class NewtonOptions:
         _require(
             self.cold_state_guess in COLD_STATE_GUESSES,
             "cold_state_guess", f"one of {COLD_STATE_GUESSES}", self.cold_state_guess,
+        )  # fmt: skip
+        _require(
+            _is_real(self.short_step) and 0 <= self.short_step <= 1,
+            "short_step", "a number in [0, 1]", self.short_step,
         )  # fmt: skip
 
 
@@ -465,7 +476,9 @@ class NewtonOCPSolver:
             regularisation = step.regularisation
             iterations += 1
             speculate = step.step_size == 1.0 and gradient_norm <= _SPECULATION_GRADIENT
-            if step.step_size == 1.0 or regularisation <= options.initial_regularisation:
+            if step.step_size < options.short_step:
+                regularisation = self._grow(regularisation)
+            elif step.step_size == 1.0 or regularisation <= options.initial_regularisation:
                 regularisation = 0.0
             else:
                 regularisation /= options.regularisation_growth

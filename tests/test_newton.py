@@ -91,6 +91,8 @@ def test_bad_options_are_rejected():
         NewtonOptions(feasibility_tolerance=0.0)
     with pytest.raises(ValueError, match="cold_state_guess"):
         NewtonOptions(cold_state_guess="zeros")
+    with pytest.raises(ValueError, match="short_step"):
+        NewtonOptions(short_step=1.5)
 
 
 @pytest.mark.parametrize("sigma", [0.2, 0.5])
@@ -112,3 +114,20 @@ def test_every_cold_state_guess_reaches_the_same_solution_from_a_noisy_start(sig
     np.testing.assert_allclose(solutions["line"].states, solutions["hold"].states, atol=1e-7)
     assert solutions["line"].iterations <= 25
     assert NewtonOptions().cold_state_guess == "line"
+
+
+def test_the_stiff_r3_problem_at_k_105_converges_within_25_iterations_to_the_same_solution():
+    """R3's OCP at k = 105 (estimated inertia Jy 0.0086, N = 120): without the short-step rule the
+    Gauss-Newton steps crawl (step size 0.001; 166 iterations from "hold", 247 from "line")."""
+    from oip_drake.bench import r3_theta_at
+
+    model = get_model("quadrotor")
+    theta, x0 = r3_theta_at(105)
+    controls = np.tile(model.nominal_input(theta), (120, 1))
+    fast = NewtonOCPSolver(model, 0.15).solve(theta, x0, 120, initial_controls=controls)
+    slow = NewtonOCPSolver(model, 0.15, NewtonOptions(max_iterations=300, short_step=0.0)).solve(
+        theta, x0, 120, initial_controls=controls
+    )
+    assert fast.converged and slow.converged
+    assert fast.iterations <= 25 < slow.iterations, (fast.iterations, slow.iterations)
+    np.testing.assert_allclose(fast.controls, slow.controls, atol=1e-7)
