@@ -89,7 +89,8 @@ class NoiseExperiment(Experiment):
     name = "noise"
     description = (
         "fixed goal, T = 80, random goals and start velocities, +-25 % non-goal guesses, OCIL (full "
-        "horizon) and the shifting horizon T_m = 10, six noise levels, R = the true noise variance"
+        "horizon) and the shifting horizon T_m = 10, six noise levels, R = the true noise variance; at "
+        "normal 0.2 and 0.5 also OCIL handed the true initial state"
     )
 
     def settings(self, quick: bool) -> tuple[str, ...]:
@@ -182,8 +183,8 @@ class NoiseExperiment(Experiment):
             "Uniform noise of level a is uniform on [-a, a]; normal noise of level s has standard "
             "deviation s; noise is added to all 13 observed state entries. The estimator estimates "
             "the window's start state jointly with theta (start_state = estimated). "
-            f"{KNOWN_START_METHOD}: the authors' recipe on the same trials, OCIL handed the true "
+            f"{KNOWN_START_METHOD}: the authors' setup on the same trials, OCIL handed the true "
             "initial state (the observation at k = 0 exact, the OCP started from it, start_state = "
-            "observed), which a user does not have."
+            "observed), which a user does not have; our filter settings."
         )
         return summary
