@@ -25,7 +25,7 @@ def test_noise_free_runs_end_within_twice_the_observed_start(quadrotor, r2_state
     reports = run(quadrotor, states, horizon, "estimated")
     estimated = goal_errors(quadrotor, reports, schedule)[0]
     assert all(r.status == "updated" for r in reports[1:])
-    # Measured: R2 0.0076 against 0.068, R4 0.013 against 0.20.
+    # Measured: R2 0.0032 against 0.068, R4 0.011 against 0.20.
     assert estimated[-1] <= 2.0 * observed[-1], (estimated[-1], observed[-1])
 
 
@@ -38,7 +38,7 @@ def test_noisy_observations_find_the_goal_only_with_the_estimated_start(quadroto
     err_estimated = goal_errors(quadrotor, estimated, R2_SCHEDULE)[0]
     err_observed = goal_errors(quadrotor, observed, R2_SCHEDULE)[0]
     assert sum(r.status != "updated" for r in estimated[1:]) == 0
-    # Measured: 0.016 (estimated) against 51 (observed, 33 updates skipped).
+    # Measured: 0.013 (estimated) against 51 (observed, 33 updates skipped).
     assert err_estimated[-1] < 0.1, err_estimated[-1]
     assert err_observed[-1] > 10 * err_estimated[-1]
     last = estimated[-1]
