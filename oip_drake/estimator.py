@@ -77,11 +77,11 @@ class FilterSettings:
             observed one.
         start_process_covariance: Q_xi (n x n), added to xi's covariance at each window shift so
             that the start state can follow an agent that re-planned. None: the start noise on
-            the measured entries, 0 on the others (resolved when the estimator is built: a
-            ``replace`` of ``start_noise_covariance`` on an estimator's validated settings keeps
-            its resolved Q_xi) (a random walk on entries no observation
-            corrects would only soak up the innovations: measured on a replay measuring x, y
-            only, Q_xi = R I ended 2.78 m from the goal, R on x, y only 0.045 m).
+            the measured entries, 0 on the others; a random walk on entries no observation
+            corrects would only soak up the innovations (measured on a replay measuring x, y
+            only: Q_xi = R I ended 2.78 m from the goal, R on x, y only 0.045 m). The default is
+            resolved when the estimator is built, so a ``replace`` of ``start_noise_covariance``
+            on an estimator's validated settings keeps its resolved Q_xi.
         reanchor_inflation: at each window shift, the observation at the new window start is
             also fused into xi (xi only: theta is held), with the start noise multiplied by this
             factor (a second use of that observation, hence the inflation); None: xi is only
@@ -763,9 +763,7 @@ def _validated_filter(
         raise ValueError(f"unmeasured_start_variance: expected a positive number, got {variance!r}")
     return FilterSettings(
         initial_covariance=_psd_matrix(settings.initial_covariance, s, "P0", positive_definite=False),
-        measurement_covariance=_psd_matrix(
-            settings.measurement_covariance, measurement_size, "R", positive_definite=True
-        ),
+        measurement_covariance=R,
         process_covariance=None if Q is None else _psd_matrix(Q, s, "Q", positive_definite=False),
         floor=float(floor),
         unmeasured_start_variance=float(variance),

@@ -77,12 +77,6 @@ def noise_filter(kind: str, level: float) -> dict:
     return {"P0": 1e-4, "P0_goal_position": 10.0, "R": variance, "Q": 0.0, "floor": 1e-8}
 
 
-def _label(method: str) -> str:
-    if method == KNOWN_START_METHOD:
-        return "OCIL, true x_0 given"
-    return method_label(method)
-
-
 class NoiseExperiment(Experiment):
     """The fixed-goal study: final goal error against the observation noise level."""
 
@@ -145,7 +139,7 @@ class NoiseExperiment(Experiment):
             ])  # fmt: skip
             mean, std = np.nanmean(errors, axis=0), np.nanstd(errors, axis=0)
             panels.setdefault(level, {"title": level.replace("-", " "), "series": []})["series"].append(
-                {"label": f"{_label(method)}: mean err13, band +-3 std",
+                {"label": f"{method_label(method)}: mean err13, band +-3 std",
                  "steps": np.arange(errors.shape[1]), "center": mean, "low": mean - 3 * std,
                  "high": mean + 3 * std}
             )  # fmt: skip

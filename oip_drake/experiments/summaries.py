@@ -123,5 +123,10 @@ def none_to_nan(rows: Any) -> Any:
 
 
 def method_label(method: str) -> str:
-    """The label of a study's ``method`` ("shifting", "ocil") in tables and legends."""
-    return {"shifting": "shifting horizon T_m=10", "ocil": "OCIL (full horizon)"}.get(method, method)
+    """The label of a study's ``method`` ("shifting", "ocil", "ocil-x0") in tables and legends."""
+    labels = {
+        "shifting": "shifting horizon T_m=10",
+        "ocil": "OCIL (full horizon)",
+        "ocil-x0": "OCIL, true x_0 given",
+    }
+    return labels.get(method, method)

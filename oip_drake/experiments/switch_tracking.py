@@ -140,7 +140,6 @@ class SwitchTrackingExperiment(Experiment):
                         fmt(values["before_first_switch_mean"]), fmt(values["final_mean"]),
                         f"{100 * values['skipped_fraction']:.1f} %",
                     ])  # fmt: skip
-                switches = records[f"{case}/{noise}/estimated"][0]["switch_steps"]
                 panels.append(
                     {
                         "title": f"{case}, {noise}: err13 (median, 10-90 %)",
