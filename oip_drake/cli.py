@@ -13,16 +13,18 @@ from oip_drake.bench_options import add_bench_arguments
 
 
 def _memory(value: str):
+    """--memory: an integer >= 1, 'none' (OCIL) or 'adaptive' (the default adaptive settings)."""
+    expected = f"--memory: expected an integer >= 1, 'none' or 'adaptive', got {value!r}"
     if value.lower() in ("none", "null", "ocil"):
         return None
+    if value.lower() == "adaptive":
+        return "adaptive"
     try:
         memory = int(value)
     except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"--memory: expected an integer >= 1 or 'none', got {value!r}"
-        ) from None
+        raise argparse.ArgumentTypeError(expected) from None
     if memory < 1:
-        raise argparse.ArgumentTypeError(f"--memory: expected an integer >= 1 or 'none', got {value!r}")
+        raise argparse.ArgumentTypeError(expected)
     return memory
 
 
@@ -44,7 +46,7 @@ def _add_run_outputs(parser: argparse.ArgumentParser, run: str, memory_default: 
     ``memory_default``), --no-plots and --meshcat-html (recording the ``run``)."""
     parser.add_argument(
         "--memory", type=_memory, default=argparse.SUPPRESS,
-        help=f"memory T_m in steps, or 'none' for the full horizon (default: {memory_default})",
+        help=f"memory T_m in steps, 'none' for the full horizon or 'adaptive' (default: {memory_default})",
     )  # fmt: skip
     parser.add_argument("--no-plots", action="store_true", help="write results.json only (default: off)")
     parser.add_argument(
@@ -117,6 +119,7 @@ def _simulate(
     seed: int | None,
     meshcat_html: str | None = None,
 ) -> Path:
+    from oip_drake.adaptive_memory import memory_json
     from oip_drake.diagrams import simulate
     from oip_drake.scenarios import load_scenario
 
@@ -124,7 +127,7 @@ def _simulate(
     if overrides:
         scenario = scenario.with_overrides(**overrides)
     out_dir = Path(out) if out else Path("out") / scenario.name
-    print(f"simulating {scenario.name!r}: T = {scenario.horizon}, memory = {scenario.memory}, "
+    print(f"simulating {scenario.name!r}: T = {scenario.horizon}, memory = {memory_json(scenario.memory)}, "
           f"convention = {scenario.residual_convention}", file=sys.stderr)  # fmt: skip
     kept = _snapshot_steps(scenario)
     every = tuple(range(scenario.horizon)) if meshcat_html else kept
@@ -185,7 +188,8 @@ def _add_experiment_parser(commands) -> None:
     )  # fmt: skip
     experiment.add_argument(
         "name",
-        help="noise | two-switches | three-switches | switch-interval | switch-tracking | memory | timing",
+        help="noise | two-switches | three-switches | switch-interval | switch-tracking | memory | timing "
+        "| adaptive",
     )
     experiment.add_argument("--trials", type=int, default=100, help="random cases per setting (default: 100)")
     experiment.add_argument("--out", default=None, help="output folder (default: out/experiments/NAME)")

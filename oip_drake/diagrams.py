@@ -37,7 +37,7 @@ from oip_drake.ocp import NewtonOptions
 from oip_drake.plain_json import plain
 from oip_drake.scenarios import Scenario
 from oip_drake.systems.agent import GoalSwitchingAgent
-from oip_drake.systems.estimator import STATUS_FIELDS, STATUS_NAMES, IntentionEstimator
+from oip_drake.systems.estimator import STATUS_FIELDS, STATUS_NAMES, IntentionEstimator, memory_and_detections
 from oip_drake.systems.lifetime import release
 from oip_drake.systems.noise import ObservationNoise
 from oip_drake.systems.plant import make_plant, plant_state_port_name, set_plant_parameters, set_plant_state
@@ -341,6 +341,9 @@ class SimulationResults:
         state_estimate: (T, n) the estimator's filtered estimate of the agent's current state, or
             None.
         state_variance: (T, n) the diagonal of that estimate's covariance, or None.
+        memory: (T,) the memory in use at each update (k - window start; NaN where the step made
+            no update).
+        detections: the goal switches adaptive memory detected, ``[{"step", "statistic"}, ...]``.
     """
 
     scenario: Scenario
@@ -361,6 +364,8 @@ class SimulationResults:
     parameter_covariance: np.ndarray | None = None
     state_estimate: np.ndarray | None = None
     state_variance: np.ndarray | None = None
+    memory: np.ndarray | None = None
+    detections: list[dict] = field(default_factory=list)
 
     def to_json_dict(self) -> dict:
         """Plain JSON (non-finite numbers as null), with extra keys for plotting."""
@@ -387,6 +392,8 @@ class SimulationResults:
             "parameter_labels": list(model.parameter_layout.labels),
             "predicted_trajectories": {str(k): plain(v) for k, v in self.predicted_trajectories.items()},
             **self._state_estimate_json(),
+            "memory_in_use": None if self.memory is None else plain(self.memory),
+            "detections": list(self.detections),
             **{name: plain(values) for name, values in self.timings.items()},
         }
 
@@ -465,6 +472,7 @@ def results_from_logs(handles: SimulationDiagram, context, steps: int, predicted
     positions = list(model.goal_position_indices)
     code = STATUS_FIELDS.index("code")
     timings = handles.estimator.profile.series(steps)
+    memory, detections = memory_and_detections(status)
     return SimulationResults(
         scenario=handles.scenario,
         steps=np.arange(steps),
@@ -486,4 +494,6 @@ def results_from_logs(handles: SimulationDiagram, context, steps: int, predicted
         state_variance=logged(handles, context, "state_covariance", steps)
         .reshape(steps, model.state_size, model.state_size)
         .diagonal(axis1=1, axis2=2),
+        memory=memory,
+        detections=detections,
     )

@@ -26,6 +26,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from oip_drake.adaptive_memory import AdaptiveMemory, DetectorState, detect, window_start
 from oip_drake.ekf import apply_floor, kalman_update
 from oip_drake.measurement import measurement_indices
 from oip_drake.model import ControlModel
@@ -43,9 +44,11 @@ START_STATES = ("estimated", "observed")
 #: and in up to about 40 under noise, so a warm solve still unconverged after 40 is counted as
 #: failed (the update is skipped). Cold solves (the first one, and after a failed solve) from a
 #: noisy start state need up to about 130 (measured at uniform noise 1.0), so they may take 300.
-#: The estimator keeps the "hold" cold state guess and no short-step rule, the solver settings
-#: with which every study was measured; the solver's defaults ("line", short_step 0.2) need
-#: fewer iterations on the bench's cold solves but are not yet measured in the studies.
+#: The estimator keeps the "hold" cold state guess and no short-step rule: the solver's
+#: defaults ("line", short_step 0.2) need fewer iterations on the bench's cold solves, but in the
+#: noise study (100 trials per setting) they skipped more updates at the strongest noise (OCIL:
+#: uniform 1.0 8.97 % against 4.48 %, normal 0.5 3.29 % against 2.67 %; median final err3 at
+#: normal 0.5 0.143 against 0.187, at uniform 1.0 0.283 against 0.231).
 ESTIMATOR_SOLVER_OPTIONS = NewtonOptions(
     max_iterations=300, warm_max_iterations=40, cold_state_guess="hold", short_step=0.0
 )
@@ -205,6 +208,9 @@ class EstimatorState:
             the window start ``start_window``.
         start_window: the window start that ``start_estimate`` belongs to (-1: none yet).
         failed_solves: updates skipped for a failed solve since the last successful one.
+        detector: with adaptive memory, the change detector's state (None otherwise).
+        initial_covariance: P0 of this run (theta's prior covariance), which adaptive memory's
+            inflation scales; None: the filter settings' P0.
     """
 
     step: int
@@ -215,6 +221,8 @@ class EstimatorState:
     start_estimate: np.ndarray | None = None
     start_window: int = -1
     failed_solves: int = 0
+    detector: DetectorState | None = None
+    initial_covariance: np.ndarray | None = None
 
 
 @dataclass
@@ -239,6 +247,10 @@ class UpdateReport:
             this update).
         state_covariance: its covariance.
         start_state: the state at the window start that the OCP started from.
+        detection: with adaptive memory, whether this update detected a goal switch (the next
+            window restarts at the estimated switch time).
+        detector_statistic: with adaptive memory, the detector's statistic at this update (before
+            the reset that follows a detection); NaN otherwise.
         timings: wall time (s) of the OCP solve, PDP, the filter and the whole step.
     """
 
@@ -257,6 +269,8 @@ class UpdateReport:
     state_estimate: np.ndarray | None = None
     state_covariance: np.ndarray | None = None
     start_state: np.ndarray | None = None
+    detection: bool = False
+    detector_statistic: float = float("nan")
     timings: dict[str, float] = field(default_factory=lambda: dict(ocp=0.0, pdp=0.0, filter=0.0, total=0.0))
 
     @property
@@ -275,7 +289,10 @@ class ShiftingHorizonEstimator:
         model: the agent's control model.
         dt: the sample period (s).
         horizon: T, the agent's final time in steps.
-        memory: T_m, or None for the full-horizon OCIL baseline.
+        memory: T_m, None for the full-horizon OCIL baseline, or "adaptive" (or an
+            :class:`~oip_drake.adaptive_memory.AdaptiveMemory` with its settings): the window
+            grows while the goal holds and restarts at a switch that a change detector finds
+            in the innovations (paper convention only).
         initial_theta: the initial guess of theta.
         filter_settings: covariances and floor.
         residual_convention: "paper" (default; the residual of the observation at t against the
@@ -304,7 +321,7 @@ class ShiftingHorizonEstimator:
         *,
         dt: float,
         horizon: int,
-        memory: int | None,
+        memory: int | str | AdaptiveMemory | None,
         initial_theta: np.ndarray,
         filter_settings: FilterSettings,
         residual_convention: str = "paper",
@@ -318,18 +335,20 @@ class ShiftingHorizonEstimator:
         dt = positive_number(dt, "dt")
         if not (isinstance(horizon, (int, np.integer)) and not isinstance(horizon, bool) and horizon >= 2):
             raise ValueError(f"horizon: expected an integer >= 2, got {horizon!r}")
-        if memory is not None and not (
-            isinstance(memory, (int, np.integer)) and not isinstance(memory, bool) and memory >= 1
-        ):
-            raise ValueError(f"memory: expected an integer >= 1 or None, got {memory!r}")
+        memory = _validated_memory(memory)
         if residual_convention not in RESIDUAL_CONVENTIONS:
             raise ValueError(
                 f"residual_convention: expected one of {RESIDUAL_CONVENTIONS}, got {residual_convention!r}"
             )
+        if isinstance(memory, AdaptiveMemory) and residual_convention != "paper":
+            raise ValueError(
+                f"memory: adaptive memory needs residual_convention 'paper', got {residual_convention!r}"
+            )
         self.model = model
         self.dt = float(dt)
         self.horizon = int(horizon)
-        self.memory = None if memory is None else int(memory)
+        #: T_m (an int), None (OCIL) or the :class:`AdaptiveMemory` settings.
+        self.memory = memory
         self.residual_convention = residual_convention
         if start_state not in START_STATES:
             raise ValueError(f"start_state: expected one of {START_STATES}, got {start_state!r}")
@@ -349,6 +368,9 @@ class ShiftingHorizonEstimator:
             filter_settings, s, self.measurement_size, model.state_size, list(self.measurement)
         )
         self.solver = NewtonOCPSolver(model, self.dt, solver_options or ESTIMATOR_SOLVER_OPTIONS)
+        self._detector_threshold = (
+            memory.resolved_threshold(self.measurement_size) if isinstance(memory, AdaptiveMemory) else None
+        )
         self._non_goal = model.parameter_layout.non_goal_mask
         self.state = self.initial_state()
 
@@ -366,11 +388,29 @@ class ShiftingHorizonEstimator:
             theta=apply_floor(self.initial_theta, self._non_goal, self.filter_settings.floor),
             covariance=self.filter_settings.initial_covariance.copy(),
             observations=np.full((self.horizon + 1, self.measurement_size), np.nan),
+            detector=DetectorState() if self.adaptive else None,
+            initial_covariance=self.filter_settings.initial_covariance.copy(),
         )
 
-    def window(self, step: int) -> tuple[int, int]:
-        """(window start, prediction index within the window) for the update at ``step`` >= 1."""
+    @property
+    def adaptive(self) -> bool:
+        """Whether the memory is adaptive."""
+        return isinstance(self.memory, AdaptiveMemory)
+
+    @property
+    def detector_threshold(self) -> float | None:
+        """With adaptive memory, the detector's threshold in use (calibrated or given)."""
+        return self._detector_threshold
+
+    def window(self, step: int, state: EstimatorState | None = None) -> tuple[int, int]:
+        """(window start, prediction index within the window) for the update at ``step`` >= 1;
+        with adaptive memory the window depends on the detector in ``state`` (default: the
+        estimator's own state)."""
         memory = self.memory
+        if self.adaptive:
+            detector = (self.state if state is None else state).detector
+            start = window_start(memory, detector, step)
+            return start, step - start
         if self.residual_convention == "paper":
             start = 0 if memory is None else max(step - memory, 0)
             return start, step - start
@@ -412,7 +452,7 @@ class ShiftingHorizonEstimator:
             return finish(STATUS_INITIAL)
         if step >= self.horizon:
             return finish(STATUS_HORIZON_ENDED)
-        window_start, index = self.window(step)
+        window_start, index = self.window(step, state)
         estimated = self.estimates_start_state
         if estimated and (state.start_estimate is None or state.start_window != window_start):
             # The first window, or a window the last update could not move the estimate to (a
@@ -459,14 +499,14 @@ class ShiftingHorizonEstimator:
             return finish(STATUS_SKIPPED_SOLVER, **solved)
 
         tic = time.perf_counter()
-        next_start = self.window(step + 1)[0] if step + 1 < self.horizon else window_start
-        shift = next_start - window_start
+        # The next window start is known only after the detector has seen this update (adaptive
+        # memory); it is never past this step, so the rows up to ``index`` cover the shift.
         try:
             sensitivity = solution_sensitivity(
                 self.solver.derivatives,
                 solution,
                 theta,
-                stop_index=max(index, shift),
+                stop_index=index if self.adaptive else max(index, self.window(step + 1)[0] - window_start),
                 initial_state=estimated,
             )
         except PDPError:
@@ -489,26 +529,49 @@ class ShiftingHorizonEstimator:
                 process = _block_diagonal(process, np.zeros((self.model.state_size,) * 2))
         try:
             update = kalman_update(
-                vector,
-                state.covariance,
-                derivative[measured],
-                innovation,
-                settings.measurement_covariance,
+                vector, state.covariance, derivative[measured], innovation, settings.measurement_covariance,
                 process,
-            )
+            )  # fmt: skip
         except np.linalg.LinAlgError:
             return finish(STATUS_SKIPPED_UPDATE, **solved)
-        new_theta = apply_floor(update.theta[:s], self._non_goal, settings.floor)
-        timings["filter"] = time.perf_counter() - tic
         solved["normalised_innovation"] = update.normalised_innovation
         if self.innovation_gate is not None and not update.normalised_innovation <= self.innovation_gate:
             # A rejected observation is also no start state for later windows.
             new_state.observations[step] = np.nan
             return finish(STATUS_SKIPPED_GATE, **solved)
+        detector, detected = state.detector, False
+        if self.adaptive:
+            detector, detected = detect(
+                self.memory, state.detector, step, update.normalised_innovation, self.measurement_size,
+                self._detector_threshold, window_start,
+            )  # fmt: skip
+            solved["detection"] = detected
+            solved["detector_statistic"] = detector.detections[-1][1] if detected else detector.statistic
+            if detected and self.memory.update_in_new_window:
+                # Rule: the update is made again in the restarted window, with the inflated
+                # covariance, so that the goal moves at the detection already (the first pass
+                # only served the detector).
+                restarted = replace(
+                    state, detector=detector, covariance=self._inflated_goal(state.covariance, state)
+                )
+                new_state, report = self.advance(restarted, observation)
+                report.detection = True
+                report.detector_statistic = solved["detector_statistic"]
+                report.solver_iterations += iterations
+                report.timings = {
+                    part: report.timings[part] + timings[part] for part in ("ocp", "pdp", "filter")
+                } | {"total": time.perf_counter() - started}
+                return new_state, report
+        new_theta = apply_floor(update.theta[:s], self._non_goal, settings.floor)
+        timings["filter"] = time.perf_counter() - tic
         if not (_is_finite(new_theta) and _is_finite(update.covariance) and _is_psd(update.covariance)):
             return finish(STATUS_SKIPPED_UPDATE, **solved)
 
         covariance = update.covariance
+        next_start = window_start
+        if step + 1 < self.horizon:
+            next_start = self.window(step + 1, replace(state, detector=detector))[0]
+        shift = next_start - window_start
         reported_start = start_state
         if estimated:
             new_start = reported_start = self.model.normalised_state(update.theta[s:])
@@ -532,9 +595,13 @@ class ShiftingHorizonEstimator:
         else:
             state_estimate = solution.states[index] + derivative @ (new_theta - theta)
         state_covariance = derivative @ update.covariance @ derivative.T
+        if detected and not self.memory.update_in_new_window:
+            # The window restarts at the next update; the goal is as unknown as at the start.
+            covariance = self._inflated_goal(covariance, state)
 
         new_state.theta = new_theta
         new_state.covariance = covariance
+        new_state.detector = detector
         new_state.failed_solves = 0
         new_state.warm_start = WarmStart(
             window_start=window_start,
@@ -685,10 +752,41 @@ class ShiftingHorizonEstimator:
             return start, covariance
         return self.model.normalised_state(update.theta[s:]), update.covariance
 
+    def _inflated_goal(self, covariance: np.ndarray, state: EstimatorState) -> np.ndarray:
+        """``covariance`` after a detected switch: the inflated goal entries (the goal's position
+        entries, or the whole goal block; :attr:`AdaptiveMemory.inflated_entries`) get the
+        block of ``state``'s P0 times ``goal_inflation`` added, their correlations with every
+        other entry removed."""
+        layout = self.model.parameter_layout
+        entries = np.arange(layout.goal_slice.start, layout.goal_slice.stop)
+        if self.memory.inflated_entries == "goal-position":
+            entries = entries[list(self.model.goal_position_indices)]
+        inflated = covariance.copy()
+        block = inflated[np.ix_(entries, entries)].copy()
+        inflated[entries, :] = 0.0
+        inflated[:, entries] = 0.0
+        initial = state.initial_covariance
+        if initial is None:
+            initial = self.filter_settings.initial_covariance
+        prior = initial[np.ix_(entries, entries)]
+        inflated[np.ix_(entries, entries)] = block + self.memory.goal_inflation * prior
+        return inflated
+
     @property
     def estimates_start_state(self) -> bool:
         """Whether the filter estimates the window's start state (see ``start_state``)."""
         return self.start_state == "estimated" and self.residual_convention == "paper"
+
+
+def _validated_memory(memory) -> int | AdaptiveMemory | None:
+    """``memory`` as T_m (int), None or :class:`AdaptiveMemory` ("adaptive": its defaults)."""
+    if memory is None or isinstance(memory, AdaptiveMemory):
+        return memory
+    if memory == "adaptive":
+        return AdaptiveMemory()
+    if isinstance(memory, (int, np.integer)) and not isinstance(memory, bool) and memory >= 1:
+        return int(memory)
+    raise ValueError(f"memory: expected an integer >= 1, None or 'adaptive', got {memory!r}")
 
 
 def _block_diagonal(first: np.ndarray, second: np.ndarray) -> np.ndarray:

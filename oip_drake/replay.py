@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 from pydrake.systems.analysis import Simulator
 
+from oip_drake.adaptive_memory import AdaptiveMemory, memory_json
 from oip_drake.diagrams import build_replay_diagram, logged
 from oip_drake.estimator import FilterSettings
 from oip_drake.measurement import measurement_indices
@@ -28,7 +29,7 @@ from oip_drake.model import ControlModel
 from oip_drake.models import get_model
 from oip_drake.plain_json import plain
 from oip_drake.recordings import Recording, SampledRecording, read_recording
-from oip_drake.systems.estimator import STATUS_FIELDS, STATUS_NAMES, IntentionEstimator
+from oip_drake.systems.estimator import STATUS_FIELDS, STATUS_NAMES, IntentionEstimator, memory_and_detections
 from oip_drake.systems.lifetime import release
 
 #: Defaults of a replay (the filter's are those the replay tests use for a 5 mm noisy recording).
@@ -54,7 +55,8 @@ class ReplaySettings:
         interpolation: "nearest" or "linear" resampling.
         velocities: add finite-difference velocities and body rates to the resampled states.
         horizon: T in steps, or None.
-        memory: T_m in steps, or None for the full horizon.
+        memory: T_m in steps, None for the full horizon, or adaptive memory ("adaptive" or an
+            ``AdaptiveMemory``).
         P0: the initial variance of the non-goal entries of theta.
         P0_goal_position: the initial variance of the goal's position entries.
         R: the measurement variance (R I).
@@ -74,7 +76,7 @@ class ReplaySettings:
     interpolation: str = "nearest"
     velocities: bool = False
     horizon: int | None = None
-    memory: int | None = DEFAULT_MEMORY
+    memory: int | str | AdaptiveMemory | None = DEFAULT_MEMORY
     P0: float = DEFAULT_P0
     P0_goal_position: float = DEFAULT_P0_GOAL_POSITION
     R: float = DEFAULT_R
@@ -104,6 +106,8 @@ class ReplayResults:
         recorded_state: the resampled states (steps, n), NaN where not recorded.
         predicted_trajectories: step -> the predicted trajectory at that step.
         available_steps: the resampled steps of the window (None: as many as replayed).
+        memory: the memory in use at each update (k - window start; NaN without an update).
+        detections: adaptive memory's detected switches, ``[{"step", "statistic"}, ...]``.
     """
 
     model: ControlModel
@@ -121,6 +125,8 @@ class ReplayResults:
     recorded_state: np.ndarray
     predicted_trajectories: dict[int, np.ndarray] = field(default_factory=dict)
     available_steps: int | None = None  # resampled steps of the window (None: as many as replayed)
+    memory: np.ndarray | None = None
+    detections: list[dict] = field(default_factory=list)
 
     @property
     def steps(self) -> int:
@@ -206,7 +212,7 @@ class ReplayResults:
             "dt": sampled.dt,
             "horizon": self.horizon,
             "recorded_steps": self.recorded_steps,
-            "memory": settings.memory,
+            "memory": memory_json(settings.memory),
             "measurement": list(self.measurement),
             "measurement_names": [names[i] for i in self.measurement],
             "interpolation": sampled.interpolation,
@@ -226,6 +232,8 @@ class ReplayResults:
             "skipped_steps": skipped,
             "update_seconds": plain(self.update_seconds),
             "solver_iterations": [int(i) for i in self.solver_iterations],
+            "memory_in_use": None if self.memory is None else plain(self.memory),
+            "detections": list(self.detections),
             "observation": plain(self.observation),
             "recorded_state": plain(self.recorded_state),
             "recorded_path": plain(sampled.recorded_positions),
@@ -347,6 +355,7 @@ def replay(
     simulator.AdvanceTo(steps * dt)
 
     status = logged(handles, context, "status", steps)
+    memory, detections = memory_and_detections(status)
     s = model.parameter_size
     results = ReplayResults(
         model=model,
@@ -364,6 +373,8 @@ def replay(
         recorded_state=sampled.states(model),
         predicted_trajectories=predicted,
         available_steps=available,
+        memory=memory,
+        detections=detections,
     )
     release(handles.diagram)  # nothing of the diagram escapes; see oip_drake.systems.lifetime
     return results

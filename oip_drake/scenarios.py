@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from oip_drake.adaptive_memory import AdaptiveMemory, memory_json
 from oip_drake.agent import normalise_goal_schedule
 from oip_drake.estimator import RESIDUAL_CONVENTIONS, START_STATES, FilterSettings
 from oip_drake.measurement import MEASUREMENT_NAMES, measurement_indices
@@ -399,9 +400,11 @@ class Scenario:
 
     ``goal_schedule`` is a tuple of ``(step, goal)`` with ``goal`` a tuple of either the goal's
     position entries (3 numbers for the quadrotor) or the full goal; the first step is 0, steps
-    increase strictly and stay below ``horizon``. ``memory`` is T_m, or None for the
-    full-horizon OCIL baseline. ``initial_state`` / ``true_theta`` None mean the model's defaults
-    (the goal entries of ``true_theta`` are ignored: the goal comes from the schedule).
+    increase strictly and stay below ``horizon``. ``memory`` is T_m, None for the
+    full-horizon OCIL baseline, or adaptive (an :class:`~oip_drake.adaptive_memory.AdaptiveMemory`;
+    "adaptive" or ``{"adaptive": {settings}}`` in a file). ``initial_state`` / ``true_theta``
+    None mean the model's defaults (the goal entries of ``true_theta`` are ignored: the goal
+    comes from the schedule).
 
     Construction (also through :meth:`with_overrides` and :meth:`from_dict`) validates and
     normalises every field (numbers to float, lists to tuples) and raises :class:`ScenarioError`.
@@ -411,7 +414,7 @@ class Scenario:
         model: a registered model name.
         dt: the sample period (s), within the model's ``dt_range``.
         horizon: T, the agent's final time in steps (>= 2; checked against free memory).
-        memory: T_m in steps, or None for the full horizon.
+        memory: T_m in steps, None for the full horizon, or "adaptive" / an ``AdaptiveMemory``.
         initial_state: the agent's start state, or None for the model's.
         true_theta: the agent's true theta, or None for the model's.
         goal_schedule: ((step, goal), ...) as above.
@@ -427,7 +430,7 @@ class Scenario:
     model: str = "quadrotor"
     dt: float = DEFAULT_DT
     horizon: int
-    memory: int | None
+    memory: int | AdaptiveMemory | None
     initial_state: tuple[float, ...] | None = None
     true_theta: tuple[float, ...] | None = None
     goal_schedule: tuple[tuple[int, tuple[float, ...]], ...]
@@ -449,8 +452,7 @@ class Scenario:
         _set(self, "dt", _dt(self.dt, model))
         _set(self, "horizon", _integer(self.horizon, "horizon", 2))
         _check_memory(model, self.horizon)
-        if self.memory is not None:
-            _set(self, "memory", _integer(self.memory, "memory", 1))
+        _set(self, "memory", _memory(self.memory))
         if self.initial_state is not None:
             _set(self, "initial_state", _vector(self.initial_state, "initial_state", (n,)))
         if self.true_theta is not None:
@@ -485,6 +487,8 @@ class Scenario:
             _choice(self.residual_convention, "residual_convention", RESIDUAL_CONVENTIONS),
         )
         _set(self, "start_state", _choice(self.start_state, "start_state", START_STATES))
+        if isinstance(self.memory, AdaptiveMemory) and self.residual_convention != "paper":
+            raise _fail("memory", 'adaptive memory needs residual_convention "paper"')
 
     @staticmethod
     def _get_model(name: str) -> ControlModel:
@@ -545,7 +549,7 @@ class Scenario:
             "model": self.model,
             "dt": self.dt,
             "horizon": self.horizon,
-            "memory": self.memory,
+            "memory": memory_json(self.memory),
         }
         if self.initial_state is not None:
             result["initial_state"] = list(self.initial_state)
@@ -648,6 +652,26 @@ class Scenario:
             )
             settings = dataclasses.replace(settings, start_noise_covariance=np.diag(diagonal))
         return settings
+
+
+def _memory(value: Any) -> int | AdaptiveMemory | None:
+    """The scenario's ``memory``: None, an integer >= 1, "adaptive", an ``AdaptiveMemory``, or
+    ``{"adaptive": {field: value, ...}}`` (the fields of ``AdaptiveMemory``)."""
+    if value is None or isinstance(value, AdaptiveMemory):
+        return value
+    if value == "adaptive":
+        return AdaptiveMemory()
+    if isinstance(value, Mapping):
+        settings = _mapping(value, "memory", ("adaptive",), ("adaptive",))["adaptive"]
+        known = tuple(AdaptiveMemory.__dataclass_fields__)
+        settings = _mapping(settings, "memory.adaptive", known)
+        try:
+            return AdaptiveMemory(**settings)
+        except ValueError as error:
+            raise _fail("memory.adaptive", str(error)) from None
+    if isinstance(value, str):
+        raise _fail("memory", f'expected an integer >= 1, null or "adaptive", got {_describe(value)}')
+    return _integer(value, "memory", 1)
 
 
 def _measurement(value: Any, model: ControlModel) -> str | tuple[int, ...]:

@@ -9,8 +9,9 @@ The package is laid out as
 - :mod:`~oip_drake.experiments.summaries`: statistics and tables of the trial records;
 - one module per study: :mod:`~oip_drake.experiments.noise`,
   :mod:`~oip_drake.experiments.switching` (``two-switches``, ``three-switches``),
-  :mod:`~oip_drake.experiments.switch_interval`, :mod:`~oip_drake.experiments.memory`,
-  :mod:`~oip_drake.experiments.timing`;
+  :mod:`~oip_drake.experiments.switch_interval`, :mod:`~oip_drake.experiments.switch_tracking`,
+  :mod:`~oip_drake.experiments.memory`, :mod:`~oip_drake.experiments.timing`,
+  :mod:`~oip_drake.experiments.adaptive`;
 - :mod:`~oip_drake.experiments.registry`: the studies by name (a new study is one module and one
   line there).
 

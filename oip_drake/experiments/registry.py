@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
+from oip_drake.experiments.adaptive import AdaptiveExperiment
 from oip_drake.experiments.base import Experiment
 from oip_drake.experiments.memory import MemoryExperiment
 from oip_drake.experiments.noise import NoiseExperiment
@@ -22,6 +23,7 @@ EXPERIMENTS: dict[str, Callable[[], Experiment]] = {
     "switch-tracking": SwitchTrackingExperiment,
     "memory": MemoryExperiment,
     "timing": TimingExperiment,
+    "adaptive": AdaptiveExperiment,
 }
 
 #: The experiments' names, in the order of :data:`EXPERIMENTS`.

@@ -64,6 +64,7 @@ def compact_record(spec: TrialSpec, results: SimulationResults, trajectory: bool
         "goal_position_error": plain(results.goal_position_error),
         "final_goal_estimate": plain(results.goal_estimate[-1]),
         "status": list(results.status),
+        "detections": [detection["step"] for detection in results.detections],
     }
     if trajectory:
         record["trajectory"] = {

@@ -10,6 +10,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from oip_drake import estimator as core
+from oip_drake.adaptive_memory import AdaptiveMemory
 from oip_drake.ekf import apply_floor
 from oip_drake.estimator import EstimatorState, FilterSettings, ShiftingHorizonEstimator, UpdateReport
 from oip_drake.model import ControlModel
@@ -18,7 +19,10 @@ from oip_drake.systems.lifetime import weak_method
 
 #: Entries of the ``status`` output, in order. (Wall-clock timings are not part of the Context;
 #: see :class:`UpdateProfile`.)
-STATUS_FIELDS = ("code", "step", "converged", "solver_iterations", "normalised_innovation")
+STATUS_FIELDS = (
+    "code", "step", "converged", "solver_iterations", "normalised_innovation", "window_start", "detection",
+    "detector_statistic",
+)  # fmt: skip
 #: The status before the first observation (the ``status`` output until the update at step 0).
 STATUS_WAITING = "waiting-for-first-observation"
 #: Every ``code`` the ``status`` output can carry.
@@ -58,18 +62,38 @@ class EstimatorMemory:
 
 def status_vector(report: UpdateReport | None) -> np.ndarray:
     """The ``status`` output (:data:`STATUS_FIELDS`) of an update's ``report``; None gives the
-    status before the first observation. A non-finite normalised innovation is written as 0."""
+    status before the first observation. A non-finite normalised innovation or detector
+    statistic (no innovation computed, or a fixed memory) is written as 0."""
     if report is None:
-        return np.array([STATUS_CODES[STATUS_WAITING], -1.0, 0.0, 0.0, 0.0])
+        return np.array([STATUS_CODES[STATUS_WAITING], -1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+
+    def finite(value: float) -> float:
+        return value if np.isfinite(value) else 0.0
+
     return np.array(
         [
             STATUS_CODES[report.status],
             report.step,
             float(report.converged),
             report.solver_iterations,
-            report.normalised_innovation if np.isfinite(report.normalised_innovation) else 0.0,
+            finite(report.normalised_innovation),
+            report.window_start,
+            float(report.detection),
+            finite(report.detector_statistic),
         ]
     )
+
+
+def memory_and_detections(status: np.ndarray) -> tuple[np.ndarray, list[dict]]:
+    """From logged ``status`` rows (T, :data:`STATUS_FIELDS`), one per step k: the memory in use
+    at each update (k - window start; NaN where the step made no update) and the detections of
+    adaptive memory as ``[{"step": k, "statistic": g}, ...]``."""
+    steps = np.arange(status.shape[0])
+    updated = status[:, STATUS_FIELDS.index("code")] == STATUS_CODES[core.STATUS_UPDATED]
+    memory = np.where(updated, steps - status[:, STATUS_FIELDS.index("window_start")], np.nan)
+    detected = status[:, STATUS_FIELDS.index("detection")] > 0.5
+    statistic = status[:, STATUS_FIELDS.index("detector_statistic")]
+    return memory, [{"step": int(k), "statistic": float(statistic[k])} for k in np.flatnonzero(detected)]
 
 
 #: The parts of an update :class:`UpdateProfile` times, as ``<part>_seconds``.
@@ -145,13 +169,18 @@ class IntentionEstimator(LeafSystem):
     ``predicted_trajectory`` is an
     abstract numpy array (N + 1, n) of the last solved prediction; ``status`` holds
     :data:`STATUS_FIELDS` (``code`` from :data:`STATUS_CODES`; ``normalised_innovation`` is
-    e' S^-1 e of the step's innovation, 0 when the step computed none, since no output is NaN).
+    e' S^-1 e of the step's innovation, 0 when the step computed none, since no output is NaN;
+    ``window_start`` the step the update's window started at, so that step - window_start is the
+    memory in use; ``detection`` 1 when adaptive memory detected a goal switch at the update and
+    ``detector_statistic`` its change detector's statistic, 0 with a fixed memory).
 
     Args:
         model: the agent's control model.
         dt: the sample period (s).
         horizon: T, the agent's final time in steps.
-        memory: T_m, or None for the full-horizon OCIL baseline.
+        memory: T_m, None for the full-horizon OCIL baseline, or "adaptive" (or an
+            :class:`~oip_drake.adaptive_memory.AdaptiveMemory`): a window that restarts at goal
+            switches detected in the innovations.
         initial_theta: the default initial guess theta_0 (a Context parameter).
         filter_settings: covariances and floor; its P0 is the default initial covariance.
         residual_convention: "paper" (default) or "reference-code": which prediction the
@@ -170,7 +199,7 @@ class IntentionEstimator(LeafSystem):
         *,
         dt: float,
         horizon: int,
-        memory: int | None,
+        memory: int | str | AdaptiveMemory | None,
         initial_theta: np.ndarray,
         filter_settings: FilterSettings,
         residual_convention: str = "paper",
@@ -270,8 +299,9 @@ class IntentionEstimator(LeafSystem):
             self.model.parameter_layout.non_goal_mask,
             self.estimator.filter_settings.floor,
         )
+        covariance = self.get_initial_covariance(context)
         return replace(
-            self.estimator.initial_state(), theta=theta, covariance=self.get_initial_covariance(context)
+            self.estimator.initial_state(), theta=theta, covariance=covariance, initial_covariance=covariance
         )
 
     # --- state and outputs ------------------------------------------------------------------

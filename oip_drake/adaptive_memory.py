@@ -1,0 +1,266 @@
+"""Adaptive memory: a change detector on the filter's innovations decides the estimator's window.
+
+A fixed memory T_m trades stability (a long window averages noise and uses more data) against
+adaptability (a short window forgets an old goal quickly). Adaptive memory lets the window grow
+while the goal holds and restarts it when the innovations say that the agent changed its mind:
+
+* **The statistic.** Each update's normalised innovation nu = e' S^-1 e is chi-square with m
+  degrees of freedom (m measured entries) when the filter's model and R are right. The detector
+  works on its log level z = log(nu / m) relative to a baseline b, an exponential average of
+  the past levels, so that a filter whose innovations are consistently larger than R
+  predicts (model error, an unconverged estimate) is judged against its own level, not against
+  R. A one-sided CUSUM accumulates the excess: g = max(0, g + z - b - drift).
+* **The threshold.** A detection is declared when g exceeds a threshold h, by default calibrated
+  for a stated false-alarm rate per update: the same detector is run on chi-square(m) draws, as
+  a consistent filter would produce them under the configured R, and h is the smallest value
+  whose alarm rate does not exceed the target (:func:`calibrated_threshold`).
+* **The switch time.** The estimated switch time is the first step of the CUSUM's current
+  excursion (the step after g was last 0), but not earlier than ``max_lookback`` steps before
+  the detection, nor earlier than the current window start.
+* **The window.** After a detection the window restarts at the estimated switch time: the
+  window start is the latest restart (0 before any) but at least ``min_memory`` steps before the
+  update, so that the prediction always has some steps of data, and at most ``max_memory``
+  steps before it (None: no cap, OCIL's use of the data while the goal holds).
+
+The estimator also inflates the goal block of its covariance at each detection (see
+:attr:`AdaptiveMemory.goal_inflation`).
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from oip_drake.validation import positive_number
+
+#: The seed and the number of chi-square draws of the threshold calibration (fixed, so that the
+#: same settings always give the same threshold).
+CALIBRATION_SEED = 20261216
+CALIBRATION_STEPS = 50_000
+#: What a detection inflates: the goal's position entries, or the whole goal block.
+INFLATED_ENTRIES = ("goal-position", "goal")
+
+
+@dataclass(frozen=True)
+class AdaptiveMemory:
+    """Settings of the adaptive memory; checked when made (a ValueError names the field).
+
+    Args:
+        false_alarm_rate: the target probability of a detection per update when nothing
+            changed and the filter is consistent (calibrates ``threshold``).
+        threshold: the CUSUM threshold h; None: calibrated for ``false_alarm_rate``.
+        drift: subtracted from each step's excess log level (in nats; a change that multiplies
+            the normalised innovation by less than e^drift is never accumulated).
+        baseline_rate: how fast the baseline follows the log level (the weight of the newest
+            step in its exponential average, in (0, 1]).
+        min_memory: the shortest window (steps), also the updates after a detection during
+            which no new detection is declared.
+        max_memory: the longest window (steps); None: no cap.
+        max_lookback: the estimated switch time is at most this many steps before the detection.
+        goal_inflation: at a detection the inflated entries' block of the covariance becomes
+            the same block of the prior covariance P0 times this factor, plus the current block,
+            with their correlations to the other entries removed: a switch makes the goal as
+            unknown as it was at the start, or more.
+        inflated_entries: "goal-position" (the goal's position entries: a new intention is a new
+            place to go, while the target's velocity and attitude usually stay) or "goal" (the
+            whole goal block).
+        update_in_new_window: at a detection, make the update again in the restarted window
+            with the inflated covariance (one more OCP solve), so that the estimate responds at
+            once; False: keep the update made in the old window and restart from the next one.
+    """
+
+    false_alarm_rate: float = 0.01
+    threshold: float | None = None
+    drift: float = 0.25
+    baseline_rate: float = 0.2
+    min_memory: int = 2
+    max_memory: int | None = None
+    max_lookback: int = 10
+    goal_inflation: float = 100.0
+    inflated_entries: str = "goal-position"
+    update_in_new_window: bool = True
+
+    def __post_init__(self) -> None:
+        rate = self.false_alarm_rate
+        if not (_is_real(rate) and 0 < rate < 1):
+            raise ValueError(f"false_alarm_rate: expected a number in (0, 1), got {rate!r}")
+        if self.threshold is not None:
+            positive_number(self.threshold, "threshold")
+        if not (_is_real(self.drift) and math.isfinite(self.drift) and self.drift >= 0):
+            raise ValueError(f"drift: expected a number >= 0, got {self.drift!r}")
+        if not (_is_real(self.baseline_rate) and 0 < self.baseline_rate <= 1):
+            raise ValueError(f"baseline_rate: expected a number in (0, 1], got {self.baseline_rate!r}")
+        for name in ("min_memory", "max_lookback"):
+            if not _is_count(getattr(self, name)):
+                raise ValueError(f"{name}: expected an integer >= 1, got {getattr(self, name)!r}")
+        if self.max_memory is not None and not (
+            _is_count(self.max_memory) and self.max_memory >= self.min_memory
+        ):
+            raise ValueError(
+                f"max_memory: expected None or an integer >= min_memory ({self.min_memory}), "
+                f"got {self.max_memory!r}"
+            )
+        if not (
+            _is_real(self.goal_inflation) and math.isfinite(self.goal_inflation) and self.goal_inflation >= 0
+        ):
+            raise ValueError(f"goal_inflation: expected a number >= 0, got {self.goal_inflation!r}")
+        if not isinstance(self.update_in_new_window, bool):
+            raise ValueError(
+                f"update_in_new_window: expected true or false, got {self.update_in_new_window!r}"
+            )
+        if self.inflated_entries not in INFLATED_ENTRIES:
+            raise ValueError(
+                f"inflated_entries: expected one of {INFLATED_ENTRIES}, got {self.inflated_entries!r}"
+            )
+
+    def resolved_threshold(self, degrees_of_freedom: int) -> float:
+        """``threshold``, or the calibrated one for ``degrees_of_freedom`` measured entries."""
+        if self.threshold is not None:
+            return float(self.threshold)
+        return calibrated_threshold(degrees_of_freedom, self.false_alarm_rate, self.drift, self.baseline_rate)
+
+    def to_dict(self) -> dict:
+        """The settings as plain numbers (the scenario files' ``memory`` object)."""
+        return {name: getattr(self, name) for name in self.__dataclass_fields__}
+
+
+@dataclass(frozen=True)
+class DetectorState:
+    """The detector's run-time state (part of the estimator's state).
+
+    Args:
+        statistic: the CUSUM statistic g after the last update.
+        baseline: the running log level b (NaN before the first update).
+        excursion_start: the first step of the current excursion (g > 0 since then).
+        restart: the step the window restarted at (0 before any detection).
+        last_detection: the step of the last detection (-1: none).
+        detections: ((step, statistic, switch step), ...) of every detection so far.
+    """
+
+    statistic: float = 0.0
+    baseline: float = float("nan")
+    excursion_start: int = 0
+    restart: int = 0
+    last_detection: int = -1
+    detections: tuple[tuple[int, float, int], ...] = ()
+
+
+def memory_json(memory: int | AdaptiveMemory | None) -> int | str | dict | None:
+    """``memory`` as in a scenario file: T_m, None, "adaptive" (the default settings) or
+    ``{"adaptive": {the settings that differ from the defaults}}``."""
+    if not isinstance(memory, AdaptiveMemory):
+        return memory
+    defaults = AdaptiveMemory().to_dict()
+    changed = {name: value for name, value in memory.to_dict().items() if value != defaults[name]}
+    return {"adaptive": changed} if changed else "adaptive"
+
+
+def window_start(settings: AdaptiveMemory, detector: DetectorState, step: int) -> int:
+    """The window start of the update at ``step``: the ``detector``'s restart, at least
+    ``min_memory`` and at most ``max_memory`` steps of ``settings`` back (never before 0)."""
+    start = detector.restart
+    if settings.max_memory is not None:
+        start = max(start, step - settings.max_memory)
+    return max(0, min(start, step - settings.min_memory))
+
+
+def detect(
+    settings: AdaptiveMemory,
+    detector: DetectorState,
+    step: int,
+    normalised_innovation: float,
+    degrees_of_freedom: int,
+    threshold: float,
+    current_start: int,
+) -> tuple[DetectorState, bool]:
+    """One detector step on the update at ``step``; returns the new state and whether a switch
+    was detected.
+
+    Args:
+        settings: the adaptive memory's settings.
+        detector: the detector's state before this update.
+        step: the update's step.
+        normalised_innovation: the update's e' S^-1 e; a non-finite or non-positive value leaves
+            the state unchanged.
+        degrees_of_freedom: the number of measured entries m.
+        threshold: the CUSUM threshold (see :meth:`AdaptiveMemory.resolved_threshold`).
+        current_start: the window start of this update (a restart never goes back beyond it).
+    """
+    if not (math.isfinite(normalised_innovation) and normalised_innovation > 0):
+        return detector, False
+    level = math.log(normalised_innovation / degrees_of_freedom)
+    if not math.isfinite(detector.baseline):
+        return replace(detector, baseline=level, excursion_start=step + 1), False
+    statistic, baseline = _cusum_step(
+        detector.statistic, detector.baseline, level, settings.drift, settings.baseline_rate
+    )
+    excursion_start = step + 1 if statistic == 0.0 else detector.excursion_start
+    armed = detector.last_detection < 0 or step - detector.last_detection >= settings.min_memory
+    if not (armed and statistic > threshold):
+        return replace(
+            detector, statistic=statistic, baseline=baseline, excursion_start=excursion_start
+        ), False
+    switch = max(detector.excursion_start, step - settings.max_lookback, current_start)
+    switch = min(switch, step)
+    return (
+        DetectorState(
+            statistic=0.0,
+            baseline=level,
+            excursion_start=step + 1,
+            restart=switch,
+            last_detection=step,
+            detections=(*detector.detections, (step, statistic, switch)),
+        ),
+        True,
+    )
+
+
+def _cusum_step(statistic: float, baseline: float, level: float, drift: float, rate: float):
+    """(g, b) after one log level: the CUSUM step against the old baseline, then the baseline
+    moved towards the level (an exponential average: a jump in the level is accumulated before
+    the baseline catches up, a slow drift is followed)."""
+    statistic = max(0.0, statistic + level - baseline - drift)
+    return statistic, baseline + rate * (level - baseline)
+
+
+@functools.lru_cache(maxsize=64)
+def calibrated_threshold(
+    degrees_of_freedom: int, false_alarm_rate: float, drift: float, baseline_rate: float
+) -> float:
+    """The smallest CUSUM threshold whose alarm rate per update, on chi-square draws with
+    ``degrees_of_freedom`` (a consistent filter), does not exceed ``false_alarm_rate``.
+
+    The detector (baseline and statistic, with a restart after each alarm) runs on
+    :data:`CALIBRATION_STEPS` draws with a fixed seed; the threshold is found by bisection.
+    """
+    dof = int(degrees_of_freedom)
+    if dof < 1:
+        raise ValueError(f"degrees_of_freedom: expected an integer >= 1, got {degrees_of_freedom!r}")
+    levels = np.log(np.random.default_rng(CALIBRATION_SEED).chisquare(dof, CALIBRATION_STEPS) / dof)
+
+    def alarm_rate(threshold: float) -> float:
+        alarms, statistic, baseline = 0, 0.0, float(levels[0])
+        for level in levels[1:]:
+            statistic, baseline = _cusum_step(statistic, baseline, float(level), drift, baseline_rate)
+            if statistic > threshold:
+                alarms, statistic, baseline = alarms + 1, 0.0, float(level)
+        return alarms / (len(levels) - 1)
+
+    low, high = 0.0, 1.0
+    while alarm_rate(high) > false_alarm_rate:
+        low, high = high, 2 * high
+    for _ in range(20):
+        middle = 0.5 * (low + high)
+        low, high = (middle, high) if alarm_rate(middle) > false_alarm_rate else (low, middle)
+    return high
+
+
+def _is_real(value) -> bool:
+    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
+
+
+def _is_count(value) -> bool:
+    return isinstance(value, (int, np.integer)) and not isinstance(value, bool) and value >= 1

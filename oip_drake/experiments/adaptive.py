@@ -1,0 +1,247 @@
+"""The study ``adaptive``: adaptive memory against fixed windows and OCIL, with and without noise.
+
+Every case comes from another study's recipe (the same goals, initial guesses and filters): R2
+(the memory study's), R4 (R3's goal schedule, T_m in place of the full horizon), three-switches,
+switch-interval at Delta = 20 and 30, and the noise study's fixed goal (no switch: every
+detection there is a false alarm). Each case runs at noise 0 and with normal noise 0.05 and 0.2
+on every observed entry (R the true variance, the noise study's filter), with adaptive memory,
+fixed T_m in {5, 10, 20} and OCIL. Within one trial index every method sees the same case and
+noise.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from oip_drake.experiments.base import (
+    SAMPLE_PERIOD,
+    Experiment,
+    TrialSpec,
+    case_seeds,
+    switching_scenario,
+)
+from oip_drake.experiments.memory import MemoryExperiment
+from oip_drake.experiments.noise import NoiseExperiment, noise_filter
+from oip_drake.experiments.summaries import Summary, band, fmt, skipped_updates, trial_series
+from oip_drake.experiments.switch_interval import SwitchIntervalExperiment
+from oip_drake.experiments.switching import ThreeSwitchesExperiment
+from oip_drake.scenarios import Scenario
+
+#: The cases, by setting name: a title each.
+ADAPTIVE_CASES = {
+    "r2": "R2 (switches at 20, 60)",
+    "r4": "R4 (switches at 50, 80)",
+    "three-switches": "three switches (50, 80, 100)",
+    "delta-20": "switch interval 20",
+    "delta-30": "switch interval 30",
+    "fixed": "fixed goal",
+}
+#: Noise levels (normal sigma on every observed entry), by setting name.
+ADAPTIVE_NOISE = {"noise-0": 0.0, "normal-0.05": 0.05, "normal-0.2": 0.2}
+#: Methods, by setting name: the scenario's ``memory``.
+ADAPTIVE_METHODS = {"adaptive": "adaptive", "tm5": 5, "tm10": 10, "tm20": 20, "ocil": None}
+#: Updates after each switch (k = s + 1 .. s + 10) over which err13 is averaged; at k = s no
+#: observation has seen the switch, so that step's error is the same for every method.
+AFTER_SWITCH_STEPS = 10
+#: A detection within this many steps after a switch (and the first since it) is that switch's
+#: detection; any other detection is a false alarm.
+DETECTION_WINDOW = 15
+_R3_SCHEDULE = ((0, (2.0, 10.0, 1.0)), (50, (10.0, 8.0, 1.0)), (80, (0.0, 5.0, 1.0)))
+
+
+def method_name(method: str) -> str:
+    """The label of a method in tables and legends."""
+    return {"adaptive": "adaptive", "ocil": "OCIL"}.get(method, f"T_m = {method[2:]}")
+
+
+class AdaptiveExperiment(Experiment):
+    """Adaptive memory against fixed T_m and OCIL: after-switch error, detections, false alarms."""
+
+    name = "adaptive"
+    description = (
+        "adaptive memory against T_m in {5, 10, 20} and OCIL on R2, R4, three-switches, switch interval "
+        "20 and 30 and a fixed goal, at noise 0 and normal 0.05 and 0.2 on all entries"
+    )
+    trajectory_trials = 0
+
+    def settings(self, quick: bool) -> tuple[str, ...]:
+        if quick:
+            return tuple(f"{c}/{n}/{m}" for c in ("r2", "fixed") for n in ("noise-0", "normal-0.2")
+                         for m in ("adaptive", "tm5"))  # fmt: skip
+        return tuple(f"{c}/{n}/{m}" for c in ADAPTIVE_CASES for n in ADAPTIVE_NOISE for m in ADAPTIVE_METHODS)
+
+    def scenario(self, spec: TrialSpec) -> Scenario:
+        case, noise, method = spec.setting.split("/")
+        base = self._case(case, spec)
+        overrides: dict = {"name": f"adaptive-{case}-{noise}-{method}", "memory": ADAPTIVE_METHODS[method]}
+        sigma = ADAPTIVE_NOISE[noise]
+        if sigma > 0:
+            noise_seed, _, _ = case_seeds(spec.base_seed, spec.index)
+            overrides["noise"] = {"kind": "normal", "sigma": sigma, "seed": noise_seed}
+            overrides["filter"] = noise_filter("normal", sigma)
+        return base.with_overrides(**overrides)
+
+    @staticmethod
+    def _case(case: str, spec: TrialSpec) -> Scenario:
+        """The case's scenario from its study's recipe (trial ``spec``'s random case)."""
+        if case == "r2":
+            return MemoryExperiment().scenario(
+                TrialSpec("memory", "r2-tm10", spec.index, spec.base_seed, spec.quick)
+            )
+        if case == "r4":
+            _, guess_seed, _ = case_seeds(spec.base_seed, spec.index)
+            schedule = [(s // 4 if spec.quick else s, g) for s, g in _R3_SCHEDULE]
+            return switching_scenario("adaptive-r4", 30 if spec.quick else 120, 10, schedule, guess_seed)
+        if case == "three-switches":
+            return ThreeSwitchesExperiment().scenario(
+                TrialSpec("three-switches", "shifting", spec.index, spec.base_seed, spec.quick)
+            )
+        if case.startswith("delta-"):
+            delta = int(case.split("-")[1])
+            delta = delta // 5 if spec.quick else delta
+            return SwitchIntervalExperiment().scenario(
+                TrialSpec(
+                    "switch-interval", f"delta-{delta}-shifting", spec.index, spec.base_seed, spec.quick
+                )
+            )
+        return NoiseExperiment().scenario(
+            TrialSpec("noise", "normal-0/shifting", spec.index, spec.base_seed, spec.quick)
+        )
+
+    def summarize(self, records: dict[str, list[dict]], out_dir: Path, quick: bool) -> Summary:
+        from oip_drake import plotting
+
+        summary = Summary()
+        length = max(1, AFTER_SWITCH_STEPS // 5) if quick else AFTER_SWITCH_STEPS
+        cases = sorted({key.split("/")[0] for key in records}, key=list(ADAPTIVE_CASES).index)
+        noises = sorted({key.split("/")[1] for key in records}, key=list(ADAPTIVE_NOISE).index)
+        panels, comparison = [], []
+        for noise in noises:
+            rows = []
+            for case in cases:
+                statistics = {}
+                for method in ADAPTIVE_METHODS:
+                    trials = records.get(f"{case}/{noise}/{method}")
+                    if not trials:
+                        continue
+                    statistics[method] = stats = trial_statistics(trials, length)
+                    summary.numbers[f"{case}/{noise}/{method}"] = stats
+                    rows.append(_row(ADAPTIVE_CASES[case], method, len(trials), stats))
+                comparison.extend(_comparison_rows(ADAPTIVE_CASES[case], noise, statistics))
+                panels.append(_panel(records, case, noise))
+            summary.tables.append((
+                f"{noise}: err13 before the first switch (mean over the 10 steps before it), after each "
+                f"switch (mean over k = s + 1 .. s + {length}), final; detections and cost",
+                ["case", "method", "trials", "before 1st switch", "after each switch", "final mean",
+                 "final median", "detection delay (steps, detected)", "false alarms / 100 steps", "skipped",
+                 "update ms (median)"],
+                rows,
+            ))  # fmt: skip
+        summary.tables.insert(0, (
+            "Adaptive memory against the best fixed T_m (5, 10 or 20) of each switch and phase: the ratio "
+            "adaptive / best fixed (the design goals: <= 0.5 after each switch at noise 0, <= 1.5 before "
+            "the first switch and at the end)",
+            ["case", "noise", "before 1st switch", "after each switch", "final"],
+            comparison,
+        ))  # fmt: skip
+        summary.figures.append(
+            plotting.plot_band_panels(
+                panels, out_dir / "adaptive_err13.png", f"err13, median ({plotting.GOAL_ERROR_UNITS})",
+                ncols=len(noises), dt=SAMPLE_PERIOD,
+            )
+        )  # fmt: skip
+        summary.notes.append(
+            "Detection delay: per switch, the steps from the switch to the first detection within "
+            f"{DETECTION_WINDOW} steps after it (mean over the switches detected, and the share detected); "
+            "every other detection is a false alarm, counted per 100 updates. Noise: normal on every entry, "
+            "R the true variance, the noise study's P0 (1e-4, 10 on the goal position); at noise 0 each "
+            "case keeps its study's filter. Update ms: the median wall time of an update (all trials, "
+            "both workers busy)."
+        )
+        return summary
+
+
+def trial_statistics(trials: list[dict], length: int) -> dict:
+    """The study's figures of the trials of one setting (``length`` steps after each switch)."""
+    errors = trial_series(trials)
+    switches = trials[0]["switch_steps"]
+    T = errors.shape[1]
+    after = [float(np.nanmean(errors[:, s + 1 : s + 1 + length])) for s in switches]
+    after_from_switch = [float(np.nanmean(errors[:, s : s + length])) for s in switches]
+    before = (
+        float(np.nanmean(errors[:, max(0, switches[0] - 10) : switches[0]])) if switches else float("nan")
+    )
+    delays, detected, false_alarms, updates = [], 0, 0, 0
+    for record in trials:
+        detections = sorted(record.get("detections", []))
+        claimed = set()
+        for s in switches:
+            hits = [k for k in detections if s <= k <= s + DETECTION_WINDOW and k not in claimed]
+            if hits:
+                claimed.add(hits[0])
+                delays.append(hits[0] - s)
+                detected += 1
+        false_alarms += len([k for k in detections if k not in claimed])
+        updates += sum(status == "updated" for status in record["status"])
+    seconds = np.concatenate([np.array(r["timing"]["update_seconds"], dtype=float) for r in trials])
+    skipped, attempted = skipped_updates(trials)
+    return {
+        "before_first_switch": before,
+        "after_switch": after,
+        "after_switch_from_switch_step": after_from_switch,
+        "final_err13_mean": float(np.nanmean(errors[:, T - 1])),
+        "final_err13_median": float(np.nanmedian(errors[:, T - 1])),
+        "detection_delay_mean": float(np.mean(delays)) if delays else float("nan"),
+        "detected_fraction": detected / max(1, len(switches) * len(trials)) if switches else float("nan"),
+        "false_alarms_per_100_steps": 100 * false_alarms / max(1, updates),
+        "skipped_fraction": skipped / max(attempted, 1),
+        "update_ms_median": 1000 * float(np.nanmedian(seconds)),
+    }
+
+
+def _row(title: str, method: str, trials: int, stats: dict) -> list:
+    delay = (
+        f"{fmt(stats['detection_delay_mean'])} ({100 * stats['detected_fraction']:.0f} %)"
+        if np.isfinite(stats["detected_fraction"]) and method == "adaptive"
+        else "n/a"
+    )
+    alarms = fmt(stats["false_alarms_per_100_steps"]) if method == "adaptive" else "n/a"
+    return [
+        title, method_name(method), trials, fmt(stats["before_first_switch"]),
+        " / ".join(fmt(v) for v in stats["after_switch"]) or "n/a", fmt(stats["final_err13_mean"]),
+        fmt(stats["final_err13_median"]), delay, alarms, f"{100 * stats['skipped_fraction']:.1f} %",
+        f"{stats['update_ms_median']:.1f}",
+    ]  # fmt: skip
+
+
+def _comparison_rows(title: str, noise: str, statistics: dict) -> list[list]:
+    """adaptive / best fixed T_m, per phase, for one case and noise level."""
+    fixed = [statistics[m] for m in ("tm5", "tm10", "tm20") if m in statistics]
+    if "adaptive" not in statistics or not fixed:
+        return []
+    ours = statistics["adaptive"]
+
+    def ratio(value: float, best: float) -> str:
+        return fmt(value / best) if np.isfinite(value) and best > 0 else "n/a"
+
+    after = [
+        ratio(value, min(f["after_switch"][i] for f in fixed)) for i, value in enumerate(ours["after_switch"])
+    ]
+    before = ratio(ours["before_first_switch"], min(f["before_first_switch"] for f in fixed))
+    final = ratio(ours["final_err13_mean"], min(f["final_err13_mean"] for f in fixed))
+    return [[title, noise, before, " / ".join(after) or "n/a", final]]
+
+
+def _panel(records: dict[str, list[dict]], case: str, noise: str) -> dict:
+    series = []
+    for method in ADAPTIVE_METHODS:
+        trials = records.get(f"{case}/{noise}/{method}")
+        if not trials:
+            continue
+        center, low, high = band(trial_series(trials))
+        series.append({"label": method_name(method), "steps": np.arange(center.shape[0]), "center": center,
+                       "low": low, "high": high})  # fmt: skip
+    first = next(iter(records[k] for k in records if k.startswith(f"{case}/{noise}/")))
+    return {"title": f"{ADAPTIVE_CASES[case]}, {noise}", "series": series, "vlines": first[0]["switch_steps"]}

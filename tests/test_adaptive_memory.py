@@ -1,0 +1,341 @@
+"""Adaptive memory: the change detector, its calibration, the window rule and the estimator with it."""
+
+import itertools
+import math
+
+import numpy as np
+import pytest
+from conftest import R3_SCHEDULE, default_guess, goal_errors
+
+from oip_drake.adaptive_memory import (
+    AdaptiveMemory,
+    DetectorState,
+    calibrated_threshold,
+    detect,
+    memory_json,
+    window_start,
+)
+from oip_drake.estimator import FilterSettings, ShiftingHorizonEstimator
+from oip_drake.scenarios import Scenario, ScenarioError, reference_scenario
+
+
+def run_detector(settings, values, dof, current_start=0):
+    threshold = settings.resolved_threshold(dof)
+    detector, found = DetectorState(), []
+    for step, value in enumerate(values, start=1):
+        detector, detected = detect(settings, detector, step, float(value), dof, threshold, current_start)
+        if detected:
+            found.append(step)
+    return detector, found
+
+
+# --- settings ---------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "field, value",
+    [
+        ("false_alarm_rate", 0.0), ("false_alarm_rate", 1.0), ("threshold", -1.0), ("drift", -0.1),
+        ("baseline_rate", 0.0), ("baseline_rate", 1.5), ("min_memory", 0), ("min_memory", 2.5),
+        ("max_memory", 1), ("max_lookback", 0), ("goal_inflation", -1.0), ("goal_inflation", math.inf),
+        ("inflated_entries", "all"), ("update_in_new_window", 1),
+    ],
+)  # fmt: skip
+def test_bad_settings_are_rejected_naming_the_field(field, value):
+    with pytest.raises(ValueError, match=field):
+        AdaptiveMemory(**{field: value})
+
+
+def test_memory_json_names_only_the_changed_settings():
+    assert memory_json(AdaptiveMemory()) == "adaptive"
+    assert memory_json(AdaptiveMemory(min_memory=4)) == {"adaptive": {"min_memory": 4}}
+    assert memory_json(10) == 10 and memory_json(None) is None
+
+
+# --- the detector -----------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("dof", [3, 13])
+def test_calibrated_threshold_holds_its_false_alarm_rate_on_fresh_draws(dof):
+    """The calibration's own draws are seeded; fresh chi-square draws (another seed) of a consistent
+    filter alarm at about the target rate."""
+    settings = AdaptiveMemory(false_alarm_rate=0.01)
+    values = np.random.default_rng(7).chisquare(dof, 20000)
+    threshold = settings.resolved_threshold(dof)
+    detector, alarms = DetectorState(), 0
+    for step, value in enumerate(values, start=1):
+        detector, detected = detect(settings, detector, step, float(value), dof, threshold, 0)
+        # Without the refractory period, as in the calibration.
+        if detected:
+            alarms += 1
+    rate = alarms / len(values)
+    assert 0.004 < rate < 0.015, rate
+
+
+def test_calibration_is_deterministic_and_a_lower_rate_needs_a_higher_threshold():
+    calibrated_threshold.cache_clear()
+    first = calibrated_threshold(13, 0.01, 0.25, 0.2)
+    calibrated_threshold.cache_clear()
+    assert calibrated_threshold(13, 0.01, 0.25, 0.2) == first
+    assert calibrated_threshold(13, 0.001, 0.25, 0.2) > first
+    with pytest.raises(ValueError, match="degrees_of_freedom"):
+        calibrated_threshold(0, 0.01, 0.25, 0.2)
+
+
+def test_a_jump_in_the_innovations_is_detected_at_once_with_the_switch_time():
+    """Consistent innovations, then 20 times larger from step 60: detected within 2 steps, the
+    switch time estimated at 60 (the first step of the excursion). Before it, false alarms at
+    about the calibrated rate (1 %) may occur."""
+    rng = np.random.default_rng(3)
+    values = np.concatenate([rng.chisquare(13, 59), 20 * rng.chisquare(13, 20)])
+    detector, found = run_detector(AdaptiveMemory(), values, 13)
+    assert len([k for k in found if k < 60]) <= 2, found
+    hit = next(k for k in found if k >= 60)
+    assert hit <= 61, found
+    step, statistic, switch = detector.detections[found.index(hit)]
+    assert step == hit and statistic > AdaptiveMemory().resolved_threshold(13)
+    assert switch == 60
+
+
+def test_a_level_that_drifts_slowly_is_followed_not_detected():
+    """Innovations growing 2 % per step (an estimate converging or a filter mis-scaled by a slowly
+    changing factor) move the baseline; no detection."""
+    values = 13 * 1.02 ** np.arange(100)
+    _, found = run_detector(AdaptiveMemory(), values, 13)
+    assert found == []
+
+
+def test_after_a_detection_none_follows_within_min_memory_and_the_switch_is_bounded():
+    settings = AdaptiveMemory(min_memory=4, max_lookback=3)
+    values = np.concatenate([np.full(30, 13.0), np.full(5, 13.0 * 50), np.full(5, 13.0 * 2500)])
+    detector, found = run_detector(settings, values, 13, current_start=29)
+    assert all(b - a >= 4 for a, b in itertools.pairwise(found)), found
+    for step, _, switch in detector.detections:
+        assert max(step - 3, 29) <= switch <= step
+    # A non-finite or zero innovation changes nothing.
+    same, detected = detect(settings, detector, 99, float("nan"), 13, 1.0, 0)
+    assert same == detector and not detected
+    same, detected = detect(settings, detector, 99, 0.0, 13, 1.0, 0)
+    assert same == detector and not detected
+
+
+def test_window_rule():
+    settings = AdaptiveMemory(min_memory=3, max_memory=20)
+    assert window_start(settings, DetectorState(), 1) == 0
+    assert window_start(settings, DetectorState(), 15) == 0
+    assert window_start(settings, DetectorState(), 30) == 10  # the cap
+    restarted = DetectorState(restart=40)
+    assert window_start(settings, restarted, 41) == 38  # at least min_memory steps
+    assert window_start(settings, restarted, 50) == 40  # then it grows from the restart
+    assert window_start(AdaptiveMemory(), restarted, 500) == 40  # no cap by default
+
+
+# --- the estimator ----------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def r4_runs(quadrotor, r3_states):
+    """R4's observations (noise 0) with adaptive memory, with T_m = 10, and with adaptive memory
+    that keeps the detecting update of the old window."""
+
+    def run(memory):
+        estimator = ShiftingHorizonEstimator(
+            quadrotor, dt=0.15, horizon=120, memory=memory, initial_theta=default_guess(quadrotor),
+            filter_settings=FilterSettings.from_scalars(quadrotor),
+        )  # fmt: skip
+        return estimator, [estimator.update(r3_states[k]) for k in range(120)]
+
+    return run("adaptive"), run(10), run(AdaptiveMemory(update_in_new_window=False))
+
+
+def test_adaptive_memory_detects_r4s_switches_and_restarts_the_window(r4_runs):
+    (estimator, reports), _, _ = r4_runs
+    detections = [r.step for r in reports if r.detection]
+    for switch in (50, 80):
+        assert any(switch <= d <= switch + 3 for d in detections), detections
+    assert estimator.state.detector.detections[-1][0] == detections[-1]
+    min_memory = estimator.memory.min_memory
+    for report in reports:
+        if report.detection and report.step + 1 < 120:
+            switch = estimator.state.detector.detections[detections.index(report.step)][2]
+            # The update is made again in the restarted window: it starts at the estimated switch,
+            # or min_memory back if that is later; so does the next one.
+            assert report.window_start == max(0, min(switch, report.step - min_memory))
+            following = reports[report.step + 1]
+            assert following.window_start == max(0, min(switch, report.step + 1 - min_memory))
+    # Between detections the window grows: the memory in use rises by one per update.
+    last = detections[-1]
+    memory = [r.prediction_index for r in reports[last + 4 : 120]]
+    assert np.all(np.diff(memory) == 1), memory
+    assert all(r.status == "updated" for r in reports[1:])
+
+
+def test_adaptive_memory_recovers_faster_after_r4s_switches_than_t_m_10(quadrotor, r4_runs):
+    (_, adaptive), (_, fixed), _ = r4_runs
+    err_adaptive, _ = goal_errors(quadrotor, adaptive, R3_SCHEDULE)
+    err_fixed, _ = goal_errors(quadrotor, fixed, R3_SCHEDULE)
+    for switch in (50, 80):
+        after = slice(switch + 1, switch + 11)
+        assert err_adaptive[after].mean() < 0.5 * err_fixed[after].mean(), switch
+    assert err_adaptive[-1] < err_fixed[-1]
+
+
+def test_a_detection_inflates_the_goal_position_block_and_removes_its_correlations(quadrotor, r4_runs):
+    """Keeping the old window's update, the covariance after a detection is the inflated one."""
+    _, _, (estimator, reports) = r4_runs
+    layout = quadrotor.parameter_layout
+    goal_positions = [layout.goal_slice.start + i for i in quadrotor.goal_position_indices]
+    prior = estimator.filter_settings.initial_covariance
+    detected = [r for r in reports if r.detection]
+    assert detected
+    for report in detected:
+        P = report.covariance
+        inflation = estimator.memory.goal_inflation
+        assert np.all(np.diag(P)[goal_positions] >= inflation * np.diag(prior)[goal_positions])
+        others = [i for i in range(quadrotor.parameter_size) if i not in goal_positions]
+        assert np.all(P[np.ix_(goal_positions, others)] == 0.0)
+        assert np.linalg.eigvalsh(P).min() >= -1e-12 * np.abs(P).max()
+
+
+def test_the_update_in_the_new_window_moves_the_goal_at_the_detection(quadrotor, r4_runs):
+    """The default makes the detecting update again in the restarted window: at the detections
+    after R4's switches the goal error falls at once, while keeping the old window's update it
+    has not moved yet."""
+    (_, again), _, (_, kept) = r4_runs
+    err_again, _ = goal_errors(quadrotor, again, R3_SCHEDULE)
+    err_kept, _ = goal_errors(quadrotor, kept, R3_SCHEDULE)
+    for switch in (50, 80):
+        hit = next(r.step for r in again if r.detection and r.step >= switch)
+        assert err_again[hit] < 0.75 * err_again[switch], (switch, err_again[hit], err_again[switch])
+        assert err_again[hit] < 0.75 * err_kept[hit], (switch, err_again[hit], err_kept[hit])
+
+
+def test_fixed_memory_reports_no_detector(r4_runs):
+    _, (estimator, reports), _ = r4_runs
+    assert estimator.state.detector is None and estimator.detector_threshold is None
+    assert not any(r.detection for r in reports)
+    assert all(math.isnan(r.detector_statistic) for r in reports)
+
+
+def test_adaptive_memory_is_deterministic(quadrotor, r3_states):
+    def run():
+        estimator = ShiftingHorizonEstimator(
+            quadrotor, dt=0.15, horizon=60, memory="adaptive", initial_theta=default_guess(quadrotor),
+            filter_settings=FilterSettings.from_scalars(quadrotor),
+        )  # fmt: skip
+        reports = [estimator.update(r3_states[k]) for k in range(60)]
+        return np.array([r.theta for r in reports]), [r.step for r in reports if r.detection]
+
+    (theta_a, found_a), (theta_b, found_b) = run(), run()
+    assert found_a == found_b and np.array_equal(theta_a, theta_b)
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        (dict(memory="sometimes"), "memory"),
+        (dict(memory=0), "memory"),
+        (dict(memory="adaptive", residual_convention="reference-code"), "adaptive memory needs"),
+    ],
+)
+def test_bad_memory_arguments(quadrotor, kwargs, match):
+    arguments = dict(
+        dt=0.15, horizon=20, memory=10, initial_theta=default_guess(quadrotor),
+        filter_settings=FilterSettings.from_scalars(quadrotor),
+    )  # fmt: skip
+    with pytest.raises(ValueError, match=match):
+        ShiftingHorizonEstimator(quadrotor, **{**arguments, **kwargs})
+
+
+# --- scenarios, results and the command line --------------------------------------------------------
+
+
+def test_scenario_memory_adaptive_round_trips():
+    base = reference_scenario("r4")
+    plain = base.with_overrides(memory="adaptive")
+    assert plain.memory == AdaptiveMemory() and plain.to_dict()["memory"] == "adaptive"
+    assert Scenario.from_dict(plain.to_dict()) == plain
+    tuned = Scenario.from_dict(
+        {**base.to_dict(), "memory": {"adaptive": {"min_memory": 5, "max_memory": 30}}}
+    )
+    assert tuned.memory == AdaptiveMemory(min_memory=5, max_memory=30)
+    assert Scenario.from_dict(tuned.to_dict()) == tuned
+
+
+@pytest.mark.parametrize(
+    "memory, match",
+    [
+        ("adaptiv", "memory"),
+        ({"adaptive": {"speed": 1}}, "memory.adaptive: unknown key 'speed'"),
+        ({"adaptive": {"min_memory": 0}}, "memory.adaptive: min_memory"),
+        ({"fast": {}}, "memory: unknown key 'fast'"),
+    ],
+)
+def test_scenario_memory_errors_name_the_key(memory, match):
+    with pytest.raises(ScenarioError, match=match):
+        Scenario.from_dict({**reference_scenario("r4").to_dict(), "memory": memory})
+    with pytest.raises(ScenarioError, match="adaptive memory needs"):
+        reference_scenario("r4").with_overrides(memory="adaptive", residual_convention="reference-code")
+
+
+def test_results_report_detections_and_the_memory_in_use(tmp_path):
+    from oip_drake.diagrams import simulate
+
+    r4 = reference_scenario("r4")
+    scenario = r4.with_overrides(memory="adaptive", horizon=60, goal_schedule=r4.goal_schedule[:2])
+    results = simulate(scenario)
+    steps = [d["step"] for d in results.detections]
+    assert any(50 <= k <= 53 for k in steps), steps
+    data = results.to_json_dict()
+    assert data["detections"] == results.detections and data["scenario"]["memory"] == "adaptive"
+    memory = data["memory_in_use"]
+    assert memory[0] is None and memory[1] == 1
+    restart = steps[-1] + 1
+    assert memory[restart] <= AdaptiveMemory().max_lookback + 1
+    results.write_json(tmp_path / "results.json")
+
+
+def test_cli_memory_adaptive(tmp_path):
+    from oip_drake.cli import main
+
+    out = tmp_path / "run"
+    assert main(["simulate", "r2", "--memory", "adaptive", "--no-plots", "--out", str(out)]) == 0
+    import json
+
+    data = json.loads((out / "results.json").read_text())
+    assert data["scenario"]["memory"] == "adaptive" and data["detections"]
+    with pytest.raises(SystemExit):
+        main(["simulate", "r2", "--memory", "sometimes", "--no-plots", "--out", str(out)])
+
+
+def test_the_inflation_scales_the_runs_own_p0(quadrotor, r3_states):
+    """The Drake system's P0 is a Context parameter: its runs inflate by their own P0 (so trials
+    of a study sharing one built diagram stay independent of which built it)."""
+    from oip_drake.systems import IntentionEstimator
+
+    settings = FilterSettings.from_scalars(quadrotor)
+    arguments = dict(
+        dt=0.15, horizon=60, memory=AdaptiveMemory(update_in_new_window=False),
+        initial_theta=default_guess(quadrotor), filter_settings=settings,
+    )  # fmt: skip
+    system = IntentionEstimator(quadrotor, **arguments)
+    context = system.CreateDefaultContext()
+    wider = 4.0 * settings.initial_covariance
+    system.set_initial_covariance(context, wider)
+    state = system.initial_state(context)
+    assert np.array_equal(state.initial_covariance, wider)
+
+    core = ShiftingHorizonEstimator(quadrotor, **arguments)
+    goal_positions = [
+        quadrotor.parameter_layout.goal_slice.start + i for i in quadrotor.goal_position_indices
+    ]
+    for prior, factor in ((core.initial_state(), 1.0), (state, 4.0)):
+        for k in range(60):
+            prior, report = core.advance(prior, r3_states[k])
+            if report.detection:
+                inflation = core.memory.goal_inflation * factor
+                expected = inflation * np.diag(settings.initial_covariance)[goal_positions]
+                assert np.all(np.diag(report.covariance)[goal_positions] >= expected)
+                break
+        else:
+            pytest.fail("no detection")
