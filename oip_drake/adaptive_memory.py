@@ -56,8 +56,8 @@ class AdaptiveMemory:
             the normalised innovation by less than e^drift is never accumulated).
         baseline_rate: how fast the baseline follows the log level (the weight of the newest
             step in its exponential average, in (0, 1]).
-        min_memory: the shortest window (steps), also the updates after a detection during
-            which no new detection is declared.
+        min_memory: the shortest window (steps); after a detection, no new one is declared
+            at the next ``min_memory - 1`` updates.
         max_memory: the longest window (steps); None: no cap.
         max_lookback: the estimated switch time is at most this many steps before the detection.
         goal_inflation: at a detection the inflated entries' block of the covariance becomes

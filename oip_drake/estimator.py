@@ -240,15 +240,16 @@ class UpdateReport:
         predicted_states: (N + 1, n) the solution's states, absolute times window_start .. T.
         innovation: the observation minus the prediction (measured entries).
         normalised_innovation: e' S^-1 e of the innovation (what the chi-square gate compares),
-            when computed.
+            when computed; after a detection made again in the new window, that pass's.
         solver_iterations: Newton iterations of the step's solves.
         converged: whether the solve converged.
         state_estimate: the filtered estimate of the agent's state now (x_hat_t corrected by
             this update).
         state_covariance: its covariance.
         start_state: the state at the window start that the OCP started from.
-        detection: with adaptive memory, whether this update detected a goal switch (the next
-            window restarts at the estimated switch time).
+        detection: with adaptive memory, whether this update detected a goal switch: the window
+            restarts at the estimated switch time, by default already for this update (made
+            again there; its other fields are then the second pass's).
         detector_statistic: with adaptive memory, the detector's statistic at this update (before
             the reset that follows a detection); NaN otherwise.
         timings: wall time (s) of the OCP solve, PDP, the filter and the whole step.
@@ -420,6 +421,13 @@ class ShiftingHorizonEstimator:
 
     def advance(self, state: EstimatorState, observation: np.ndarray) -> tuple[EstimatorState, UpdateReport]:
         """Takes the observation of the next step; returns the new state and a report."""
+        return self._advance(state, observation, detecting=True)
+
+    def _advance(
+        self, state: EstimatorState, observation: np.ndarray, detecting: bool
+    ) -> tuple[EstimatorState, UpdateReport]:
+        """:meth:`advance`; without ``detecting`` the change detector does not see this update
+        (the second pass of an update that detected a switch)."""
         started = time.perf_counter()
         observation = np.array(observation, dtype=float).reshape(-1)
         size = self.measurement_size
@@ -535,35 +543,43 @@ class ShiftingHorizonEstimator:
         except np.linalg.LinAlgError:
             return finish(STATUS_SKIPPED_UPDATE, **solved)
         solved["normalised_innovation"] = update.normalised_innovation
-        if self.innovation_gate is not None and not update.normalised_innovation <= self.innovation_gate:
-            # A rejected observation is also no start state for later windows.
-            new_state.observations[step] = np.nan
-            return finish(STATUS_SKIPPED_GATE, **solved)
+        timings["filter"] = time.perf_counter() - tic
         detector, detected = state.detector, False
-        if self.adaptive:
+        if self.adaptive and detecting:
+            # The detector sees every innovation, also one the gate rejects (a switch's are large).
             detector, detected = detect(
                 self.memory, state.detector, step, update.normalised_innovation, self.measurement_size,
                 self._detector_threshold, window_start,
             )  # fmt: skip
+            new_state.detector = detector
             solved["detection"] = detected
             solved["detector_statistic"] = detector.detections[-1][1] if detected else detector.statistic
-            if detected and self.memory.update_in_new_window:
+            if detected:
+                # Until an update is made with it, the held covariance carries the inflation.
+                new_state.covariance = self._inflated_goal(state.covariance, state)
+            restart = replace(state, detector=detector, covariance=new_state.covariance)
+            if (
+                detected
+                and self.memory.update_in_new_window
+                and self.window(step, restart)[0] != window_start
+            ):
                 # Rule: the update is made again in the restarted window, with the inflated
                 # covariance, so that the goal moves at the detection already (the first pass
-                # only served the detector).
-                restarted = replace(
-                    state, detector=detector, covariance=self._inflated_goal(state.covariance, state)
-                )
-                new_state, report = self.advance(restarted, observation)
-                report.detection = True
-                report.detector_statistic = solved["detector_statistic"]
-                report.solver_iterations += iterations
-                report.timings = {
-                    part: report.timings[part] + timings[part] for part in ("ocp", "pdp", "filter")
-                } | {"total": time.perf_counter() - started}
-                return new_state, report
+                # served the detector). If that update is not made, this one stands.
+                second_state, report = self._advance(restart, observation, detecting=False)
+                if report.status == STATUS_UPDATED:
+                    report.detection = True
+                    report.detector_statistic = solved["detector_statistic"]
+                    report.solver_iterations += iterations
+                    report.timings = {
+                        part: report.timings[part] + timings[part] for part in ("ocp", "pdp", "filter")
+                    } | {"total": time.perf_counter() - started}
+                    return second_state, report
+        if self.innovation_gate is not None and not update.normalised_innovation <= self.innovation_gate:
+            # A rejected observation is also no start state for later windows.
+            new_state.observations[step] = np.nan
+            return finish(STATUS_SKIPPED_GATE, **solved)
         new_theta = apply_floor(update.theta[:s], self._non_goal, settings.floor)
-        timings["filter"] = time.perf_counter() - tic
         if not (_is_finite(new_theta) and _is_finite(update.covariance) and _is_psd(update.covariance)):
             return finish(STATUS_SKIPPED_UPDATE, **solved)
 
@@ -595,7 +611,7 @@ class ShiftingHorizonEstimator:
         else:
             state_estimate = solution.states[index] + derivative @ (new_theta - theta)
         state_covariance = derivative @ update.covariance @ derivative.T
-        if detected and not self.memory.update_in_new_window:
+        if detected:
             # The window restarts at the next update; the goal is as unknown as at the start.
             covariance = self._inflated_goal(covariance, state)
 

@@ -1,6 +1,5 @@
 """Adaptive memory: the change detector, its calibration, the window rule and the estimator with it."""
 
-import itertools
 import math
 
 import numpy as np
@@ -65,7 +64,7 @@ def test_calibrated_threshold_holds_its_false_alarm_rate_on_fresh_draws(dof):
     detector, alarms = DetectorState(), 0
     for step, value in enumerate(values, start=1):
         detector, detected = detect(settings, detector, step, float(value), dof, threshold, 0)
-        # Without the refractory period, as in the calibration.
+        # The refractory period (min_memory - 1 = 1 update) is not in the calibration.
         if detected:
             alarms += 1
     rate = alarms / len(values)
@@ -106,10 +105,14 @@ def test_a_level_that_drifts_slowly_is_followed_not_detected():
 
 
 def test_after_a_detection_none_follows_within_min_memory_and_the_switch_is_bounded():
+    """A level rising e^3 per step from step 31 would be detected at every step; with min_memory
+    4 the detections are 4 apart, with 1 they follow each other."""
+    values = np.concatenate([np.full(30, 13.0), 13.0 * np.exp(3.0 * np.arange(1, 16))])
+    _, every_step = run_detector(AdaptiveMemory(min_memory=1), values, 13)
+    assert np.all(np.diff(every_step) == 1) and len(every_step) >= 10, every_step
     settings = AdaptiveMemory(min_memory=4, max_lookback=3)
-    values = np.concatenate([np.full(30, 13.0), np.full(5, 13.0 * 50), np.full(5, 13.0 * 2500)])
     detector, found = run_detector(settings, values, 13, current_start=29)
-    assert all(b - a >= 4 for a, b in itertools.pairwise(found)), found
+    assert np.all(np.diff(found) == 4), found
     for step, _, switch in detector.detections:
         assert max(step - 3, 29) <= switch <= step
     # A non-finite or zero innovation changes nothing.
@@ -153,6 +156,7 @@ def test_adaptive_memory_detects_r4s_switches_and_restarts_the_window(r4_runs):
     detections = [r.step for r in reports if r.detection]
     for switch in (50, 80):
         assert any(switch <= d <= switch + 3 for d in detections), detections
+    assert len(detections) <= 5, detections  # the start transient, the two switches, few others
     assert estimator.state.detector.detections[-1][0] == detections[-1]
     min_memory = estimator.memory.min_memory
     for report in reports:
@@ -220,7 +224,7 @@ def test_fixed_memory_reports_no_detector(r4_runs):
 def test_adaptive_memory_is_deterministic(quadrotor, r3_states):
     def run():
         estimator = ShiftingHorizonEstimator(
-            quadrotor, dt=0.15, horizon=60, memory="adaptive", initial_theta=default_guess(quadrotor),
+            quadrotor, dt=0.15, horizon=120, memory="adaptive", initial_theta=default_guess(quadrotor),
             filter_settings=FilterSettings.from_scalars(quadrotor),
         )  # fmt: skip
         reports = [estimator.update(r3_states[k]) for k in range(60)]
@@ -339,3 +343,49 @@ def test_the_inflation_scales_the_runs_own_p0(quadrotor, r3_states):
                 break
         else:
             pytest.fail("no detection")
+
+
+def test_the_detector_sees_each_update_once_also_gated_ones(quadrotor, r3_states, monkeypatch):
+    """One detector step per update: the second pass after a detection does not feed it again,
+    and an innovation the gate rejects still reaches it."""
+    import oip_drake.estimator as core
+
+    calls = []
+
+    def counting(*args, **kwargs):
+        calls.append(args[2])
+        return detect(*args, **kwargs)
+
+    monkeypatch.setattr(core, "detect", counting)
+    for gate in (None, 1e-9):
+        calls.clear()
+        estimator = ShiftingHorizonEstimator(
+            quadrotor, dt=0.15, horizon=120, memory="adaptive", initial_theta=default_guess(quadrotor),
+            filter_settings=FilterSettings.from_scalars(quadrotor), innovation_gate=gate,
+        )  # fmt: skip
+        reports = [estimator.update(r3_states[k]) for k in range(90)]
+        assert calls == list(range(1, 90)), (gate, calls[:10])
+        if gate is None:
+            assert any(r.detection for r in reports)
+        else:
+            assert all(r.status == "skipped-innovation-gate" for r in reports[1:])
+
+
+def test_inflating_the_whole_goal_block(quadrotor, r3_states):
+    settings = FilterSettings.from_scalars(quadrotor)
+    memory = AdaptiveMemory(inflated_entries="goal", update_in_new_window=False)
+    estimator = ShiftingHorizonEstimator(
+        quadrotor, dt=0.15, horizon=120, memory=memory, initial_theta=default_guess(quadrotor),
+        filter_settings=settings,
+    )  # fmt: skip
+    goal = quadrotor.parameter_layout.goal_slice
+    for k in range(60):
+        report = estimator.update(r3_states[k])
+        if report.detection:
+            P = report.covariance
+            assert np.all(
+                np.diag(P)[goal] >= memory.goal_inflation * np.diag(settings.initial_covariance)[goal]
+            )
+            assert np.all(P[goal, : goal.start] == 0.0)
+            return
+    pytest.fail("no detection")

@@ -64,6 +64,20 @@ def test_the_examples_ship_r2_r3_r4_and_a_noisy_scenario():
     assert noisy.noise.sigma > 0 and noisy.measurement == "position"
 
 
+def test_the_schema_accepts_every_adaptive_memory_setting():
+    from oip_drake.adaptive_memory import AdaptiveMemory, memory_json
+
+    tuned = AdaptiveMemory(
+        false_alarm_rate=0.05, threshold=2.0, drift=0.5, baseline_rate=0.5, min_memory=3, max_memory=40,
+        max_lookback=5, goal_inflation=10.0, inflated_entries="goal", update_in_new_window=False,
+    )  # fmt: skip
+    written = memory_json(tuned)
+    assert set(written["adaptive"]) == set(AdaptiveMemory.__dataclass_fields__)
+    data = REFERENCE_SCENARIOS["r4"].with_overrides(memory=tuned).to_dict()
+    assert data["memory"] == written
+    VALIDATOR.validate(data)
+
+
 @pytest.mark.parametrize("name", sorted(REFERENCE_SCENARIOS))
 def test_reference_scenarios_are_valid(name):
     VALIDATOR.validate(REFERENCE_SCENARIOS[name].to_dict())
