@@ -34,7 +34,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from oip_drake.validation import positive_number
+from oip_drake.validation import is_count, is_real, positive_number
 
 #: The seed and the number of chi-square draws of the threshold calibration (fixed, so that the
 #: same settings always give the same threshold).
@@ -85,26 +85,26 @@ class AdaptiveMemory:
 
     def __post_init__(self) -> None:
         rate = self.false_alarm_rate
-        if not (_is_real(rate) and 0 < rate < 1):
+        if not (is_real(rate) and 0 < rate < 1):
             raise ValueError(f"false_alarm_rate: expected a number in (0, 1), got {rate!r}")
         if self.threshold is not None:
             positive_number(self.threshold, "threshold")
-        if not (_is_real(self.drift) and math.isfinite(self.drift) and self.drift >= 0):
+        if not (is_real(self.drift) and math.isfinite(self.drift) and self.drift >= 0):
             raise ValueError(f"drift: expected a number >= 0, got {self.drift!r}")
-        if not (_is_real(self.baseline_rate) and 0 < self.baseline_rate <= 1):
+        if not (is_real(self.baseline_rate) and 0 < self.baseline_rate <= 1):
             raise ValueError(f"baseline_rate: expected a number in (0, 1], got {self.baseline_rate!r}")
         for name in ("min_memory", "max_lookback"):
-            if not _is_count(getattr(self, name)):
+            if not is_count(getattr(self, name)):
                 raise ValueError(f"{name}: expected an integer >= 1, got {getattr(self, name)!r}")
         if self.max_memory is not None and not (
-            _is_count(self.max_memory) and self.max_memory >= self.min_memory
+            is_count(self.max_memory) and self.max_memory >= self.min_memory
         ):
             raise ValueError(
                 f"max_memory: expected None or an integer >= min_memory ({self.min_memory}), "
                 f"got {self.max_memory!r}"
             )
         if not (
-            _is_real(self.goal_inflation) and math.isfinite(self.goal_inflation) and self.goal_inflation >= 0
+            is_real(self.goal_inflation) and math.isfinite(self.goal_inflation) and self.goal_inflation >= 0
         ):
             raise ValueError(f"goal_inflation: expected a number >= 0, got {self.goal_inflation!r}")
         if not isinstance(self.update_in_new_window, bool):
@@ -256,11 +256,3 @@ def calibrated_threshold(
         middle = 0.5 * (low + high)
         low, high = (middle, high) if alarm_rate(middle) > false_alarm_rate else (low, middle)
     return high
-
-
-def _is_real(value) -> bool:
-    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
-
-
-def _is_count(value) -> bool:
-    return isinstance(value, (int, np.integer)) and not isinstance(value, bool) and value >= 1

@@ -32,7 +32,7 @@ from oip_drake.measurement import measurement_indices
 from oip_drake.model import ControlModel
 from oip_drake.ocp import NewtonOCPSolver, NewtonOptions
 from oip_drake.pdp import PDPError, SolutionPass, predicted_solution, solution_sensitivity
-from oip_drake.validation import finite_vector, positive_number
+from oip_drake.validation import finite_vector, is_count, positive_number
 
 RESIDUAL_CONVENTIONS = ("paper", "reference-code")
 #: Where each OCP starts: "estimated", the filter's estimate of the agent's state at the window
@@ -507,15 +507,11 @@ class ShiftingHorizonEstimator:
             return finish(STATUS_SKIPPED_SOLVER, **solved)
 
         tic = time.perf_counter()
-        # The next window start is known only after the detector has seen this update (adaptive
-        # memory); it is never past this step, so the rows up to ``index`` cover the shift.
+        # The next window start is never past this step (with adaptive memory it is known only
+        # after the detector has seen this update), so the rows up to ``index`` cover the shift.
         try:
             sensitivity = solution_sensitivity(
-                self.solver.derivatives,
-                solution,
-                theta,
-                stop_index=index if self.adaptive else max(index, self.window(step + 1)[0] - window_start),
-                initial_state=estimated,
+                self.solver.derivatives, solution, theta, stop_index=index, initial_state=estimated
             )
         except PDPError:
             return finish(STATUS_SKIPPED_SOLVER, **solved)
@@ -557,7 +553,7 @@ class ShiftingHorizonEstimator:
             if detected:
                 # Until an update is made with it, the held covariance carries the inflation.
                 new_state.covariance = self._inflated_goal(state.covariance, state)
-            restart = replace(state, detector=detector, covariance=new_state.covariance)
+                restart = replace(state, detector=detector, covariance=new_state.covariance)
             if (
                 detected
                 and self.memory.update_in_new_window
@@ -800,7 +796,7 @@ def _validated_memory(memory) -> int | AdaptiveMemory | None:
         return memory
     if memory == "adaptive":
         return AdaptiveMemory()
-    if isinstance(memory, (int, np.integer)) and not isinstance(memory, bool) and memory >= 1:
+    if is_count(memory):
         return int(memory)
     raise ValueError(f"memory: expected an integer >= 1, None or 'adaptive', got {memory!r}")
 

@@ -38,7 +38,7 @@ from oip_drake.derivatives import ModelDerivatives, StageFirstOrder, derivatives
 from oip_drake.model import ControlModel
 from oip_drake.pdp import PDPError, SolutionPass, parameter_columns, solution_pass
 from oip_drake.riccati import LQPolicy, backward_pass, forward_pass, stage_problem
-from oip_drake.validation import finite_vector, positive_number
+from oip_drake.validation import finite_vector, is_real, positive_number
 
 #: How cold solves guess the state trajectory: "line" interpolates linearly from the initial
 #: state to the goal state of theta (when the goal is a whole state; else "hold"), "hold" repeats
@@ -97,7 +97,7 @@ class NewtonOptions:
     def __post_init__(self) -> None:
         for name in ("gradient_tolerance", "feasibility_tolerance"):
             value = getattr(self, name)
-            _require(_is_real(value) and value > 0, name, "a positive number", value)
+            _require(is_real(value) and value > 0, name, "a positive number", value)
         _require(
             isinstance(self.max_iterations, int) and self.max_iterations >= 1,
             "max_iterations", "an integer >= 1", self.max_iterations,
@@ -117,7 +117,7 @@ class NewtonOptions:
             "cold_state_guess", f"one of {COLD_STATE_GUESSES}", self.cold_state_guess,
         )  # fmt: skip
         _require(
-            _is_real(self.short_step) and 0 <= self.short_step <= 1,
+            is_real(self.short_step) and 0 <= self.short_step <= 1,
             "short_step", "a number in [0, 1]", self.short_step,
         )  # fmt: skip
 
@@ -656,10 +656,6 @@ def _feasible_model(policy: LQPolicy) -> tuple[float, float]:
     slope = float(np.sum(policy.control_gradient[:, :, 0] * feedforward))
     curvature = float(np.einsum("ki,kij,kj->", feedforward, policy.control_hessian, feedforward))
     return slope, curvature
-
-
-def _is_real(value) -> bool:
-    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
 
 
 def _require(condition: bool, name: str, expected: str, value) -> None:

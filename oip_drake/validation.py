@@ -29,6 +29,16 @@ def positive_number(value, name: str, allow_zero: bool = False) -> float:
     return number
 
 
+def is_real(value) -> bool:
+    """Whether ``value`` is a real number (Python or numpy; not a bool)."""
+    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
+
+
+def is_count(value) -> bool:
+    """Whether ``value`` is an integer >= 1 (Python or numpy; not a bool)."""
+    return isinstance(value, (int, np.integer)) and not isinstance(value, bool) and value >= 1
+
+
 def parses_as_float(text: str) -> bool:
     """Whether ``text`` is a number Python's ``float`` reads (e.g. "1.5", "-2e-3", "nan")."""
     try:
