@@ -22,8 +22,9 @@ while the goal holds and restarts it when the innovations say that the agent cha
   update, so that the prediction always has some steps of data, and at most ``max_memory``
   steps before it (None: no cap, OCIL's use of the data while the goal holds).
 
-The estimator also inflates the goal block of its covariance at each detection (see
-:attr:`AdaptiveMemory.goal_inflation`).
+The estimator also inflates the goal block of its covariance at each detection, by a factor
+matched to the detecting innovation (see :attr:`AdaptiveMemory.inflation_rule` and
+:func:`matched_inflation`).
 """
 
 from __future__ import annotations
@@ -42,6 +43,8 @@ CALIBRATION_SEED = 20261216
 CALIBRATION_STEPS = 50_000
 #: What a detection inflates: the goal's position entries, or the whole goal block.
 INFLATED_ENTRIES = ("goal-position", "goal")
+#: How a detection sizes the inflation: matched to the detecting innovation, or always the cap.
+INFLATION_RULES = ("matched", "fixed")
 
 
 @dataclass(frozen=True)
@@ -61,9 +64,18 @@ class AdaptiveMemory:
         max_memory: the longest window (steps); None: no cap.
         max_lookback: the estimated switch time is at most this many steps before the detection.
         goal_inflation: at a detection the inflated entries' block of the covariance becomes
-            the same block of the prior covariance P0 times this factor, plus the current block,
-            with their correlations to the other entries removed: a switch makes the goal as
-            unknown as it was at the start, or more.
+            the same block of the prior covariance P0 times a factor c, plus the current block,
+            with their correlations to the other entries removed; ``goal_inflation`` is the
+            largest c (with ``inflation_rule="fixed"``, always c).
+        inflation_rule: "matched": c is the factor in [0, goal_inflation] under which the
+            detecting update's innovation is most likely (see :func:`matched_inflation`): an
+            innovation that a new goal explains gets a large inflation, one that it does not
+            (under noise, most false alarms) little, so a false alarm does not turn a wide prior
+            into a jump of the goal; but a detecting innovation whose normalised value exceeds
+            ``full_inflation_level`` x m gets the whole inflation, since the filter's covariance
+            does not explain it and a likelihood match would rest on a wrong model. "fixed": c
+            is always ``goal_inflation``.
+        full_inflation_level: see ``inflation_rule``.
         inflated_entries: "goal-position" (the goal's position entries: a new intention is a new
             place to go, while the target's velocity and attitude usually stay) or "goal" (the
             whole goal block).
@@ -72,7 +84,7 @@ class AdaptiveMemory:
             once; False: keep the update made in the old window and restart from the next one.
     """
 
-    false_alarm_rate: float = 0.01
+    false_alarm_rate: float = 0.005
     threshold: float | None = None
     drift: float = 0.25
     baseline_rate: float = 0.2
@@ -80,6 +92,8 @@ class AdaptiveMemory:
     max_memory: int | None = None
     max_lookback: int = 10
     goal_inflation: float = 100.0
+    inflation_rule: str = "matched"
+    full_inflation_level: float = 10.0
     inflated_entries: str = "goal-position"
     update_in_new_window: bool = True
 
@@ -110,6 +124,11 @@ class AdaptiveMemory:
         if not isinstance(self.update_in_new_window, bool):
             raise ValueError(
                 f"update_in_new_window: expected true or false, got {self.update_in_new_window!r}"
+            )
+        positive_number(self.full_inflation_level, "full_inflation_level")
+        if self.inflation_rule not in INFLATION_RULES:
+            raise ValueError(
+                f"inflation_rule: expected one of {INFLATION_RULES}, got {self.inflation_rule!r}"
             )
         if self.inflated_entries not in INFLATED_ENTRIES:
             raise ValueError(
@@ -216,6 +235,64 @@ def detect(
         ),
         True,
     )
+
+
+def matched_inflation(
+    innovation: np.ndarray, base_covariance: np.ndarray, goal_covariance: np.ndarray, largest: float
+) -> float:
+    """The factor c in [0, ``largest``] under which the innovation e is most likely:
+    e ~ N(0, S0 + c G) (a maximum-likelihood covariance match).
+
+    ``base_covariance`` S0 is the innovation covariance with the inflated entries' correlations
+    removed, ``goal_covariance`` G = C_g D C_g' the innovation covariance that one unit of the
+    inflation (D, P0's block) adds. With S0 = L L' and L^-1 G L^-T = V diag(lambda) V', twice
+    the negative log-likelihood is, up to a constant, sum_i log(1 + c lambda_i) + w_i^2 /
+    (1 + c lambda_i) for w = V' L^-1 e: an innovation along the directions the goal moves
+    gives a large c, one the goal cannot explain (noise, model error) a small one, however
+    large it is. The maximum is found on a logarithmic grid (and c = 0; the grid reaches down
+    to 0.01 / max lambda, so that a strongly observed goal's small optimum is not missed) and
+    refined by golden-section search. A degenerate S0 gives ``largest``.
+    """
+    largest = float(largest)
+    if largest <= 0:
+        return 0.0
+    try:
+        factor = np.linalg.cholesky(base_covariance)
+        whitened = np.linalg.solve(factor, innovation)
+        half = np.linalg.solve(factor, goal_covariance)
+        whitened_goal = np.linalg.solve(factor, half.T)
+        eigenvalues, vectors = np.linalg.eigh(0.5 * (whitened_goal + whitened_goal.T))
+    except np.linalg.LinAlgError:
+        return largest
+    weights = (vectors.T @ whitened) ** 2
+    eigenvalues = np.maximum(eigenvalues, 0.0)
+    if not (np.all(np.isfinite(weights)) and np.all(np.isfinite(eigenvalues))):
+        return largest
+
+    def cost(c: np.ndarray) -> np.ndarray:
+        scale = 1.0 + np.multiply.outer(c, eigenvalues)
+        return np.sum(np.log(scale) + weights / scale, axis=-1)
+
+    grid = largest * np.logspace(-8.0, 0.0, 81)
+    lowest = 1e-2 / eigenvalues.max() if eigenvalues.max() > 0 else grid[0]
+    if lowest < grid[0]:
+        decades = math.ceil(math.log10(grid[0] / lowest))
+        grid = np.concatenate([grid[0] * np.logspace(-decades, 0.0, 10 * decades, endpoint=False), grid])
+    grid = np.concatenate([[0.0], grid])
+    values = cost(grid)
+    best = int(np.argmin(values))
+    if best == 0:
+        return 0.0
+    low, high = grid[best - 1], grid[min(best + 1, len(grid) - 1)]
+    ratio = 0.5 * (math.sqrt(5.0) - 1.0)
+    for _ in range(40):
+        left, right = high - ratio * (high - low), low + ratio * (high - low)
+        if cost(np.array([left]))[0] <= cost(np.array([right]))[0]:
+            high = right
+        else:
+            low = left
+    middle = 0.5 * (low + high)
+    return float(middle if cost(np.array([middle]))[0] <= values[best] else grid[best])
 
 
 def _cusum_step(statistic: float, baseline: float, level: float, drift: float, rate: float):

@@ -343,7 +343,8 @@ class SimulationResults:
         state_variance: (T, n) the diagonal of that estimate's covariance, or None.
         memory: (T,) the memory in use at each update (k - window start; NaN where the step made
             no update).
-        detections: the goal switches adaptive memory detected, ``[{"step", "statistic"}, ...]``.
+        detections: the goal switches adaptive memory detected, ``[{"step",
+            "statistic", "inflation"}, ...]``.
     """
 
     scenario: Scenario

@@ -26,7 +26,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from oip_drake.adaptive_memory import AdaptiveMemory, DetectorState, detect, window_start
+from oip_drake.adaptive_memory import AdaptiveMemory, DetectorState, detect, matched_inflation, window_start
 from oip_drake.ekf import apply_floor, kalman_update
 from oip_drake.measurement import measurement_indices
 from oip_drake.model import ControlModel
@@ -252,6 +252,8 @@ class UpdateReport:
             again there; its other fields are then the second pass's).
         detector_statistic: with adaptive memory, the detector's statistic at this update (before
             the reset that follows a detection); NaN otherwise.
+        goal_inflation: at a detection, the factor c of P0's goal block added to the covariance
+            (:attr:`AdaptiveMemory.inflation_rule`); NaN otherwise.
         timings: wall time (s) of the OCP solve, PDP, the filter and the whole step.
     """
 
@@ -272,6 +274,7 @@ class UpdateReport:
     start_state: np.ndarray | None = None
     detection: bool = False
     detector_statistic: float = float("nan")
+    goal_inflation: float = float("nan")
     timings: dict[str, float] = field(default_factory=lambda: dict(ocp=0.0, pdp=0.0, filter=0.0, total=0.0))
 
     @property
@@ -551,8 +554,12 @@ class ShiftingHorizonEstimator:
             solved["detection"] = detected
             solved["detector_statistic"] = detector.detections[-1][1] if detected else detector.statistic
             if detected:
+                factor = self._inflation_factor(
+                    state, derivative[measured], innovation, process, update.normalised_innovation
+                )
+                solved["goal_inflation"] = factor
                 # Until an update is made with it, the held covariance carries the inflation.
-                new_state.covariance = self._inflated_goal(state.covariance, state)
+                new_state.covariance = self._inflated_goal(state.covariance, state, factor)
                 restart = replace(state, detector=detector, covariance=new_state.covariance)
             if (
                 detected
@@ -566,6 +573,7 @@ class ShiftingHorizonEstimator:
                 if report.status == STATUS_UPDATED:
                     report.detection = True
                     report.detector_statistic = solved["detector_statistic"]
+                    report.goal_inflation = factor
                     report.solver_iterations += iterations
                     report.timings = {
                         part: report.timings[part] + timings[part] for part in ("ocp", "pdp", "filter")
@@ -608,8 +616,8 @@ class ShiftingHorizonEstimator:
             state_estimate = solution.states[index] + derivative @ (new_theta - theta)
         state_covariance = derivative @ update.covariance @ derivative.T
         if detected:
-            # The window restarts at the next update; the goal is as unknown as at the start.
-            covariance = self._inflated_goal(covariance, state)
+            # The window restarts at the next update, with the detection's goal inflation.
+            covariance = self._inflated_goal(covariance, state, factor)
 
         new_state.theta = new_theta
         new_state.covariance = covariance
@@ -764,25 +772,58 @@ class ShiftingHorizonEstimator:
             return start, covariance
         return self.model.normalised_state(update.theta[s:]), update.covariance
 
-    def _inflated_goal(self, covariance: np.ndarray, state: EstimatorState) -> np.ndarray:
-        """``covariance`` after a detected switch: the inflated goal entries (the goal's position
-        entries, or the whole goal block; :attr:`AdaptiveMemory.inflated_entries`) get the
-        block of ``state``'s P0 times ``goal_inflation`` added, their correlations with every
-        other entry removed."""
+    def _inflated_entries(self) -> np.ndarray:
+        """The indices (in the filter's vector) of the entries a detection inflates."""
         layout = self.model.parameter_layout
         entries = np.arange(layout.goal_slice.start, layout.goal_slice.stop)
         if self.memory.inflated_entries == "goal-position":
             entries = entries[list(self.model.goal_position_indices)]
+        return entries
+
+    def _inflation_prior(self, state: EstimatorState, entries: np.ndarray) -> np.ndarray:
+        """The block of ``state``'s P0 (or the filter settings') for ``entries``."""
+        initial = state.initial_covariance
+        if initial is None:
+            initial = self.filter_settings.initial_covariance
+        return initial[np.ix_(entries, entries)]
+
+    def _inflated_goal(self, covariance: np.ndarray, state: EstimatorState, factor: float) -> np.ndarray:
+        """``covariance`` after a detected switch: the inflated goal entries (the goal's position
+        entries, or the whole goal block; :attr:`AdaptiveMemory.inflated_entries`) get the
+        block of ``state``'s P0 times ``factor`` added, their correlations with every other
+        entry removed."""
+        entries = self._inflated_entries()
         inflated = covariance.copy()
         block = inflated[np.ix_(entries, entries)].copy()
         inflated[entries, :] = 0.0
         inflated[:, entries] = 0.0
-        initial = state.initial_covariance
-        if initial is None:
-            initial = self.filter_settings.initial_covariance
-        prior = initial[np.ix_(entries, entries)]
-        inflated[np.ix_(entries, entries)] = block + self.memory.goal_inflation * prior
+        inflated[np.ix_(entries, entries)] = block + factor * self._inflation_prior(state, entries)
         return inflated
+
+    def _inflation_factor(
+        self,
+        state: EstimatorState,
+        sensitivity: np.ndarray,
+        innovation: np.ndarray,
+        process: np.ndarray | None,
+        normalised_innovation: float,
+    ) -> float:
+        """The inflation factor of a detection (:attr:`AdaptiveMemory.inflation_rule`), from
+        the detecting update's measurement derivative, innovation (and its normalised value)
+        and prior covariance."""
+        memory = self.memory
+        full = memory.full_inflation_level * len(innovation)
+        if memory.inflation_rule == "fixed" or normalised_innovation > full:
+            return memory.goal_inflation
+        entries = self._inflated_entries()
+        prior = state.covariance if process is None else state.covariance + process
+        base = self._inflated_goal(prior, state, 0.0)
+        goal_columns = sensitivity[:, entries]
+        base_covariance = sensitivity @ base @ sensitivity.T + self.filter_settings.measurement_covariance
+        goal_covariance = goal_columns @ self._inflation_prior(state, entries) @ goal_columns.T
+        return matched_inflation(
+            innovation, 0.5 * (base_covariance + base_covariance.T), goal_covariance, memory.goal_inflation
+        )
 
     @property
     def estimates_start_state(self) -> bool:

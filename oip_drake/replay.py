@@ -107,7 +107,8 @@ class ReplayResults:
         predicted_trajectories: step -> the predicted trajectory at that step.
         available_steps: the resampled steps of the window (None: as many as replayed).
         memory: the memory in use at each update (k - window start; NaN without an update).
-        detections: adaptive memory's detected switches, ``[{"step", "statistic"}, ...]``.
+        detections: adaptive memory's detected switches, ``[{"step",
+            "statistic", "inflation"}, ...]``.
     """
 
     model: ControlModel

@@ -11,6 +11,7 @@ from oip_drake.adaptive_memory import (
     DetectorState,
     calibrated_threshold,
     detect,
+    matched_inflation,
     memory_json,
     window_start,
 )
@@ -37,7 +38,8 @@ def run_detector(settings, values, dof, current_start=0):
         ("false_alarm_rate", 0.0), ("false_alarm_rate", 1.0), ("threshold", -1.0), ("drift", -0.1),
         ("baseline_rate", 0.0), ("baseline_rate", 1.5), ("min_memory", 0), ("min_memory", 2.5),
         ("max_memory", 1), ("max_lookback", 0), ("goal_inflation", -1.0), ("goal_inflation", math.inf),
-        ("inflated_entries", "all"), ("update_in_new_window", 1),
+        ("inflated_entries", "all"), ("update_in_new_window", 1), ("inflation_rule", "auto"),
+        ("full_inflation_level", 0.0), ("full_inflation_level", math.nan),
     ],
 )  # fmt: skip
 def test_bad_settings_are_rejected_naming_the_field(field, value):
@@ -54,12 +56,12 @@ def test_memory_json_names_only_the_changed_settings():
 # --- the detector -----------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("dof", [3, 13])
-def test_calibrated_threshold_holds_its_false_alarm_rate_on_fresh_draws(dof):
+@pytest.mark.parametrize("dof, rate", [(3, 0.01), (13, 0.01), (3, 0.005), (13, 0.005)])
+def test_calibrated_threshold_holds_its_false_alarm_rate_on_fresh_draws(dof, rate):
     """The calibration's own draws are seeded; fresh chi-square draws (another seed) of a consistent
-    filter alarm at about the target rate."""
-    settings = AdaptiveMemory(false_alarm_rate=0.01)
-    values = np.random.default_rng(7).chisquare(dof, 20000)
+    filter alarm at about the target rate (0.005 is the default)."""
+    settings = AdaptiveMemory(false_alarm_rate=rate)
+    values = np.random.default_rng(7).chisquare(dof, 40000)
     threshold = settings.resolved_threshold(dof)
     detector, alarms = DetectorState(), 0
     for step, value in enumerate(values, start=1):
@@ -67,8 +69,8 @@ def test_calibrated_threshold_holds_its_false_alarm_rate_on_fresh_draws(dof):
         # The refractory period (min_memory - 1 = 1 update) is not in the calibration.
         if detected:
             alarms += 1
-    rate = alarms / len(values)
-    assert 0.004 < rate < 0.015, rate
+    measured = alarms / len(values)
+    assert 0.4 * rate < measured < 1.5 * rate, measured
 
 
 def test_calibration_is_deterministic_and_a_lower_rate_needs_a_higher_threshold():
@@ -84,7 +86,7 @@ def test_calibration_is_deterministic_and_a_lower_rate_needs_a_higher_threshold(
 def test_a_jump_in_the_innovations_is_detected_at_once_with_the_switch_time():
     """Consistent innovations, then 20 times larger from step 60: detected within 2 steps, the
     switch time estimated at 60 (the first step of the excursion). Before it, false alarms at
-    about the calibrated rate (1 %) may occur."""
+    about the calibrated rate (0.5 %) may occur."""
     rng = np.random.default_rng(3)
     values = np.concatenate([rng.chisquare(13, 59), 20 * rng.chisquare(13, 20)])
     detector, found = run_detector(AdaptiveMemory(), values, 13)
@@ -194,7 +196,10 @@ def test_a_detection_inflates_the_goal_position_block_and_removes_its_correlatio
     assert detected
     for report in detected:
         P = report.covariance
-        inflation = estimator.memory.goal_inflation
+        # Noise-free data: the innovations are far above what R = 1e-7 explains, so every
+        # detection gets the whole inflation (the matched rule's exception).
+        assert report.goal_inflation == estimator.memory.goal_inflation
+        inflation = report.goal_inflation
         assert np.all(np.diag(P)[goal_positions] >= inflation * np.diag(prior)[goal_positions])
         others = [i for i in range(quadrotor.parameter_size) if i not in goal_positions]
         assert np.all(P[np.ix_(goal_positions, others)] == 0.0)
@@ -212,6 +217,122 @@ def test_the_update_in_the_new_window_moves_the_goal_at_the_detection(quadrotor,
         hit = next(r.step for r in again if r.detection and r.step >= switch)
         assert err_again[hit] < 0.75 * err_again[switch], (switch, err_again[hit], err_again[switch])
         assert err_again[hit] < 0.75 * err_kept[hit], (switch, err_again[hit], err_kept[hit])
+
+
+# --- the matched inflation -------------------------------------------------------------------------
+
+
+def negative_log_likelihood(c, innovation, base, goal):
+    """-2 log N(e; 0, S0 + c G) up to a constant, computed directly (not via the eigenvalues)."""
+    covariance = base + c * goal
+    return np.linalg.slogdet(covariance)[1] + innovation @ np.linalg.solve(covariance, innovation)
+
+
+@pytest.mark.parametrize(
+    "e, expected", [(3.0, 4.0), (0.5, 0.0), (1.0, 0.0), (30.0, 100.0)]
+)  # fmt: skip
+def test_matched_inflation_in_one_dimension_is_the_closed_form(e, expected):
+    """m = 1, S0 = 1, G = 2: the likelihood is largest at 1 + 2c = e^2, c = (e^2 - 1) / 2,
+    clipped to [0, 100]."""
+    c = matched_inflation(np.array([e]), np.array([[1.0]]), np.array([[2.0]]), 100.0)
+    assert c == pytest.approx(expected, rel=1e-6, abs=1e-9)
+
+
+def test_matched_inflation_maximises_the_likelihood_of_the_innovation():
+    """Against a dense scan of the directly computed likelihood, for random problems."""
+    rng = np.random.default_rng(5)
+    for _ in range(20):
+        m, k = 6, 3
+        root = rng.normal(size=(m, m))
+        base = root @ root.T + 0.1 * np.eye(m)
+        columns = rng.normal(size=(m, k))
+        goal = columns @ np.diag(rng.uniform(0.1, 2.0, k)) @ columns.T
+        innovation = rng.normal(size=m) * rng.uniform(0.5, 5.0) + columns @ rng.normal(size=k) * 3.0
+        c = matched_inflation(innovation, base, goal, 100.0)
+        assert 0.0 <= c <= 100.0
+        scan = np.concatenate([[0.0], np.geomspace(1e-6, 100.0, 4000)])
+        best = min(negative_log_likelihood(x, innovation, base, goal) for x in scan)
+        assert negative_log_likelihood(c, innovation, base, goal) <= best + 1e-9
+
+
+def test_an_innovation_the_goal_cannot_explain_gets_no_inflation_however_large():
+    goal = np.diag([1.0, 0.0, 0.0])
+    for size in (1.0, 10.0, 1e4):
+        assert matched_inflation(np.array([0.0, size, size]), np.eye(3), goal, 100.0) == 0.0
+    along = [matched_inflation(np.array([size, 0.0, 0.0]), np.eye(3), goal, 100.0) for size in (2, 4, 8)]
+    assert along[0] < along[1] < along[2]
+
+
+def test_the_matched_rule_sizes_each_detection_and_reports_it(quadrotor, r3_states, monkeypatch):
+    """R3 without noise: with the full-inflation exception switched off, detections get factors
+    below the cap (matched to their innovations), the covariance is inflated by the reported
+    factor, and the fixed rule always uses the cap."""
+    used = []
+    inflated_goal = ShiftingHorizonEstimator._inflated_goal
+
+    def recording(self, covariance, state, factor):
+        if factor:  # factor 0: the matched rule's own S0 (correlations removed, nothing added)
+            used.append(factor)
+        return inflated_goal(self, covariance, state, factor)
+
+    monkeypatch.setattr(ShiftingHorizonEstimator, "_inflated_goal", recording)
+    settings = FilterSettings.from_scalars(quadrotor)
+    goal_positions = [
+        quadrotor.parameter_layout.goal_slice.start + i for i in quadrotor.goal_position_indices
+    ]
+    prior = np.diag(settings.initial_covariance)[goal_positions]
+    factors = {}
+    for rule, level in (("matched", 1e12), ("fixed", 10.0)):
+        memory = AdaptiveMemory(inflation_rule=rule, full_inflation_level=level, update_in_new_window=False)
+        estimator = ShiftingHorizonEstimator(
+            quadrotor, dt=0.15, horizon=120, memory=memory, initial_theta=default_guess(quadrotor),
+            filter_settings=settings,
+        )  # fmt: skip
+        used.clear()
+        reports = [estimator.update(r3_states[k]) for k in range(100)]
+        detected = [r for r in reports if r.detection]
+        assert detected
+        # Each detection inflates the held covariance and the updated one, by its own factor.
+        reported = [r.goal_inflation for r in detected if r.goal_inflation]
+        assert used == [c for c in reported for _ in range(2)], (used, reported)
+        assert all(math.isnan(r.goal_inflation) for r in reports if not r.detection)
+        for report in detected:
+            assert 0.0 <= report.goal_inflation <= memory.goal_inflation
+            assert np.all(np.diag(report.covariance)[goal_positions] >= report.goal_inflation * prior)
+        factors[rule] = [r.goal_inflation for r in detected]
+    assert min(factors["matched"]) < 0.5 * AdaptiveMemory().goal_inflation, factors
+    assert factors["fixed"] == [AdaptiveMemory().goal_inflation] * len(factors["fixed"])
+
+
+def test_a_rejected_update_holds_the_covariance_with_the_matched_inflation(quadrotor, r3_states):
+    """A gate that rejects every update: theta and P are held, and at a detection P's goal
+    block gets exactly the reported factor times P0's block, its correlations removed. (The held
+    estimate falls ever further behind, so the matched factor is large: a high cap keeps it
+    inside.)"""
+    settings = FilterSettings.from_scalars(quadrotor)
+    memory = AdaptiveMemory(full_inflation_level=1e12, goal_inflation=1e9)
+    estimator = ShiftingHorizonEstimator(
+        quadrotor, dt=0.15, horizon=120, memory=memory, initial_theta=default_guess(quadrotor),
+        filter_settings=settings, innovation_gate=1e-9,
+    )  # fmt: skip
+    layout = quadrotor.parameter_layout
+    goal = [layout.goal_slice.start + i for i in quadrotor.goal_position_indices]
+    others = [i for i in range(estimator.state.covariance.shape[0]) if i not in goal]
+    D = settings.initial_covariance[np.ix_(goal, goal)]
+    factors = []
+    for k in range(80):
+        before = estimator.state.covariance.copy()
+        report = estimator.update(r3_states[k])
+        if report.detection:
+            after = estimator.state.covariance
+            assert report.status == "skipped-innovation-gate"
+            factors.append(report.goal_inflation)
+            np.testing.assert_allclose(
+                after[np.ix_(goal, goal)], before[np.ix_(goal, goal)] + report.goal_inflation * D, rtol=1e-12
+            )
+            assert np.all(after[np.ix_(goal, others)] == 0.0)
+            np.testing.assert_array_equal(after[np.ix_(others, others)], before[np.ix_(others, others)])
+    assert factors and any(0 < c < memory.goal_inflation for c in factors), factors
 
 
 def test_fixed_memory_reports_no_detector(r4_runs):
@@ -292,6 +413,8 @@ def test_results_report_detections_and_the_memory_in_use(tmp_path):
     assert any(50 <= k <= 53 for k in steps), steps
     data = results.to_json_dict()
     assert data["detections"] == results.detections and data["scenario"]["memory"] == "adaptive"
+    # Noise-free data: every detection takes the whole inflation (the matched rule's exception).
+    assert all(d["inflation"] == AdaptiveMemory().goal_inflation for d in results.detections)
     memory = data["memory_in_use"]
     assert memory[0] is None and memory[1] == 1
     restart = steps[-1] + 1
@@ -337,7 +460,7 @@ def test_the_inflation_scales_the_runs_own_p0(quadrotor, r3_states):
         for k in range(60):
             prior, report = core.advance(prior, r3_states[k])
             if report.detection:
-                inflation = core.memory.goal_inflation * factor
+                inflation = report.goal_inflation * factor
                 expected = inflation * np.diag(settings.initial_covariance)[goal_positions]
                 assert np.all(np.diag(report.covariance)[goal_positions] >= expected)
                 break
@@ -384,7 +507,7 @@ def test_inflating_the_whole_goal_block(quadrotor, r3_states):
         if report.detection:
             P = report.covariance
             assert np.all(
-                np.diag(P)[goal] >= memory.goal_inflation * np.diag(settings.initial_covariance)[goal]
+                np.diag(P)[goal] >= report.goal_inflation * np.diag(settings.initial_covariance)[goal]
             )
             assert np.all(P[goal, : goal.start] == 0.0)
             return

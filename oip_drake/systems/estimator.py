@@ -21,7 +21,7 @@ from oip_drake.systems.lifetime import weak_method
 #: see :class:`UpdateProfile`.)
 STATUS_FIELDS = (
     "code", "step", "converged", "solver_iterations", "normalised_innovation", "window_start", "detection",
-    "detector_statistic",
+    "detector_statistic", "goal_inflation",
 )  # fmt: skip
 #: The status before the first observation (the ``status`` output until the update at step 0).
 STATUS_WAITING = "waiting-for-first-observation"
@@ -62,10 +62,11 @@ class EstimatorMemory:
 
 def status_vector(report: UpdateReport | None) -> np.ndarray:
     """The ``status`` output (:data:`STATUS_FIELDS`) of an update's ``report``; None gives the
-    status before the first observation. A non-finite normalised innovation or detector
-    statistic (no innovation computed, or a fixed memory) is written as 0."""
+    status before the first observation. A non-finite normalised innovation, detector
+    statistic or goal inflation (no innovation computed, a fixed memory, no detection) is
+    written as 0."""
     if report is None:
-        return np.array([STATUS_CODES[STATUS_WAITING], -1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+        return np.array([STATUS_CODES[STATUS_WAITING], -1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
 
     def finite(value: float) -> float:
         return value if np.isfinite(value) else 0.0
@@ -80,6 +81,7 @@ def status_vector(report: UpdateReport | None) -> np.ndarray:
             report.window_start,
             float(report.detection),
             finite(report.detector_statistic),
+            finite(report.goal_inflation),
         ]
     )
 
@@ -87,13 +89,17 @@ def status_vector(report: UpdateReport | None) -> np.ndarray:
 def memory_and_detections(status: np.ndarray) -> tuple[np.ndarray, list[dict]]:
     """From logged ``status`` rows (T, :data:`STATUS_FIELDS`), one per step k: the memory in use
     at each update (k - window start; NaN where the step made no update) and the detections of
-    adaptive memory as ``[{"step": k, "statistic": g}, ...]``."""
+    adaptive memory as ``[{"step": k, "statistic": g, "inflation": c}, ...]``."""
     steps = np.arange(status.shape[0])
     updated = status[:, STATUS_FIELDS.index("code")] == STATUS_CODES[core.STATUS_UPDATED]
     memory = np.where(updated, steps - status[:, STATUS_FIELDS.index("window_start")], np.nan)
     detected = status[:, STATUS_FIELDS.index("detection")] > 0.5
     statistic = status[:, STATUS_FIELDS.index("detector_statistic")]
-    return memory, [{"step": int(k), "statistic": float(statistic[k])} for k in np.flatnonzero(detected)]
+    inflation = status[:, STATUS_FIELDS.index("goal_inflation")]
+    return memory, [
+        {"step": int(k), "statistic": float(statistic[k]), "inflation": float(inflation[k])}
+        for k in np.flatnonzero(detected)
+    ]
 
 
 #: The parts of an update :class:`UpdateProfile` times, as ``<part>_seconds``.
@@ -172,7 +178,8 @@ class IntentionEstimator(LeafSystem):
     e' S^-1 e of the step's innovation, 0 when the step computed none, since no output is NaN;
     ``window_start`` the step the update's window started at, so that step - window_start is the
     memory in use; ``detection`` 1 when adaptive memory detected a goal switch at the update and
-    ``detector_statistic`` its change detector's statistic, 0 with a fixed memory).
+    ``detector_statistic`` its change detector's statistic, ``goal_inflation`` the factor of P0's
+    goal block the detection added to the covariance; all three 0 with a fixed memory).
 
     Args:
         model: the agent's control model.
