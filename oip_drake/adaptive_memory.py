@@ -9,7 +9,8 @@ while the goal holds and restarts it when the innovations say that the agent cha
   works on its log level z = log(nu / m) relative to a baseline b, an exponential average of
   the past levels, so that a filter whose innovations are consistently larger than R
   predicts (model error, an unconverged estimate) is judged against its own level, not against
-  R. A one-sided CUSUM accumulates the excess: g = max(0, g + z - b - drift).
+  R. A one-sided CUSUM accumulates the excess, divided by the run's own spread of the level
+  when that is wider than chi-square's: g = max(0, g + (z - b) / s - drift).
 * **The threshold.** A detection is declared when g exceeds a threshold h, by default calibrated
   for a stated false-alarm rate per update: the same detector is run on chi-square(m) draws, as
   a consistent filter would produce them under the configured R, and h is the smallest value
@@ -59,6 +60,12 @@ class AdaptiveMemory:
             the normalised innovation by less than e^drift is never accumulated).
         baseline_rate: how fast the baseline follows the log level (the weight of the newest
             step in its exponential average, in (0, 1]).
+        spread_rate: how fast the spread follows the squared excess log level, in (0, 1]: the
+            spread, an exponential average updated only while no excursion is under way (g =
+            0), is the run's own variability of the level; each step's excess is divided by
+            sqrt(spread / v) when that exceeds 1, v the variance of log(chi-square(m) / m).
+            Without noise the innovations' level varies far more than chi-square's, and this
+            keeps that variability from accumulating into false alarms. None: no scaling.
         min_memory: the shortest window (steps); after a detection, no new one is declared
             at the next ``min_memory - 1`` updates.
         max_memory: the longest window (steps); None: no cap.
@@ -88,10 +95,11 @@ class AdaptiveMemory:
     threshold: float | None = None
     drift: float = 0.25
     baseline_rate: float = 0.2
+    spread_rate: float | None = 0.1
     min_memory: int = 2
     max_memory: int | None = None
     max_lookback: int = 10
-    goal_inflation: float = 100.0
+    goal_inflation: float = 1000.0
     inflation_rule: str = "matched"
     full_inflation_level: float = 10.0
     inflated_entries: str = "goal-position"
@@ -107,6 +115,8 @@ class AdaptiveMemory:
             raise ValueError(f"drift: expected a number >= 0, got {self.drift!r}")
         if not (is_real(self.baseline_rate) and 0 < self.baseline_rate <= 1):
             raise ValueError(f"baseline_rate: expected a number in (0, 1], got {self.baseline_rate!r}")
+        if self.spread_rate is not None and not (is_real(self.spread_rate) and 0 < self.spread_rate <= 1):
+            raise ValueError(f"spread_rate: expected None or a number in (0, 1], got {self.spread_rate!r}")
         for name in ("min_memory", "max_lookback"):
             if not is_count(getattr(self, name)):
                 raise ValueError(f"{name}: expected an integer >= 1, got {getattr(self, name)!r}")
@@ -139,7 +149,9 @@ class AdaptiveMemory:
         """``threshold``, or the calibrated one for ``degrees_of_freedom`` measured entries."""
         if self.threshold is not None:
             return float(self.threshold)
-        return calibrated_threshold(degrees_of_freedom, self.false_alarm_rate, self.drift, self.baseline_rate)
+        return calibrated_threshold(
+            degrees_of_freedom, self.false_alarm_rate, self.drift, self.baseline_rate, self.spread_rate
+        )
 
     def to_dict(self) -> dict:
         """The settings as plain numbers (the scenario files' ``memory`` object)."""
@@ -153,6 +165,7 @@ class DetectorState:
     Args:
         statistic: the CUSUM statistic g after the last update.
         baseline: the running log level b (NaN before the first update).
+        spread: the running squared excess of the level (NaN before the first update).
         excursion_start: the first step of the current excursion (g > 0 since then).
         restart: the step the window restarted at (0 before any detection).
         last_detection: the step of the last detection (-1: none).
@@ -161,6 +174,7 @@ class DetectorState:
 
     statistic: float = 0.0
     baseline: float = float("nan")
+    spread: float = float("nan")
     excursion_start: int = 0
     restart: int = 0
     last_detection: int = -1
@@ -211,16 +225,17 @@ def detect(
     if not (math.isfinite(normalised_innovation) and normalised_innovation > 0):
         return detector, False
     level = math.log(normalised_innovation / degrees_of_freedom)
+    variance = level_variance(degrees_of_freedom)
     if not math.isfinite(detector.baseline):
-        return replace(detector, baseline=level, excursion_start=step + 1), False
-    statistic, baseline = _cusum_step(
-        detector.statistic, detector.baseline, level, settings.drift, settings.baseline_rate
+        return replace(detector, baseline=level, spread=variance, excursion_start=step + 1), False
+    statistic, baseline, spread = _cusum_step(
+        detector.statistic, detector.baseline, detector.spread, level, settings, variance
     )
     excursion_start = step + 1 if statistic == 0.0 else detector.excursion_start
     armed = detector.last_detection < 0 or step - detector.last_detection >= settings.min_memory
     if not (armed and statistic > threshold):
         return replace(
-            detector, statistic=statistic, baseline=baseline, excursion_start=excursion_start
+            detector, statistic=statistic, baseline=baseline, spread=spread, excursion_start=excursion_start
         ), False
     switch = max(detector.excursion_start, step - settings.max_lookback, current_start)
     switch = min(switch, step)
@@ -228,6 +243,7 @@ def detect(
         DetectorState(
             statistic=0.0,
             baseline=level,
+            spread=spread,
             excursion_start=step + 1,
             restart=switch,
             last_detection=step,
@@ -295,33 +311,70 @@ def matched_inflation(
     return float(middle if cost(np.array([middle]))[0] <= values[best] else grid[best])
 
 
-def _cusum_step(statistic: float, baseline: float, level: float, drift: float, rate: float):
-    """(g, b) after one log level: the CUSUM step against the old baseline, then the baseline
-    moved towards the level (an exponential average: a jump in the level is accumulated before
-    the baseline catches up, a slow drift is followed)."""
-    statistic = max(0.0, statistic + level - baseline - drift)
-    return statistic, baseline + rate * (level - baseline)
+def level_variance(degrees_of_freedom: int) -> float:
+    """The variance of log(X / m) for X ~ chi-square(m): the trigamma function at m / 2 (by its
+    recurrence up to 6 and its asymptotic series there, to about 2e-10 relative)."""
+    x, total = 0.5 * degrees_of_freedom, 0.0
+    while x < 6.0:
+        total, x = total + 1.0 / x**2, x + 1.0
+    return (
+        total + 1 / x + 1 / (2 * x**2) + 1 / (6 * x**3) - 1 / (30 * x**5) + 1 / (42 * x**7) - 1 / (30 * x**9)
+    )
+
+
+def _cusum_step(
+    statistic: float, baseline: float, spread: float, level: float, settings, variance: float
+) -> tuple[float, float, float]:
+    """(g, b, spread) after one log level: the CUSUM step against the old baseline (the excess
+    scaled by the run's spread, see :attr:`AdaptiveMemory.spread_rate`), then the baseline moved
+    towards the level (an exponential average: a jump in the level is accumulated before the
+    baseline catches up, a slow drift is followed), and, outside an excursion, the spread."""
+    excess = level - baseline
+    scale = 1.0
+    if settings.spread_rate is not None:
+        scale = math.sqrt(max(1.0, spread / variance))
+    statistic = max(0.0, statistic + excess / scale - settings.drift)
+    if settings.spread_rate is not None and statistic == 0.0:
+        spread = spread + settings.spread_rate * (excess * excess - spread)
+    return statistic, baseline + settings.baseline_rate * excess, spread
+
+
+@dataclass(frozen=True)
+class _StepSettings:
+    """The settings one CUSUM step reads (those of :class:`AdaptiveMemory`), for the calibration."""
+
+    drift: float
+    baseline_rate: float
+    spread_rate: float | None
 
 
 @functools.lru_cache(maxsize=64)
 def calibrated_threshold(
-    degrees_of_freedom: int, false_alarm_rate: float, drift: float, baseline_rate: float
+    degrees_of_freedom: int,
+    false_alarm_rate: float,
+    drift: float,
+    baseline_rate: float,
+    spread_rate: float | None = None,
 ) -> float:
     """The smallest CUSUM threshold whose alarm rate per update, on chi-square draws with
     ``degrees_of_freedom`` (a consistent filter), does not exceed ``false_alarm_rate``.
 
-    The detector (baseline and statistic, with a restart after each alarm) runs on
+    The detector (baseline, spread and statistic, with a restart after each alarm) runs on
     :data:`CALIBRATION_STEPS` draws with a fixed seed; the threshold is found by bisection.
     """
     dof = int(degrees_of_freedom)
     if dof < 1:
         raise ValueError(f"degrees_of_freedom: expected an integer >= 1, got {degrees_of_freedom!r}")
     levels = np.log(np.random.default_rng(CALIBRATION_SEED).chisquare(dof, CALIBRATION_STEPS) / dof)
+    settings = _StepSettings(drift, baseline_rate, spread_rate)
+    variance = level_variance(dof)
 
     def alarm_rate(threshold: float) -> float:
-        alarms, statistic, baseline = 0, 0.0, float(levels[0])
+        alarms, statistic, baseline, spread = 0, 0.0, float(levels[0]), variance
         for level in levels[1:]:
-            statistic, baseline = _cusum_step(statistic, baseline, float(level), drift, baseline_rate)
+            statistic, baseline, spread = _cusum_step(
+                statistic, baseline, spread, float(level), settings, variance
+            )
             if statistic > threshold:
                 alarms, statistic, baseline = alarms + 1, 0.0, float(level)
         return alarms / (len(levels) - 1)

@@ -11,6 +11,7 @@ from oip_drake.adaptive_memory import (
     DetectorState,
     calibrated_threshold,
     detect,
+    level_variance,
     matched_inflation,
     memory_json,
     window_start,
@@ -39,7 +40,8 @@ def run_detector(settings, values, dof, current_start=0):
         ("baseline_rate", 0.0), ("baseline_rate", 1.5), ("min_memory", 0), ("min_memory", 2.5),
         ("max_memory", 1), ("max_lookback", 0), ("goal_inflation", -1.0), ("goal_inflation", math.inf),
         ("inflated_entries", "all"), ("update_in_new_window", 1), ("inflation_rule", "auto"),
-        ("full_inflation_level", 0.0), ("full_inflation_level", math.nan),
+        ("full_inflation_level", 0.0), ("full_inflation_level", math.nan), ("spread_rate", 0.0),
+        ("spread_rate", 1.5),
     ],
 )  # fmt: skip
 def test_bad_settings_are_rejected_naming_the_field(field, value):
@@ -104,6 +106,27 @@ def test_a_level_that_drifts_slowly_is_followed_not_detected():
     values = 13 * 1.02 ** np.arange(100)
     _, found = run_detector(AdaptiveMemory(), values, 13)
     assert found == []
+
+
+def test_level_variance_is_the_trigamma_function_at_half_the_degrees_of_freedom():
+    # The asymptotic series is cut after the x^-9 term: about 2e-10 relative at x = 6.
+    assert level_variance(1) == pytest.approx(math.pi**2 / 2, rel=5e-10)  # trigamma(1/2)
+    assert level_variance(2) == pytest.approx(math.pi**2 / 6, rel=5e-10)  # trigamma(1)
+    draws = np.log(np.random.default_rng(11).chisquare(13, 400_000) / 13)
+    assert level_variance(13) == pytest.approx(draws.var(), rel=0.01)
+
+
+def test_the_spread_keeps_a_widely_varying_level_from_alarming_but_not_a_jump():
+    """Levels that vary 4 times more than chi-square's (as noise-free innovations do): the spread
+    scaling cuts the alarms against the unscaled detector; a jump of e^8 is still found at once."""
+    rng = np.random.default_rng(4)
+    wide = 13 * np.exp(4 * math.sqrt(level_variance(13)) * rng.standard_normal(600))
+    _, scaled = run_detector(AdaptiveMemory(), wide, 13)
+    _, unscaled = run_detector(AdaptiveMemory(spread_rate=None), wide, 13)
+    assert len(scaled) < 0.5 * len(unscaled), (len(scaled), len(unscaled))
+    jump = np.concatenate([wide[:300], wide[300:320] * math.exp(8.0)])
+    _, found = run_detector(AdaptiveMemory(), jump, 13)
+    assert 301 in found, found[-5:]
 
 
 def test_after_a_detection_none_follows_within_min_memory_and_the_switch_is_bounded():
