@@ -312,8 +312,9 @@ def matched_inflation(
 
 
 def level_variance(degrees_of_freedom: int) -> float:
-    """The variance of log(X / m) for X ~ chi-square(m): the trigamma function at m / 2 (by its
-    recurrence up to 6 and its asymptotic series there, to about 2e-10 relative)."""
+    """The variance of log(X / m) for X ~ chi-square(m), m = ``degrees_of_freedom``: the trigamma
+    function at m / 2 (by its recurrence up to 6 and its asymptotic series there, to about 2e-10
+    relative)."""
     x, total = 0.5 * degrees_of_freedom, 0.0
     while x < 6.0:
         total, x = total + 1.0 / x**2, x + 1.0
