@@ -324,7 +324,7 @@ def level_variance(degrees_of_freedom: int) -> float:
 
 
 def _cusum_step(
-    statistic: float, baseline: float, spread: float, level: float, settings, variance: float
+    statistic: float, baseline: float, spread: float, level: float, settings: AdaptiveMemory, variance: float
 ) -> tuple[float, float, float]:
     """(g, b, spread) after one log level: the CUSUM step against the old baseline (the excess
     scaled by the run's spread, see :attr:`AdaptiveMemory.spread_rate`), then the baseline moved
@@ -338,15 +338,6 @@ def _cusum_step(
     if settings.spread_rate is not None and statistic == 0.0:
         spread = spread + settings.spread_rate * (excess * excess - spread)
     return statistic, baseline + settings.baseline_rate * excess, spread
-
-
-@dataclass(frozen=True)
-class _StepSettings:
-    """The settings one CUSUM step reads (those of :class:`AdaptiveMemory`), for the calibration."""
-
-    drift: float
-    baseline_rate: float
-    spread_rate: float | None
 
 
 @functools.lru_cache(maxsize=64)
@@ -367,7 +358,7 @@ def calibrated_threshold(
     if dof < 1:
         raise ValueError(f"degrees_of_freedom: expected an integer >= 1, got {degrees_of_freedom!r}")
     levels = np.log(np.random.default_rng(CALIBRATION_SEED).chisquare(dof, CALIBRATION_STEPS) / dof)
-    settings = _StepSettings(drift, baseline_rate, spread_rate)
+    settings = AdaptiveMemory(drift=drift, baseline_rate=baseline_rate, spread_rate=spread_rate)
     variance = level_variance(dof)
 
     def alarm_rate(threshold: float) -> float:
