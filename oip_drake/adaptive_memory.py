@@ -23,7 +23,7 @@ while the goal holds and restarts it when the innovations say that the agent cha
   update, so that the prediction always has some steps of data, and at most ``max_memory``
   steps before it (None: no cap, OCIL's use of the data while the goal holds).
 
-The estimator also inflates the goal block of its covariance at each detection, by a factor
+The estimator also inflates the goal block of its covariance at each detection, by a variance
 matched to the detecting innovation (see :attr:`AdaptiveMemory.inflation_rule` and
 :func:`matched_inflation`).
 """
@@ -70,18 +70,24 @@ class AdaptiveMemory:
             at the next ``min_memory - 1`` updates.
         max_memory: the longest window (steps); None: no cap.
         max_lookback: the estimated switch time is at most this many steps before the detection.
-        goal_inflation: at a detection the inflated entries' block of the covariance becomes
-            the same block of the prior covariance P0 times a factor c, plus the current block,
-            with their correlations to the other entries removed; ``goal_inflation`` is the
-            largest c (with ``inflation_rule="fixed"``, always c).
-        inflation_rule: "matched": c is the factor in [0, goal_inflation] under which the
+        goal_variance: the largest variance a detection adds to an inflated entry, in that
+            entry's units squared (m^2 for the goal's position). At a detection the inflated
+            entries' block of the covariance becomes the current block plus v D, D the same
+            block of the prior covariance P0 scaled to a largest diagonal entry of 1 (P0's
+            shape), with their correlations to the other entries removed; v is in [0,
+            ``goal_variance``] (with ``inflation_rule="fixed"``, always ``goal_variance``). An
+            absolute bound, so that the inflation does not depend on how wide P0 is: the
+            default 1 m^2 is 1e4 times a P0 of 1e-4 (a filter without noise, whose goal then
+            needs much more room) and a tenth of a P0 of 10 (a filter under noise, which a
+            larger inflation lets jump).
+        inflation_rule: "matched": v is the variance in [0, goal_variance] under which the
             detecting update's innovation is most likely (see :func:`matched_inflation`): an
             innovation that a new goal explains gets a large inflation, one that it does not
             (under noise, most false alarms) little, so a false alarm does not turn a wide prior
             into a jump of the goal; but a detecting innovation whose normalised value exceeds
             ``full_inflation_level`` x m gets the whole inflation, since the filter's covariance
-            does not explain it and a likelihood match would rest on a wrong model. "fixed": c
-            is always ``goal_inflation``.
+            does not explain it and a likelihood match would rest on a wrong model. "fixed": v
+            is always ``goal_variance``.
         full_inflation_level: see ``inflation_rule``.
         inflated_entries: "goal-position" (the goal's position entries: a new intention is a new
             place to go, while the target's velocity and attitude usually stay) or "goal" (the
@@ -99,7 +105,7 @@ class AdaptiveMemory:
     min_memory: int = 2
     max_memory: int | None = None
     max_lookback: int = 10
-    goal_inflation: float = 1000.0
+    goal_variance: float = 1.0
     inflation_rule: str = "matched"
     full_inflation_level: float = 10.0
     inflated_entries: str = "goal-position"
@@ -128,9 +134,9 @@ class AdaptiveMemory:
                 f"got {self.max_memory!r}"
             )
         if not (
-            is_real(self.goal_inflation) and math.isfinite(self.goal_inflation) and self.goal_inflation >= 0
+            is_real(self.goal_variance) and math.isfinite(self.goal_variance) and self.goal_variance >= 0
         ):
-            raise ValueError(f"goal_inflation: expected a number >= 0, got {self.goal_inflation!r}")
+            raise ValueError(f"goal_variance: expected a number >= 0, got {self.goal_variance!r}")
         if not isinstance(self.update_in_new_window, bool):
             raise ValueError(
                 f"update_in_new_window: expected true or false, got {self.update_in_new_window!r}"
@@ -261,13 +267,14 @@ def matched_inflation(
 
     ``base_covariance`` S0 is the innovation covariance with the inflated entries' correlations
     removed, ``goal_covariance`` G = C_g D C_g' the innovation covariance that one unit of the
-    inflation (D, P0's block) adds. With S0 = L L' and L^-1 G L^-T = V diag(lambda) V', twice
-    the negative log-likelihood is, up to a constant, sum_i log(1 + c lambda_i) + w_i^2 /
-    (1 + c lambda_i) for w = V' L^-1 e: an innovation along the directions the goal moves
-    gives a large c, one the goal cannot explain (noise, model error) a small one, however
-    large it is. The maximum is found on a logarithmic grid (and c = 0; the grid reaches down
-    to 0.01 / max lambda, so that a strongly observed goal's small optimum is not missed) and
-    refined by golden-section search. A degenerate S0 gives ``largest``.
+    inflation adds (D: P0's block scaled to a largest diagonal entry of 1; c is then a variance).
+    With S0 = L L' and L^-1 G L^-T = V diag(lambda) V', twice the negative log-likelihood is,
+    up to a constant, sum_i log(1 + c lambda_i) + w_i^2 / (1 + c lambda_i) for w = V' L^-1 e:
+    an innovation along the directions the goal moves gives a large c, one the goal cannot
+    explain (noise, model error) a small one, however large it is. The maximum is found on a
+    logarithmic grid (and c = 0; the grid reaches down to 0.01 / max lambda, so that a strongly
+    observed goal's small optimum is not missed) and refined by golden-section search. A
+    degenerate S0 gives ``largest``.
     """
     largest = float(largest)
     if largest <= 0:

@@ -252,8 +252,8 @@ class UpdateReport:
             again there; its other fields are then the second pass's).
         detector_statistic: with adaptive memory, the detector's statistic at this update (before
             the reset that follows a detection); NaN otherwise.
-        goal_inflation: at a detection, the factor c of P0's goal block added to the covariance
-            (:attr:`AdaptiveMemory.inflation_rule`); NaN otherwise.
+        goal_inflation: at a detection, the variance v added to the goal's inflated entries
+            (times P0's shape; :attr:`AdaptiveMemory.goal_variance`); NaN otherwise.
         timings: wall time (s) of the OCP solve, PDP, the filter and the whole step.
     """
 
@@ -554,12 +554,12 @@ class ShiftingHorizonEstimator:
             solved["detection"] = detected
             solved["detector_statistic"] = detector.detections[-1][1] if detected else detector.statistic
             if detected:
-                factor = self._inflation_factor(
+                added_variance = self._inflation_variance(
                     state, derivative[measured], innovation, process, update.normalised_innovation
                 )
-                solved["goal_inflation"] = factor
+                solved["goal_inflation"] = added_variance
                 # Until an update is made with it, the held covariance carries the inflation.
-                new_state.covariance = self._inflated_goal(state.covariance, state, factor)
+                new_state.covariance = self._inflated_goal(state.covariance, state, added_variance)
                 restart = replace(state, detector=detector, covariance=new_state.covariance)
             if (
                 detected
@@ -573,7 +573,7 @@ class ShiftingHorizonEstimator:
                 if report.status == STATUS_UPDATED:
                     report.detection = True
                     report.detector_statistic = solved["detector_statistic"]
-                    report.goal_inflation = factor
+                    report.goal_inflation = added_variance
                     report.solver_iterations += iterations
                     report.timings = {
                         part: report.timings[part] + timings[part] for part in ("ocp", "pdp", "filter")
@@ -617,7 +617,7 @@ class ShiftingHorizonEstimator:
         state_covariance = derivative @ update.covariance @ derivative.T
         if detected:
             # The window restarts at the next update, with the detection's goal inflation.
-            covariance = self._inflated_goal(covariance, state, factor)
+            covariance = self._inflated_goal(covariance, state, added_variance)
 
         new_state.theta = new_theta
         new_state.covariance = covariance
@@ -780,27 +780,30 @@ class ShiftingHorizonEstimator:
             entries = entries[list(self.model.goal_position_indices)]
         return entries
 
-    def _inflation_prior(self, state: EstimatorState, entries: np.ndarray) -> np.ndarray:
-        """The block of ``state``'s P0 (or the filter settings') for ``entries``."""
+    def _inflation_shape(self, state: EstimatorState, entries: np.ndarray) -> np.ndarray:
+        """D: the block of ``state``'s P0 (or the filter settings') for ``entries``, scaled to a
+        largest diagonal entry of 1 (the identity when that block is zero)."""
         initial = state.initial_covariance
         if initial is None:
             initial = self.filter_settings.initial_covariance
-        return initial[np.ix_(entries, entries)]
+        block = initial[np.ix_(entries, entries)]
+        largest = float(np.max(np.diag(block)))
+        return block / largest if largest > 0 else np.eye(len(entries))
 
-    def _inflated_goal(self, covariance: np.ndarray, state: EstimatorState, factor: float) -> np.ndarray:
+    def _inflated_goal(self, covariance: np.ndarray, state: EstimatorState, variance: float) -> np.ndarray:
         """``covariance`` after a detected switch: the inflated goal entries (the goal's position
-        entries, or the whole goal block; :attr:`AdaptiveMemory.inflated_entries`) get the
-        block of ``state``'s P0 times ``factor`` added, their correlations with every other
-        entry removed."""
+        entries, or the whole goal block; :attr:`AdaptiveMemory.inflated_entries`) get
+        ``variance`` times P0's shape D added (:meth:`_inflation_shape`), their correlations
+        with every other entry removed."""
         entries = self._inflated_entries()
         inflated = covariance.copy()
         block = inflated[np.ix_(entries, entries)].copy()
         inflated[entries, :] = 0.0
         inflated[:, entries] = 0.0
-        inflated[np.ix_(entries, entries)] = block + factor * self._inflation_prior(state, entries)
+        inflated[np.ix_(entries, entries)] = block + variance * self._inflation_shape(state, entries)
         return inflated
 
-    def _inflation_factor(
+    def _inflation_variance(
         self,
         state: EstimatorState,
         sensitivity: np.ndarray,
@@ -808,21 +811,21 @@ class ShiftingHorizonEstimator:
         process: np.ndarray | None,
         normalised_innovation: float,
     ) -> float:
-        """The inflation factor of a detection (:attr:`AdaptiveMemory.inflation_rule`), from
-        the detecting update's measurement derivative, innovation (and its normalised value)
-        and prior covariance."""
+        """The variance a detection adds (:attr:`AdaptiveMemory.inflation_rule`), from the
+        detecting update's measurement derivative, innovation (and its normalised value) and
+        prior covariance."""
         memory = self.memory
         full = memory.full_inflation_level * len(innovation)
         if memory.inflation_rule == "fixed" or normalised_innovation > full:
-            return memory.goal_inflation
+            return memory.goal_variance
         entries = self._inflated_entries()
         prior = state.covariance if process is None else state.covariance + process
         base = self._inflated_goal(prior, state, 0.0)
         goal_columns = sensitivity[:, entries]
         base_covariance = sensitivity @ base @ sensitivity.T + self.filter_settings.measurement_covariance
-        goal_covariance = goal_columns @ self._inflation_prior(state, entries) @ goal_columns.T
+        goal_covariance = goal_columns @ self._inflation_shape(state, entries) @ goal_columns.T
         return matched_inflation(
-            innovation, 0.5 * (base_covariance + base_covariance.T), goal_covariance, memory.goal_inflation
+            innovation, 0.5 * (base_covariance + base_covariance.T), goal_covariance, memory.goal_variance
         )
 
     @property

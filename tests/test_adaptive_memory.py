@@ -38,7 +38,7 @@ def run_detector(settings, values, dof, current_start=0):
     [
         ("false_alarm_rate", 0.0), ("false_alarm_rate", 1.0), ("threshold", -1.0), ("drift", -0.1),
         ("baseline_rate", 0.0), ("baseline_rate", 1.5), ("min_memory", 0), ("min_memory", 2.5),
-        ("max_memory", 1), ("max_lookback", 0), ("goal_inflation", -1.0), ("goal_inflation", math.inf),
+        ("max_memory", 1), ("max_lookback", 0), ("goal_variance", -1.0), ("goal_variance", math.inf),
         ("inflated_entries", "all"), ("update_in_new_window", 1), ("inflation_rule", "auto"),
         ("full_inflation_level", 0.0), ("full_inflation_level", math.nan), ("spread_rate", 0.0),
         ("spread_rate", 1.5),
@@ -221,9 +221,9 @@ def test_a_detection_inflates_the_goal_position_block_and_removes_its_correlatio
         P = report.covariance
         # Noise-free data: the innovations are far above what R = 1e-7 explains, so every
         # detection gets the whole inflation (the matched rule's exception).
-        assert report.goal_inflation == estimator.memory.goal_inflation
-        inflation = report.goal_inflation
-        assert np.all(np.diag(P)[goal_positions] >= inflation * np.diag(prior)[goal_positions])
+        assert report.goal_inflation == estimator.memory.goal_variance
+        shape = np.diag(prior)[goal_positions] / np.diag(prior)[goal_positions].max()
+        assert np.all(np.diag(P)[goal_positions] >= report.goal_inflation * shape)
         others = [i for i in range(quadrotor.parameter_size) if i not in goal_positions]
         assert np.all(P[np.ix_(goal_positions, others)] == 0.0)
         assert np.linalg.eigvalsh(P).min() >= -1e-12 * np.abs(P).max()
@@ -304,6 +304,7 @@ def test_the_matched_rule_sizes_each_detection_and_reports_it(quadrotor, r3_stat
         quadrotor.parameter_layout.goal_slice.start + i for i in quadrotor.goal_position_indices
     ]
     prior = np.diag(settings.initial_covariance)[goal_positions]
+    shape = prior / prior.max()
     factors = {}
     for rule, level in (("matched", 1e12), ("fixed", 10.0)):
         memory = AdaptiveMemory(inflation_rule=rule, full_inflation_level=level, update_in_new_window=False)
@@ -320,11 +321,11 @@ def test_the_matched_rule_sizes_each_detection_and_reports_it(quadrotor, r3_stat
         assert used == [c for c in reported for _ in range(2)], (used, reported)
         assert all(math.isnan(r.goal_inflation) for r in reports if not r.detection)
         for report in detected:
-            assert 0.0 <= report.goal_inflation <= memory.goal_inflation
-            assert np.all(np.diag(report.covariance)[goal_positions] >= report.goal_inflation * prior)
+            assert 0.0 <= report.goal_inflation <= memory.goal_variance
+            assert np.all(np.diag(report.covariance)[goal_positions] >= report.goal_inflation * shape)
         factors[rule] = [r.goal_inflation for r in detected]
-    assert min(factors["matched"]) < 0.5 * AdaptiveMemory().goal_inflation, factors
-    assert factors["fixed"] == [AdaptiveMemory().goal_inflation] * len(factors["fixed"])
+    assert min(factors["matched"]) < 0.5 * AdaptiveMemory().goal_variance, factors
+    assert factors["fixed"] == [AdaptiveMemory().goal_variance] * len(factors["fixed"])
 
 
 def test_a_rejected_update_holds_the_covariance_with_the_matched_inflation(quadrotor, r3_states):
@@ -333,7 +334,7 @@ def test_a_rejected_update_holds_the_covariance_with_the_matched_inflation(quadr
     estimate falls ever further behind, so the matched factor is large: a high cap keeps it
     inside.)"""
     settings = FilterSettings.from_scalars(quadrotor)
-    memory = AdaptiveMemory(full_inflation_level=1e12, goal_inflation=1e9)
+    memory = AdaptiveMemory(full_inflation_level=1e12, goal_variance=1e5)
     estimator = ShiftingHorizonEstimator(
         quadrotor, dt=0.15, horizon=120, memory=memory, initial_theta=default_guess(quadrotor),
         filter_settings=settings, innovation_gate=1e-9,
@@ -342,6 +343,7 @@ def test_a_rejected_update_holds_the_covariance_with_the_matched_inflation(quadr
     goal = [layout.goal_slice.start + i for i in quadrotor.goal_position_indices]
     others = [i for i in range(estimator.state.covariance.shape[0]) if i not in goal]
     D = settings.initial_covariance[np.ix_(goal, goal)]
+    D = D / np.diag(D).max()
     factors = []
     for k in range(80):
         before = estimator.state.covariance.copy()
@@ -355,7 +357,7 @@ def test_a_rejected_update_holds_the_covariance_with_the_matched_inflation(quadr
             )
             assert np.all(after[np.ix_(goal, others)] == 0.0)
             np.testing.assert_array_equal(after[np.ix_(others, others)], before[np.ix_(others, others)])
-    assert factors and any(0 < c < memory.goal_inflation for c in factors), factors
+    assert factors and any(0 < c < memory.goal_variance for c in factors), factors
 
 
 def test_fixed_memory_reports_no_detector(r4_runs):
@@ -437,7 +439,7 @@ def test_results_report_detections_and_the_memory_in_use(tmp_path):
     data = results.to_json_dict()
     assert data["detections"] == results.detections and data["scenario"]["memory"] == "adaptive"
     # Noise-free data: every detection takes the whole inflation (the matched rule's exception).
-    assert all(d["inflation"] == AdaptiveMemory().goal_inflation for d in results.detections)
+    assert all(d["inflation"] == AdaptiveMemory().goal_variance for d in results.detections)
     memory = data["memory_in_use"]
     assert memory[0] is None and memory[1] == 1
     restart = steps[-1] + 1
@@ -458,34 +460,36 @@ def test_cli_memory_adaptive(tmp_path):
         main(["simulate", "r2", "--memory", "sometimes", "--no-plots", "--out", str(out)])
 
 
-def test_the_inflation_scales_the_runs_own_p0(quadrotor, r3_states):
-    """The Drake system's P0 is a Context parameter: its runs inflate by their own P0 (so trials
-    of a study sharing one built diagram stay independent of which built it)."""
+def test_the_inflation_takes_the_shape_of_the_runs_own_p0(quadrotor, r3_states):
+    """The Drake system's P0 is a Context parameter: its runs inflate in the shape of their own
+    P0 (so trials of a study sharing one built diagram stay independent of which built it).
+    A gate that rejects every update holds P, so that a detection adds exactly v times the
+    shape: P0's goal-position block scaled to a largest diagonal entry of 1."""
     from oip_drake.systems import IntentionEstimator
 
     settings = FilterSettings.from_scalars(quadrotor)
     arguments = dict(
         dt=0.15, horizon=60, memory=AdaptiveMemory(update_in_new_window=False),
-        initial_theta=default_guess(quadrotor), filter_settings=settings,
+        initial_theta=default_guess(quadrotor), filter_settings=settings, innovation_gate=1e-9,
     )  # fmt: skip
+    goal = [quadrotor.parameter_layout.goal_slice.start + i for i in quadrotor.goal_position_indices]
     system = IntentionEstimator(quadrotor, **arguments)
     context = system.CreateDefaultContext()
-    wider = 4.0 * settings.initial_covariance
+    wider = 3.0 * settings.initial_covariance
+    wider[goal[0], goal[0]] *= 4.0  # a prior 4 times wider along x than along y and z
     system.set_initial_covariance(context, wider)
     state = system.initial_state(context)
     assert np.array_equal(state.initial_covariance, wider)
 
     core = ShiftingHorizonEstimator(quadrotor, **arguments)
-    goal_positions = [
-        quadrotor.parameter_layout.goal_slice.start + i for i in quadrotor.goal_position_indices
-    ]
-    for prior, factor in ((core.initial_state(), 1.0), (state, 4.0)):
+    for prior, shape in ((core.initial_state(), [1.0, 1.0, 1.0]), (state, [1.0, 0.25, 0.25])):
         for k in range(60):
+            before = prior.covariance
             prior, report = core.advance(prior, r3_states[k])
             if report.detection:
-                inflation = report.goal_inflation * factor
-                expected = inflation * np.diag(settings.initial_covariance)[goal_positions]
-                assert np.all(np.diag(report.covariance)[goal_positions] >= expected)
+                added = np.diag(prior.covariance - before)[goal]
+                np.testing.assert_allclose(added, report.goal_inflation * np.array(shape), rtol=1e-9)
+                assert report.goal_inflation > 0
                 break
         else:
             pytest.fail("no detection")
@@ -529,9 +533,8 @@ def test_inflating_the_whole_goal_block(quadrotor, r3_states):
         report = estimator.update(r3_states[k])
         if report.detection:
             P = report.covariance
-            assert np.all(
-                np.diag(P)[goal] >= report.goal_inflation * np.diag(settings.initial_covariance)[goal]
-            )
+            prior = np.diag(settings.initial_covariance)[goal]
+            assert np.all(np.diag(P)[goal] >= report.goal_inflation * prior / prior.max())
             assert np.all(P[goal, : goal.start] == 0.0)
             return
     pytest.fail("no detection")

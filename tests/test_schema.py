@@ -70,7 +70,7 @@ def test_the_schema_accepts_every_adaptive_memory_setting():
     tuned = AdaptiveMemory(
         false_alarm_rate=0.05, threshold=2.0, drift=0.5, baseline_rate=0.5, spread_rate=None, min_memory=3,
         max_memory=40,
-        max_lookback=5, goal_inflation=10.0, inflation_rule="fixed", full_inflation_level=3.0,
+        max_lookback=5, goal_variance=10.0, inflation_rule="fixed", full_inflation_level=3.0,
         inflated_entries="goal", update_in_new_window=False,
     )  # fmt: skip
     written = memory_json(tuned)

@@ -150,6 +150,7 @@ class AdaptiveExperiment(Experiment):
             plotting.plot_band_panels(
                 panels, out_dir / "adaptive_err13.png", f"err13, median ({plotting.GOAL_ERROR_UNITS})",
                 ncols=len(noises), dt=SAMPLE_PERIOD,
+                suptitle="Adaptive memory against fixed windows: median err13 over the trials, band 10-90 %",
             )
         )  # fmt: skip
         summary.notes.append(

@@ -89,7 +89,7 @@ def status_vector(report: UpdateReport | None) -> np.ndarray:
 def memory_and_detections(status: np.ndarray) -> tuple[np.ndarray, list[dict]]:
     """From logged ``status`` rows (T, :data:`STATUS_FIELDS`), one per step k: the memory in use
     at each update (k - window start; NaN where the step made no update) and the detections of
-    adaptive memory as ``[{"step": k, "statistic": g, "inflation": c}, ...]``."""
+    adaptive memory as ``[{"step": k, "statistic": g, "inflation": v}, ...]``."""
     steps = np.arange(status.shape[0])
     updated = status[:, STATUS_FIELDS.index("code")] == STATUS_CODES[core.STATUS_UPDATED]
     memory = np.where(updated, steps - status[:, STATUS_FIELDS.index("window_start")], np.nan)
@@ -178,8 +178,8 @@ class IntentionEstimator(LeafSystem):
     e' S^-1 e of the step's innovation, 0 when the step computed none, since no output is NaN;
     ``window_start`` the step the update's window started at, so that step - window_start is the
     memory in use; ``detection`` 1 when adaptive memory detected a goal switch at the update and
-    ``detector_statistic`` its change detector's statistic, ``goal_inflation`` the factor of P0's
-    goal block the detection added to the covariance; all three 0 with a fixed memory).
+    ``detector_statistic`` its change detector's statistic, ``goal_inflation`` the variance the
+    detection added to the goal's entries of the covariance; all three 0 with a fixed memory).
 
     Args:
         model: the agent's control model.
