@@ -70,11 +70,12 @@ class AdaptiveMemory:
             at the next ``min_memory - 1`` updates.
         max_memory: the longest window (steps); None: no cap.
         max_lookback: the estimated switch time is at most this many steps before the detection.
-        goal_variance: the largest variance a detection adds to an inflated entry, in that
-            entry's units squared (m^2 for the goal's position). At a detection the inflated
-            entries' block of the covariance becomes the current block plus v D, D the same
-            block of the prior covariance P0 scaled to a largest diagonal entry of 1 (P0's
-            shape), with their correlations to the other entries removed; v is in [0,
+        goal_variance: the largest variance a detection adds to the goal's position entries,
+            in their units squared (m^2 for the quadrotor). At a detection the inflated
+            entries' block of the covariance becomes the current block plus v D, with their
+            correlations to the other entries removed: D is the same block of the prior
+            covariance P0 divided by P0's largest variance among the goal's position entries
+            (P0's shape; the identity when those variances are all zero), v is in [0,
             ``goal_variance``] (with ``inflation_rule="fixed"``, always ``goal_variance``). An
             absolute bound, so that the inflation does not depend on how wide P0 is: the
             default 1 m^2 is 1e4 times a P0 of 1e-4 (a filter without noise, whose goal then
@@ -267,7 +268,7 @@ def matched_inflation(
 
     ``base_covariance`` S0 is the innovation covariance with the inflated entries' correlations
     removed, ``goal_covariance`` G = C_g D C_g' the innovation covariance that one unit of the
-    inflation adds (D: P0's block scaled to a largest diagonal entry of 1; c is then a variance).
+    inflation adds (D: P0's block in its shape, see ``goal_variance``; c is then a variance).
     With S0 = L L' and L^-1 G L^-T = V diag(lambda) V', twice the negative log-likelihood is,
     up to a constant, sum_i log(1 + c lambda_i) + w_i^2 / (1 + c lambda_i) for w = V' L^-1 e:
     an innovation along the directions the goal moves gives a large c, one the goal cannot

@@ -781,14 +781,19 @@ class ShiftingHorizonEstimator:
         return entries
 
     def _inflation_shape(self, state: EstimatorState, entries: np.ndarray) -> np.ndarray:
-        """D: the block of ``state``'s P0 (or the filter settings') for ``entries``, scaled to a
-        largest diagonal entry of 1 (the identity when that block is zero)."""
+        """D: the block of ``state``'s P0 (or the filter settings') for ``entries``, divided by
+        the largest P0 variance of the goal's position entries, so that the added variance is
+        in the goal position's units squared (also when the whole goal block is inflated). When
+        those variances are all zero, D is the identity."""
         initial = state.initial_covariance
         if initial is None:
             initial = self.filter_settings.initial_covariance
-        block = initial[np.ix_(entries, entries)]
-        largest = float(np.max(np.diag(block)))
-        return block / largest if largest > 0 else np.eye(len(entries))
+        layout = self.model.parameter_layout
+        positions = layout.goal_slice.start + np.asarray(self.model.goal_position_indices, dtype=int)
+        largest = float(np.max(np.diag(initial)[positions]))
+        if largest > 0:
+            return initial[np.ix_(entries, entries)] / largest
+        return np.eye(len(entries))
 
     def _inflated_goal(self, covariance: np.ndarray, state: EstimatorState, variance: float) -> np.ndarray:
         """``covariance`` after a detected switch: the inflated goal entries (the goal's position

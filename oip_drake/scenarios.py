@@ -663,6 +663,13 @@ def _memory(value: Any) -> int | AdaptiveMemory | None:
         return AdaptiveMemory()
     if isinstance(value, Mapping):
         settings = _mapping(value, "memory", ("adaptive",), ("adaptive",))["adaptive"]
+        if isinstance(settings, Mapping) and "goal_inflation" in settings:
+            raise _fail(
+                "memory.adaptive.goal_inflation",
+                "renamed goal_variance, which is an absolute variance (the goal position's units "
+                "squared, default 1), not a factor of P0: the old factor c is c times P0's "
+                "goal-position variance",
+            )
         known = tuple(AdaptiveMemory.__dataclass_fields__)
         settings = _mapping(settings, "memory.adaptive", known)
         try:

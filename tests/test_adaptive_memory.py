@@ -287,9 +287,9 @@ def test_an_innovation_the_goal_cannot_explain_gets_no_inflation_however_large()
 
 
 def test_the_matched_rule_sizes_each_detection_and_reports_it(quadrotor, r3_states, monkeypatch):
-    """R3 without noise: with the full-inflation exception switched off, detections get factors
-    below the cap (matched to their innovations), the covariance is inflated by the reported
-    factor, and the fixed rule always uses the cap."""
+    """R3 without noise: with the full-inflation exception switched off, detections get
+    variances below ``goal_variance`` (matched to their innovations), the covariance is inflated
+    by the reported variance, and the fixed rule always uses ``goal_variance``."""
     used = []
     inflated_goal = ShiftingHorizonEstimator._inflated_goal
 
@@ -324,15 +324,15 @@ def test_the_matched_rule_sizes_each_detection_and_reports_it(quadrotor, r3_stat
             assert 0.0 <= report.goal_inflation <= memory.goal_variance
             assert np.all(np.diag(report.covariance)[goal_positions] >= report.goal_inflation * shape)
         factors[rule] = [r.goal_inflation for r in detected]
-    assert min(factors["matched"]) < 0.5 * AdaptiveMemory().goal_variance, factors
+    assert any(0 < v < 0.5 * AdaptiveMemory().goal_variance for v in factors["matched"]), factors
     assert factors["fixed"] == [AdaptiveMemory().goal_variance] * len(factors["fixed"])
 
 
 def test_a_rejected_update_holds_the_covariance_with_the_matched_inflation(quadrotor, r3_states):
     """A gate that rejects every update: theta and P are held, and at a detection P's goal
-    block gets exactly the reported factor times P0's block, its correlations removed. (The held
-    estimate falls ever further behind, so the matched factor is large: a high cap keeps it
-    inside.)"""
+    block gets exactly the reported variance times P0's shape, its correlations removed. (The
+    held estimate falls ever further behind, so the matched variance is large: a high bound
+    keeps it inside.)"""
     settings = FilterSettings.from_scalars(quadrotor)
     memory = AdaptiveMemory(full_inflation_level=1e12, goal_variance=1e5)
     estimator = ShiftingHorizonEstimator(
@@ -538,3 +538,42 @@ def test_inflating_the_whole_goal_block(quadrotor, r3_states):
             assert np.all(P[goal, : goal.start] == 0.0)
             return
     pytest.fail("no detection")
+
+
+@pytest.mark.parametrize(
+    "goal_position_prior, entries, expected",
+    [
+        # A zero goal-position block: the identity (a switch still needs room).
+        (0.0, "goal-position", [1.0, 1.0, 1.0]),
+        # The whole goal block with certain positions: no position variance sets the units,
+        # so the identity on the whole block.
+        (0.0, "goal", [1.0] * 13),
+        # The whole goal block: v is in the positions' units; the other entries keep their
+        # ratio to them (P0 1e-4 against 0.01 on the positions).
+        (0.01, "goal", [1.0, 1.0, 1.0] + [0.01] * 10),
+    ],
+)  # fmt: skip
+def test_the_inflation_shape_is_in_the_goal_positions_units(
+    quadrotor, goal_position_prior, entries, expected
+):
+    settings = FilterSettings.from_scalars(quadrotor, P0=1e-4, P0_goal_position=goal_position_prior)
+    layout = quadrotor.parameter_layout
+    positions = [layout.goal_slice.start + i for i in quadrotor.goal_position_indices]
+    P0 = settings.initial_covariance
+    assert np.all(np.diag(P0)[positions] == goal_position_prior)
+    estimator = ShiftingHorizonEstimator(
+        quadrotor, dt=0.15, horizon=60, memory=AdaptiveMemory(inflated_entries=entries),
+        initial_theta=default_guess(quadrotor), filter_settings=settings,
+    )  # fmt: skip
+    state = estimator.initial_state()
+    inflated = estimator._inflated_goal(np.zeros_like(P0), state, 2.0)
+    goal = np.arange(layout.goal_slice.start, layout.goal_slice.stop)
+    chosen = positions if entries == "goal-position" else goal
+    np.testing.assert_allclose(np.diag(inflated)[chosen], 2.0 * np.array(expected), rtol=1e-12)
+    others = np.setdiff1d(np.arange(P0.shape[0]), chosen)
+    assert np.all(np.diag(inflated)[others] == 0.0)
+
+
+def test_a_scenario_with_the_old_goal_inflation_key_is_told_what_it_became():
+    with pytest.raises(ScenarioError, match="goal_inflation: renamed goal_variance, which is an absolute"):
+        reference_scenario("r4").with_overrides(memory={"adaptive": {"goal_inflation": 1000.0}})
