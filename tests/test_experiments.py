@@ -114,6 +114,32 @@ def test_resume_after_an_interruption_computes_only_the_missing_trials(tmp_path)
     assert _deterministic(victim) == deterministic[str(victim.relative_to(out))]
 
 
+@pytest.mark.parametrize(
+    "field, change",
+    [
+        ("scenario", lambda record: record["scenario"].update(memory=5)),
+        # A record made when adaptive memory's defaults or the solver options were others: its
+        # scenario dict is the same, its estimator settings are not.
+        ("estimator_settings", lambda record: record["estimator_settings"]["solver_options"].update(
+            max_iterations=1)),
+    ],
+)  # fmt: skip
+def test_resume_runs_again_a_trial_made_with_other_settings(tmp_path, capsys, field, change):
+    out = tmp_path / "study"
+    run_study("three-switches", 2, out, executor=CountingExecutor(), quick=True, progress=False)
+    victim = next(iter(_trial_files(out).values()))
+    expected = _deterministic(victim)
+    record = json.loads(victim.read_text())
+    change(record)
+    victim.write_text(json.dumps(record))
+    executor = CountingExecutor()
+    result = run_study("three-switches", 2, out, executor=executor, resume=True, quick=True, progress=False)
+    assert [spec.relative_path for spec in executor.submitted] == [str(victim.relative_to(out))]
+    assert (result.computed, result.resumed) == (1, 3)
+    assert "1 stored trials were made with other settings" in capsys.readouterr().err
+    assert _deterministic(victim) == expected
+
+
 @pytest.mark.parametrize("name", EXPERIMENT_NAMES)
 def test_each_experiment_runs_end_to_end_and_writes_figures_and_tables(name, tmp_path, capsys):
     out = tmp_path / name
@@ -140,6 +166,10 @@ def test_each_experiment_runs_end_to_end_and_writes_figures_and_tables(name, tmp
         assert experiment.scenario(spec).to_dict() == record["scenario"]
         assert len(record["goal_error"]) == record["scenario"]["horizon"]
         assert all(v is None or math.isfinite(v) for v in record["goal_error"])
+    # So a resume finds every trial made with today's settings and computes none.
+    executor = CountingExecutor()
+    result = run_study(name, 2, out, executor=executor, resume=True, quick=True, progress=False)
+    assert result.computed == 0 and not executor.submitted
 
 
 def test_switch_interval_goals_are_five_metres_from_the_agent_at_each_switch():

@@ -4,7 +4,8 @@ Each task (setting, trial index) is one simulation through the Drake diagram
 (:func:`oip_drake.diagrams.simulate`). The trials of a setting share one structure, so each
 process builds that diagram once and gives every trial a fresh Context with the trial's
 parameters (:func:`trial_diagram`); the results equal those of a diagram built per trial, bit for
-bit. The stored scenario dict of each trial file is checked against its spec on ``resume``.
+bit. On ``resume`` a stored trial is reused only when its scenario dict and its estimator
+settings (:func:`estimator_settings`) equal those its spec gives now; otherwise it runs again.
 
 The runner (:func:`run_study`) submits the tasks to any :class:`concurrent.futures.Executor`
 (default: a process pool of ``os.cpu_count()`` spawned workers, one BLAS thread each), writes
@@ -24,12 +25,13 @@ import os
 import sys
 import tempfile
 import time
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from oip_drake.adaptive_memory import AdaptiveMemory
 from oip_drake.experiments.base import Experiment, TrialSpec
 from oip_drake.experiments.registry import get_experiment
 from oip_drake.experiments.summaries import Summary, markdown_table
@@ -46,6 +48,24 @@ _THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS
 # --- compact per-trial records --------------------------------------------------------------------
 
 
+def _as_stored(data: Any) -> Any:
+    """``data`` as a trial file holds it after a JSON round trip (tuples become lists)."""
+    return json.loads(json.dumps(data, allow_nan=False))
+
+
+def estimator_settings(scenario: Scenario) -> dict:
+    """What a trial's results depend on besides its scenario dict: adaptive memory's full
+    settings (a scenario says only "adaptive" for the defaults, which may change) and the
+    estimator's solver options. Stored in each record and compared on resume."""
+    from oip_drake.estimator import ESTIMATOR_SOLVER_OPTIONS
+
+    memory = scenario.memory
+    return _as_stored({
+        "memory": memory.to_dict() if isinstance(memory, AdaptiveMemory) else memory,
+        "solver_options": asdict(ESTIMATOR_SOLVER_OPTIONS),
+    })  # fmt: skip
+
+
 def compact_record(spec: TrialSpec, results: SimulationResults, trajectory: bool) -> dict:
     """What the summaries need of the simulation ``results`` of trial ``spec`` (not the whole
     ``results.json``); with ``trajectory`` also the paths the top-view figures draw."""
@@ -59,6 +79,7 @@ def compact_record(spec: TrialSpec, results: SimulationResults, trajectory: bool
         "base_seed": spec.base_seed,
         "quick": spec.quick,
         "scenario": results.scenario.to_dict(),
+        "estimator_settings": estimator_settings(results.scenario),
         "switch_steps": [step for step, _ in results.scenario.goal_schedule[1:]],
         "goal_error": plain(results.goal_error),
         "goal_position_error": plain(results.goal_position_error),
@@ -176,18 +197,25 @@ def write_json_atomic(path: Path, data: Any) -> Path:
     return path
 
 
-def _load_trial(path: Path, spec: TrialSpec) -> dict | None:
-    """The stored record of ``spec`` if ``path`` holds a readable one, else None."""
+def _load_trial(path: Path, spec: TrialSpec, experiment: Experiment) -> tuple[dict | None, bool]:
+    """The stored record of ``spec`` if ``path`` holds a readable one made with the settings
+    ``spec`` gives now (its scenario dict and :func:`estimator_settings`), else None; and whether
+    a record of ``spec`` was there but made with other settings."""
     try:
         record = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, ValueError):
-        return None
+        return None, False
     if not isinstance(record, dict):
-        return None
+        return None, False
     keys = ("experiment", "setting", "index", "base_seed", "quick")
     if any(record.get(key) != getattr(spec, key) for key in keys):
-        return None
-    return record
+        return None, False
+    scenario = experiment.scenario(spec)
+    if record.get("scenario") != _as_stored(scenario.to_dict()) or record.get(
+        "estimator_settings"
+    ) != estimator_settings(scenario):
+        return None, True
+    return record, False
 
 
 class _Progress:
@@ -329,16 +357,24 @@ def run_study(
     ]
     records: dict[tuple[str, int], dict] = {}
     pending = []
+    outdated = 0
     for spec in specs:
         path = out / spec.relative_path
         record = None
         if resume and path.exists():
-            record = _load_trial(path, spec)
+            record, other_settings = _load_trial(path, spec, experiment)
+            outdated += other_settings
         if record is None:
             pending.append(spec)
         else:
             records[(spec.setting, spec.index)] = record
     resumed = len(records)
+    if outdated:
+        print(
+            f"{name}: {outdated} stored trials were made with other settings (scenario or estimator "
+            "settings); they run again",
+            file=sys.stderr,
+        )
 
     own_executor = executor is None
     if own_executor:
