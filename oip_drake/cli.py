@@ -119,7 +119,7 @@ def _simulate(
     seed: int | None,
     meshcat_html: str | None = None,
 ) -> Path:
-    from oip_drake.adaptive_memory import memory_json
+    from oip_drake.adaptive_memory import AdaptiveMemory, memory_json
     from oip_drake.diagrams import simulate
     from oip_drake.scenarios import load_scenario
 
@@ -145,6 +145,9 @@ def _simulate(
     seconds = results.update_seconds[1:]
     print(f"final goal error (err13) {final:.4g}, err3 {results.goal_position_error[-1]:.4g}; "
           f"median update {1e3 * float(_median(seconds)):.1f} ms", file=sys.stderr)  # fmt: skip
+    if isinstance(scenario.memory, AdaptiveMemory):
+        steps = ", ".join(str(detection["step"]) for detection in results.detections) or "none"
+        print(f"goal switches detected at k = {steps}", file=sys.stderr)
     for item in written:
         print(item)
     return out_dir

@@ -447,7 +447,7 @@ def test_results_report_detections_and_the_memory_in_use(tmp_path):
     results.write_json(tmp_path / "results.json")
 
 
-def test_cli_memory_adaptive(tmp_path):
+def test_cli_memory_adaptive(tmp_path, capsys):
     from oip_drake.cli import main
 
     out = tmp_path / "run"
@@ -456,6 +456,8 @@ def test_cli_memory_adaptive(tmp_path):
 
     data = json.loads((out / "results.json").read_text())
     assert data["scenario"]["memory"] == "adaptive" and data["detections"]
+    steps = ", ".join(str(detection["step"]) for detection in data["detections"])
+    assert f"goal switches detected at k = {steps}\n" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main(["simulate", "r2", "--memory", "sometimes", "--no-plots", "--out", str(out)])
 
