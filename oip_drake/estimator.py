@@ -348,6 +348,15 @@ class ShiftingHorizonEstimator:
             raise ValueError(
                 f"memory: adaptive memory needs residual_convention 'paper', got {residual_convention!r}"
             )
+        if (
+            isinstance(memory, AdaptiveMemory)
+            and memory.inflated_entries == "goal-position"
+            and not model.goal_position_indices
+        ):
+            raise ValueError(
+                f"memory: adaptive memory inflates the goal's position entries, and model {model.name!r} "
+                "has none (no position_state_indices); use AdaptiveMemory(inflated_entries='goal')"
+            )
         self.model = model
         self.dt = float(dt)
         self.horizon = int(horizon)
@@ -782,15 +791,18 @@ class ShiftingHorizonEstimator:
 
     def _inflation_shape(self, state: EstimatorState, entries: np.ndarray) -> np.ndarray:
         """D: the block of ``state``'s P0 (or the filter settings') for ``entries``, divided by
-        the largest P0 variance of the goal's position entries, so that the added variance is
-        in the goal position's units squared (also when the whole goal block is inflated). When
-        those variances are all zero, D is the identity."""
+        the largest P0 variance of the goal's position entries (of ``entries``, for a model
+        without goal positions), so that the added variance is in the goal position's units
+        squared (also when the whole goal block is inflated). When those variances are all zero,
+        D is the identity."""
         initial = state.initial_covariance
         if initial is None:
             initial = self.filter_settings.initial_covariance
         layout = self.model.parameter_layout
         positions = layout.goal_slice.start + np.asarray(self.model.goal_position_indices, dtype=int)
-        largest = float(np.max(np.diag(initial)[positions]))
+        if positions.size == 0:  # a model without goal positions inflates the whole goal block
+            positions = np.asarray(entries)
+        largest = float(np.max(np.diag(initial)[positions])) if positions.size else 0.0
         if largest > 0:
             return initial[np.ix_(entries, entries)] / largest
         return np.eye(len(entries))

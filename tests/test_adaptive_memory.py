@@ -579,3 +579,26 @@ def test_the_inflation_shape_is_in_the_goal_positions_units(
 def test_a_scenario_with_the_old_goal_inflation_key_is_told_what_it_became():
     with pytest.raises(ScenarioError, match="goal_inflation: renamed goal_variance, which is an absolute"):
         reference_scenario("r4").with_overrides(memory={"adaptive": {"goal_inflation": 1000.0}})
+
+
+def test_a_model_without_goal_positions_needs_the_whole_goal_block_inflated():
+    from pydrake.examples import AcrobotPlant
+
+    from oip_drake.models import from_drake_system
+
+    model = from_drake_system(
+        AcrobotPlant(), name="acrobot-no-positions", parameters={"m1": (0, 0)}, goal_state_indices=(0, 1),
+        final_blocks={"w_q": ((0, 1), 10.0)}, position_state_indices=(),
+    )  # fmt: skip
+    assert model.goal_position_indices == ()
+    settings = FilterSettings.from_scalars(model, P0=1e-4, P0_goal_position=None)
+    arguments = dict(
+        dt=0.05, horizon=20, initial_theta=np.ones(model.parameter_size), filter_settings=settings
+    )
+    with pytest.raises(ValueError, match="inflated_entries='goal'"):
+        ShiftingHorizonEstimator(model, memory="adaptive", **arguments)
+    estimator = ShiftingHorizonEstimator(model, memory=AdaptiveMemory(inflated_entries="goal"), **arguments)
+    goal = model.parameter_layout.goal_slice
+    inflated = estimator._inflated_goal(np.zeros((model.parameter_size,) * 2), estimator.initial_state(), 0.5)
+    np.testing.assert_allclose(np.diag(inflated)[goal], 0.5)
+    assert np.all(np.delete(np.diag(inflated), np.arange(goal.start, goal.stop)) == 0.0)
