@@ -209,8 +209,11 @@ class EstimatorState:
         start_window: the window start that ``start_estimate`` belongs to (-1: none yet).
         failed_solves: updates skipped for a failed solve since the last successful one.
         detector: with adaptive memory, the change detector's state (None otherwise).
-        initial_covariance: P0 of this run (theta's prior covariance), which adaptive memory's
-            inflation scales; None: the filter settings' P0.
+        initial_covariance: P0 of this run (theta's prior covariance), whose shape adaptive
+            memory's inflation takes; None: the filter settings' P0.
+        failed_problem: after a solve that did not converge, its inputs (horizon, theta, start
+            state and initial guess); the same inputs are not solved again (see
+            :meth:`ShiftingHorizonEstimator.advance`). None after a successful update.
     """
 
     step: int
@@ -223,6 +226,7 @@ class EstimatorState:
     failed_solves: int = 0
     detector: DetectorState | None = None
     initial_covariance: np.ndarray | None = None
+    failed_problem: tuple | None = None
 
 
 @dataclass
@@ -490,12 +494,24 @@ class ShiftingHorizonEstimator:
         tic = time.perf_counter()
         guess_states, guess_controls, guess_costates = self._warm_guess(state, window_start, start_state)
         horizon = self.horizon - window_start
+        problem = (horizon, theta, start_state, guess_states, guess_controls, guess_costates)
+        if state.failed_solves > 0 and _same_problem(problem, state.failed_problem):
+            # Rule: the solver is deterministic, so the solve that failed at the last update
+            # fails again from the same inputs (OCIL after a failure: its window, theta and
+            # start state do not move); it is skipped without solving it again, as it would be.
+            timings["ocp"] = time.perf_counter() - tic
+            return finish(
+                STATUS_SKIPPED_SOLVER, window_start=window_start, prediction_index=index, converged=False
+            )
         try:
             solution = self.solver.solve(
                 theta, start_state, horizon, initial_controls=guess_controls, initial_states=guess_states,
                 initial_costates=guess_costates, parameter_sensitivity=True,
             )  # fmt: skip
             iterations = solution.iterations
+            if not solution.converged:
+                # Later updates without a retry (below) would fail the same way from these inputs.
+                new_state.failed_problem = tuple(None if part is None else np.copy(part) for part in problem)
             if not solution.converged and guess_states is not None and state.failed_solves == 0:
                 # Rule: the first warm solve that fails is retried once cold (from the model's
                 # nominal input): after a large correction the shifted solution can be a worse
@@ -632,6 +648,7 @@ class ShiftingHorizonEstimator:
         new_state.covariance = covariance
         new_state.detector = detector
         new_state.failed_solves = 0
+        new_state.failed_problem = None
         new_state.warm_start = WarmStart(
             window_start=window_start,
             states=solution.states,
@@ -849,6 +866,19 @@ class ShiftingHorizonEstimator:
     def estimates_start_state(self) -> bool:
         """Whether the filter estimates the window's start state (see ``start_state``)."""
         return self.start_state == "estimated" and self.residual_convention == "paper"
+
+
+def _same_problem(problem: tuple, failed: tuple | None) -> bool:
+    """Whether the solver inputs ``problem`` are exactly those of the ``failed`` solve."""
+    if failed is None or len(problem) != len(failed):
+        return False
+    for part, other in zip(problem, failed, strict=True):
+        if isinstance(part, np.ndarray) or isinstance(other, np.ndarray):
+            if part is None or other is None or not np.array_equal(part, other):
+                return False
+        elif part != other:
+            return False
+    return True
 
 
 def _validated_memory(memory) -> int | AdaptiveMemory | None:

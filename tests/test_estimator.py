@@ -157,3 +157,45 @@ def test_bad_filter_matrices_are_rejected(quadrotor, P0, R, message):
             quadrotor, dt=0.15, horizon=100, memory=10, initial_theta=default_guess(quadrotor),
             filter_settings=bad,
         )  # fmt: skip
+
+
+def test_a_solve_that_failed_is_not_repeated_from_the_same_inputs(quadrotor, r2_states, monkeypatch):
+    """OCIL with a solver capped at two warm iterations fails after R2's first switch; after a
+    failure its window, theta and start state do not move, so the next update would solve the same problem from the same
+    guess. Skipping that solve changes nothing but the work: every report's status, theta and
+    covariance equal those of an estimator that solves it again."""
+    import oip_drake.estimator as core
+    from oip_drake.ocp import NewtonOCPSolver, NewtonOptions
+
+    solves = []
+    solve = NewtonOCPSolver.solve
+
+    def counting(self, *args, **kwargs):
+        solutions = solve(self, *args, **kwargs)
+        solves.append(solutions.converged)
+        return solutions
+
+    monkeypatch.setattr(NewtonOCPSolver, "solve", counting)
+
+    def run_ocil():
+        estimator = ShiftingHorizonEstimator(
+            quadrotor, dt=0.15, horizon=40, memory=None, initial_theta=default_guess(quadrotor),
+            filter_settings=FilterSettings.from_scalars(quadrotor),
+            solver_options=NewtonOptions(max_iterations=3, warm_max_iterations=2),
+        )  # fmt: skip
+        solves.clear()
+        reports = [estimator.update(r2_states[k]) for k in range(40)]
+        return reports, list(solves)
+
+    skipping, skipping_solves = run_ocil()
+    monkeypatch.setattr(core, "_same_problem", lambda problem, failed: False)
+    solving, solving_solves = run_ocil()
+    failures = sum(r.status == core.STATUS_SKIPPED_SOLVER for r in solving)
+    updated = sum(r.status == core.STATUS_UPDATED for r in solving)
+    assert failures >= 5 and updated >= 5 and [r.status for r in skipping] == [r.status for r in solving]
+    for a, b in zip(skipping, solving, strict=True):
+        assert np.array_equal(a.theta, b.theta) and np.array_equal(a.covariance, b.covariance), a.step
+    # Of the failures in a row the first two solve (the first also retries cold, the second
+    # starts from the re-anchored start state); the others repeat the second's inputs.
+    assert len(skipping_solves) == len(solving_solves) - (failures - 2)
+    assert solving_solves.count(True) == skipping_solves.count(True)
