@@ -211,9 +211,10 @@ class EstimatorState:
         detector: with adaptive memory, the change detector's state (None otherwise).
         initial_covariance: P0 of this run (theta's prior covariance), whose shape adaptive
             memory's inflation takes; None: the filter settings' P0.
-        failed_problem: after a solve that did not converge, its inputs (horizon, theta, start
-            state and initial guess); the same inputs are not solved again (see
-            :meth:`ShiftingHorizonEstimator.advance`). None after a successful update.
+        failed_problem: the inputs (solver options, dt, horizon, theta, start state and
+            initial guess) of the last solve that did not converge; while updates keep failing,
+            a solve with exactly these inputs is not made again (it would fail the same way).
+            None after a successful update.
     """
 
     step: int
@@ -494,11 +495,15 @@ class ShiftingHorizonEstimator:
         tic = time.perf_counter()
         guess_states, guess_controls, guess_costates = self._warm_guess(state, window_start, start_state)
         horizon = self.horizon - window_start
-        problem = (horizon, theta, start_state, guess_states, guess_controls, guess_costates)
+        problem = (
+            self.solver.options, self.dt, horizon, theta, start_state, guess_states, guess_controls,
+            guess_costates,
+        )  # fmt: skip
         if state.failed_solves > 0 and _same_problem(problem, state.failed_problem):
-            # Rule: the solver is deterministic, so the solve that failed at the last update
-            # fails again from the same inputs (OCIL after a failure: its window, theta and
-            # start state do not move); it is skipped without solving it again, as it would be.
+            # Rule: the solver is deterministic, so a solve that failed to converge fails
+            # again from the same inputs, and with a failure before this update it is not
+            # retried cold (OCIL after a failure: its window, theta and start state do not
+            # move); the update is skipped without solving, as it would be.
             timings["ocp"] = time.perf_counter() - tic
             return finish(
                 STATUS_SKIPPED_SOLVER, window_start=window_start, prediction_index=index, converged=False

@@ -161,9 +161,9 @@ def test_bad_filter_matrices_are_rejected(quadrotor, P0, R, message):
 
 def test_a_solve_that_failed_is_not_repeated_from_the_same_inputs(quadrotor, r2_states, monkeypatch):
     """OCIL with a solver capped at two warm iterations fails after R2's first switch; after a
-    failure its window, theta and start state do not move, so the next update would solve the same problem from the same
-    guess. Skipping that solve changes nothing but the work: every report's status, theta and
-    covariance equal those of an estimator that solves it again."""
+    failure its window, theta and start state do not move, so the next update would solve the
+    same problem from the same guess. Skipping that solve changes nothing but the work: every
+    report's status, theta and covariance equal those of an estimator that solves it again."""
     import oip_drake.estimator as core
     from oip_drake.ocp import NewtonOCPSolver, NewtonOptions
 

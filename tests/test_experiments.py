@@ -136,7 +136,7 @@ def test_resume_runs_again_a_trial_made_with_other_settings(tmp_path, capsys, fi
     result = run_study("three-switches", 2, out, executor=executor, resume=True, quick=True, progress=False)
     assert [spec.relative_path for spec in executor.submitted] == [str(victim.relative_to(out))]
     assert (result.computed, result.resumed) == (1, 3)
-    assert "1 stored trials were made with other settings" in capsys.readouterr().err
+    assert "1 stored trial was made with other settings" in capsys.readouterr().err
     assert _deterministic(victim) == expected
 
 

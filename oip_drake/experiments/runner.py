@@ -370,9 +370,10 @@ def run_study(
             records[(spec.setting, spec.index)] = record
     resumed = len(records)
     if outdated:
+        counted = "1 stored trial was" if outdated == 1 else f"{outdated} stored trials were"
         print(
-            f"{name}: {outdated} stored trials were made with other settings (scenario or estimator "
-            "settings); they run again",
+            f"{name}: {counted} made with other settings (scenario or estimator settings); "
+            f"{'it runs' if outdated == 1 else 'they run'} again",
             file=sys.stderr,
         )
 
