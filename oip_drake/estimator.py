@@ -516,7 +516,9 @@ class ShiftingHorizonEstimator:
             iterations = solution.iterations
             if not solution.converged:
                 # Later updates without a retry (below) would fail the same way from these inputs.
-                new_state.failed_problem = tuple(None if part is None else np.copy(part) for part in problem)
+                new_state.failed_problem = tuple(
+                    part.copy() if isinstance(part, np.ndarray) else part for part in problem
+                )
             if not solution.converged and guess_states is not None and state.failed_solves == 0:
                 # Rule: the first warm solve that fails is retried once cold (from the model's
                 # nominal input): after a large correction the shifted solution can be a worse
@@ -878,10 +880,10 @@ def _same_problem(problem: tuple, failed: tuple | None) -> bool:
     if failed is None or len(problem) != len(failed):
         return False
     for part, other in zip(problem, failed, strict=True):
-        if isinstance(part, np.ndarray) or isinstance(other, np.ndarray):
-            if part is None or other is None or not np.array_equal(part, other):
-                return False
-        elif part != other:
+        array = isinstance(part, np.ndarray)
+        if array != isinstance(other, np.ndarray):
+            return False
+        if not np.array_equal(part, other) if array else part != other:
             return False
     return True
 
