@@ -75,9 +75,10 @@ def kalman_update(
     return FilterUpdate(new_theta, new_covariance, gain, S, float(whitened @ whitened))
 
 
-def apply_floor(theta: np.ndarray, mask: np.ndarray, floor: float) -> np.ndarray:
+def apply_floor(theta: np.ndarray, mask: np.ndarray, floor: float | np.ndarray) -> np.ndarray:
     """A copy of ``theta`` with the entries selected by ``mask`` kept at or above ``floor``
-    (physical parameters and weights must stay positive)."""
+    (physical parameters and weights must stay positive); ``floor`` is one number or one per
+    selected entry."""
     out = theta.copy()
     out[mask] = np.maximum(out[mask], floor)
     return out

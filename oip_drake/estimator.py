@@ -53,6 +53,27 @@ ESTIMATOR_SOLVER_OPTIONS = NewtonOptions(
     max_iterations=300, warm_max_iterations=40, cold_state_guess="hold", short_step=0.0
 )
 
+#: The relative floor of the paper convention (FilterSettings.relative_floor None): a mass, an
+#: inertia, a coefficient or a weight stays at or above 3 % of its initial guess. Measured with
+#: +-25 % guesses, OCIL (full horizon), where the filter drove an inertia or the torque
+#: coefficient to the absolute floor 1e-8 and the solves then failed:
+#: - 18 trials of the timing study (R2 schedule; 16 reached the floor): skipped updates 91 -> 0,
+#:   updates over 150 ms 27 -> 0, median final err13 3.74 -> 2.86 (0.001, 0.01 and 0.05 also
+#:   skipped none);
+#: - the 20-seed R3 stress run: runs with skipped updates 8 -> 1, median final err13 15.6 -> 5.7
+#:   (0.01: 4 runs, 8.9; 0.1: 1 run, 7.1; 0.2: none, 8.2 with 6 runs above 10).
+#: The shifting horizon (T_m = 10) did not come near it in these runs.
+DEFAULT_RELATIVE_FLOOR = 0.03
+
+
+def resolved_relative_floor(relative_floor: float | None, residual_convention: str) -> float:
+    """The relative floor in use: ``relative_floor``, or for None the convention's default
+    (:data:`DEFAULT_RELATIVE_FLOOR` for "paper", 0 for "reference-code")."""
+    if relative_floor is not None:
+        return float(relative_floor)
+    return DEFAULT_RELATIVE_FLOOR if residual_convention == "paper" else 0.0
+
+
 #: Status strings reported by each update.
 STATUS_INITIAL = "initial"
 STATUS_UPDATED = "updated"
@@ -72,6 +93,13 @@ class FilterSettings:
         measurement_covariance: R (measurement size, square), the observation noise.
         process_covariance: Q (s x s) added to theta's covariance at each update; None means 0.
         floor: the lower bound kept on the non-goal entries of theta (masses, inertias, weights).
+        relative_floor: a second lower bound on each non-goal entry, this fraction of the size of
+            its initial guess: the filter may move a mass, an inertia or a weight to
+            ``relative_floor`` times its guess, not further. None: :data:`DEFAULT_RELATIVE_FLOOR`
+            (0.03) with the paper residual convention, 0 with the reference-code convention (the
+            authors' code has only the absolute floor). Why: an inertia or a torque coefficient
+            that the filter drives to the absolute floor (1e-8) makes the OCP so stiff that no
+            solver converges, and every later update is skipped (OCIL with +-25 % guesses).
         unmeasured_start_variance: with an estimated start state, the prior variance of xi's
             entries that the observation does not measure (filled by the fill rules).
         start_noise_covariance: the noise covariance of the observation as a measurement of the
@@ -99,6 +127,7 @@ class FilterSettings:
     start_noise_covariance: np.ndarray | None = None
     start_process_covariance: np.ndarray | None = None
     reanchor_inflation: float | None = 2.0
+    relative_floor: float | None = None
 
     @classmethod
     def from_scalars(
@@ -111,15 +140,17 @@ class FilterSettings:
         floor: float = 1e-8,
         measurement_size: int | None = None,
         Q_start: float | None = None,
+        relative_floor: float | None = None,
     ) -> FilterSettings:
         """P0 = P0 I with ``P0_goal_position`` on the goal's position entries, R = R I, Q = Q I.
 
         ``model`` gives the sizes and the goal's position entries; ``floor`` is the lower bound
-        of the non-goal entries. R has ``measurement_size`` rows (default: the state size, a
-        full-state measurement). ``Q_start`` sets Q_xi = Q_start I for an estimated start state
-        (default: None, the start noise, i.e. R, on the measured entries). Measured on R2 and
-        R4: Q_xi = 0 leaves the start state on the old plan after a switch (final err13 0.51
-        and 7.1 at noise 0), Q_xi = R ends at 0.0032 and 0.011.
+        of the non-goal entries and ``relative_floor`` the fraction of their initial guesses
+        below which they are not moved either (see the class). R has ``measurement_size`` rows
+        (default: the state size, a full-state measurement). ``Q_start`` sets Q_xi = Q_start I
+        for an estimated start state (default: None, the start noise, i.e. R, on the measured
+        entries). Measured on R2 and R4: Q_xi = 0 leaves the start state on the old plan after a
+        switch (final err13 0.51 and 7.1 at noise 0), Q_xi = R ends at 0.0032 and 0.011.
         """
         s = model.parameter_size
         n = model.state_size if measurement_size is None else int(measurement_size)
@@ -133,6 +164,7 @@ class FilterSettings:
             process_covariance=None if Q == 0.0 else float(Q) * np.eye(s),
             floor=float(floor),
             start_process_covariance=None if Q_start is None else float(Q_start) * np.eye(model.state_size),
+            relative_floor=relative_floor,
         )
 
     @classmethod
@@ -145,11 +177,13 @@ class FilterSettings:
         P0_goal_position: float | None = 10.0,
         Q: float = 0.0,
         floor: float = 1e-8,
+        relative_floor: float | None = None,
     ) -> FilterSettings:
         """Settings from the noise standard deviation of each measured entry: R = diag(sigma^2).
 
         ``model`` gives the sizes; ``P0_goal_position`` is the prior variance of the goal's
-        position entries and ``floor`` the lower bound of the non-goal entries.
+        position entries, ``floor`` and ``relative_floor`` the lower bounds of the non-goal
+        entries (see the class).
 
         ``sigma`` is one number or one per measured entry (``measurement`` as for the
         estimator). Defaults: P0 = 1e-4 on the dynamics parameters and weights (they are roughly
@@ -161,7 +195,9 @@ class FilterSettings:
         sigmas = np.broadcast_to(np.asarray(sigma, dtype=float), (size,))
         if not (np.all(np.isfinite(sigmas)) and np.all(sigmas > 0)):
             raise ValueError(f"sigma: expected positive numbers, got {sigma!r}")
-        settings = cls.from_scalars(model, P0, P0_goal_position, 1.0, Q, floor, measurement_size=size)
+        settings = cls.from_scalars(
+            model, P0, P0_goal_position, 1.0, Q, floor, measurement_size=size, relative_floor=relative_floor
+        )
         return replace(settings, measurement_covariance=np.diag(sigmas**2))
 
 
@@ -215,6 +251,8 @@ class EstimatorState:
             initial guess) of the last solve that did not converge; while updates keep failing,
             a solve with exactly these inputs is not made again (it would fail the same way).
             None after a successful update.
+        initial_theta: the initial guess of this run, to which the relative floor refers; None:
+            the estimator's ``initial_theta``.
     """
 
     step: int
@@ -228,6 +266,7 @@ class EstimatorState:
     detector: DetectorState | None = None
     initial_covariance: np.ndarray | None = None
     failed_problem: tuple | None = None
+    initial_theta: np.ndarray | None = None
 
 
 @dataclass
@@ -382,9 +421,14 @@ class ShiftingHorizonEstimator:
         self.innovation_gate = None if innovation_gate is None else float(innovation_gate)
         s = model.parameter_size
         self.initial_theta = finite_vector(initial_theta, s, "initial_theta")
-        self.filter_settings = _validated_filter(
+        settings = _validated_filter(
             filter_settings, s, self.measurement_size, model.state_size, list(self.measurement)
         )
+        settings = replace(
+            settings, relative_floor=resolved_relative_floor(settings.relative_floor, residual_convention)
+        )
+        #: The validated filter settings, their relative floor resolved for the convention.
+        self.filter_settings = settings
         self.solver = NewtonOCPSolver(model, self.dt, solver_options or ESTIMATOR_SOLVER_OPTIONS)
         self._detector_threshold = (
             memory.resolved_threshold(self.measurement_size) if isinstance(memory, AdaptiveMemory) else None
@@ -403,12 +447,21 @@ class ShiftingHorizonEstimator:
         """The state before any observation."""
         return EstimatorState(
             step=-1,
-            theta=apply_floor(self.initial_theta, self._non_goal, self.filter_settings.floor),
+            theta=self.floored(self.initial_theta, self.initial_theta),
             covariance=self.filter_settings.initial_covariance.copy(),
             observations=np.full((self.horizon + 1, self.measurement_size), np.nan),
             detector=DetectorState() if self.adaptive else None,
             initial_covariance=self.filter_settings.initial_covariance.copy(),
+            initial_theta=self.initial_theta.copy(),
         )
+
+    def floored(self, theta: np.ndarray, initial_theta: np.ndarray) -> np.ndarray:
+        """A copy of ``theta`` whose non-goal entries are kept at or above both floors: the
+        absolute one and the relative floor times the size of their ``initial_theta`` entry."""
+        settings = self.filter_settings
+        mask = self._non_goal
+        lower = np.maximum(settings.floor, settings.relative_floor * np.abs(initial_theta[mask]))
+        return apply_floor(theta, mask, lower)
 
     @property
     def adaptive(self) -> bool:
@@ -615,7 +668,8 @@ class ShiftingHorizonEstimator:
             # A rejected observation is also no start state for later windows.
             new_state.observations[step] = np.nan
             return finish(STATUS_SKIPPED_GATE, **solved)
-        new_theta = apply_floor(update.theta[:s], self._non_goal, settings.floor)
+        initial_theta = self.initial_theta if state.initial_theta is None else state.initial_theta
+        new_theta = self.floored(update.theta[:s], initial_theta)
         if not (_is_finite(new_theta) and _is_finite(update.covariance) and _is_psd(update.covariance)):
             return finish(STATUS_SKIPPED_UPDATE, **solved)
 
@@ -947,6 +1001,13 @@ def _validated_filter(
     floor = settings.floor
     if not (isinstance(floor, (int, float)) and np.isfinite(floor) and floor >= 0):
         raise ValueError(f"floor: expected a non-negative number, got {floor!r}")
+    relative_floor = settings.relative_floor
+    if relative_floor is not None and not (
+        isinstance(relative_floor, numbers.Real)
+        and not isinstance(relative_floor, bool)
+        and 0 <= relative_floor < 1
+    ):
+        raise ValueError(f"relative_floor: expected None or a number in [0, 1), got {relative_floor!r}")
     Q = settings.process_covariance
     n = measurement_size if start_size is None else start_size
     Q_xi = settings.start_process_covariance
@@ -978,4 +1039,5 @@ def _validated_filter(
         reanchor_inflation=None if inflation is None else float(inflation),
         start_process_covariance=_psd_matrix(Q_xi, n, "start_process_covariance", positive_definite=False),
         start_noise_covariance=start_noise,
+        relative_floor=None if relative_floor is None else float(relative_floor),
     )

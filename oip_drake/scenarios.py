@@ -307,7 +307,9 @@ class FilterSpec:
     entries of the goal's position (None: no replacement; it must be None when ``P0`` is a list,
     and in a file it defaults to null then). ``R`` is a scalar (R I) or the diagonal of R
     (n numbers, all > 0). ``Q`` is the scalar of Q = Q I; ``floor`` the lower bound of the non-goal
-    entries. ``R_start`` is the start state's noise covariance (``start_noise_covariance``), like
+    entries and ``relative_floor`` the fraction of their initial guesses below which they are not
+    moved either (None, the default: the estimator's default for the residual convention).
+    ``R_start`` is the start state's noise covariance (``start_noise_covariance``), like
     ``R`` a scalar or the diagonal; None (the default) means R.
     """
 
@@ -317,8 +319,9 @@ class FilterSpec:
     Q: float = DEFAULT_Q
     floor: float = DEFAULT_FLOOR
     R_start: float | tuple[float, ...] | None = None
+    relative_floor: float | None = None
 
-    KEYS = ("P0", "P0_goal_position", "R", "Q", "floor", "R_start")
+    KEYS = ("P0", "P0_goal_position", "R", "Q", "floor", "R_start", "relative_floor")
 
     def __post_init__(self) -> None:
         _set(self, "P0", _scalar_or_vector(self.P0, "filter.P0", positive=False))
@@ -336,6 +339,13 @@ class FilterSpec:
         _set(self, "R", _scalar_or_vector(self.R, "filter.R", positive=True))
         _set(self, "Q", _number(self.Q, "filter.Q", minimum=0.0, largest=MAX_MAGNITUDE))
         _set(self, "floor", _number(self.floor, "filter.floor", minimum=0.0))
+        if self.relative_floor is not None:
+            value = _number(self.relative_floor, "filter.relative_floor", minimum=0.0)
+            if not value < 1:
+                raise _fail(
+                    "filter.relative_floor", f"must be below 1 (a fraction of the guess), got {value}"
+                )
+            _set(self, "relative_floor", value)
         if self.R_start is not None:
             _set(self, "R_start", _scalar_or_vector(self.R_start, "filter.R_start", positive=True))
 
@@ -362,6 +372,8 @@ class FilterSpec:
         }
         if self.R_start is not None:
             result["R_start"] = plain(self.R_start)
+        if self.relative_floor is not None:
+            result["relative_floor"] = self.relative_floor
         return result
 
 
@@ -641,6 +653,7 @@ class Scenario:
             Q=spec.Q,
             floor=spec.floor,
             measurement_size=len(self.measurement_indices(model)),
+            relative_floor=spec.relative_floor,
         )
         if isinstance(spec.P0, tuple):
             settings = dataclasses.replace(settings, initial_covariance=np.diag(np.array(spec.P0)))

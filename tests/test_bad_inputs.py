@@ -4,6 +4,8 @@ Scenario files have their own table (tests/test_scenarios.py); this one covers t
 solvers, the filter settings, the estimator, the LeafSystems, the diagram builders and the CLI.
 """
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from conftest import default_guess
@@ -117,6 +119,18 @@ BAD_INPUTS = [
     ("R wrong size", lambda: estimator(filter_settings=settings(R=np.eye(3))), ValueError, "R"),
     ("Q indefinite", lambda: estimator(filter_settings=settings(Q_=-np.eye(24))), ValueError, "Q"),
     ("floor negative", lambda: estimator(filter_settings=settings(floor=-1.0)), ValueError, "floor"),
+    (
+        "relative floor of 1",
+        lambda: estimator(filter_settings=replace(settings(), relative_floor=1.0)),
+        ValueError,
+        "relative_floor",
+    ),
+    (
+        "relative floor a bool",
+        lambda: estimator(filter_settings=replace(settings(), relative_floor=True)),
+        ValueError,
+        "relative_floor",
+    ),
     ("filter settings type", lambda: estimator(filter_settings={"P0": 1e-7}), TypeError, "filter_settings"),
     # estimator
     ("estimator model type", lambda: estimator(model="quadrotor"), TypeError, "model"),

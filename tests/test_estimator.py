@@ -199,3 +199,72 @@ def test_a_solve_that_failed_is_not_repeated_from_the_same_inputs(quadrotor, r2_
     # starts from the re-anchored start state); the others repeat the second's inputs.
     assert len(skipping_solves) == len(solving_solves) - (failures - 2)
     assert solving_solves.count(True) == skipping_solves.count(True)
+
+
+# --- the relative floor ------------------------------------------------------------------------
+
+
+def test_relative_floor_keeps_each_non_goal_entry_above_its_fraction_of_the_guess(quadrotor, r2_states):
+    """A mass guessed 3x too large (true 1) with a wide prior: the filter brings it to about 1
+    with the absolute floor only; with relative_floor 0.5 it never goes below 1.5 and reaches it."""
+    from dataclasses import replace
+
+    guess = default_guess(quadrotor)
+    mass = quadrotor.parameter_layout.labels.index("mass")
+    guess[mass] = 3.0
+
+    def masses(relative_floor):
+        settings = FilterSettings.from_scalars(quadrotor, relative_floor=relative_floor)
+        P0 = settings.initial_covariance.copy()
+        P0[mass, mass] = 1e-2
+        estimator = ShiftingHorizonEstimator(
+            quadrotor, dt=0.15, horizon=100, memory=10, initial_theta=guess,
+            filter_settings=replace(settings, initial_covariance=P0),
+        )  # fmt: skip
+        reports = [estimator.update(r2_states[k]) for k in range(25)]
+        assert all(r.status == "updated" for r in reports[1:])
+        return np.array([r.theta[mass] for r in reports])
+
+    free, floored = masses(0.0), masses(0.5)
+    assert free.min() < 1.1
+    assert floored.min() == 1.5
+
+
+def test_relative_floor_default_depends_on_the_residual_convention(quadrotor):
+    from oip_drake.estimator import DEFAULT_RELATIVE_FLOOR
+
+    def resolved(convention, relative_floor=None):
+        return ShiftingHorizonEstimator(
+            quadrotor, dt=0.15, horizon=20, memory=10, initial_theta=default_guess(quadrotor),
+            filter_settings=FilterSettings.from_scalars(quadrotor, relative_floor=relative_floor),
+            residual_convention=convention,
+        ).filter_settings.relative_floor  # fmt: skip
+
+    assert resolved("paper") == DEFAULT_RELATIVE_FLOOR == 0.03
+    assert resolved("reference-code") == 0.0
+    assert resolved("reference-code", 0.2) == 0.2 and resolved("paper", 0.0) == 0.0
+
+
+def test_ocil_with_spread_guesses_keeps_solving_with_the_relative_floor(quadrotor, r2_states):
+    """OCIL on R2 with the stress test's +-25 % guess of seed 3: with the absolute floor alone an
+    entry (an inertia or the torque coefficient) reaches 1e-8 and updates are skipped (measured:
+    9); with the default relative floor the entries rest on 3 % of their guess and none is."""
+    from test_reliability import spread_guess
+
+    guess = spread_guess(quadrotor, 3)
+    non_goal = quadrotor.parameter_layout.non_goal_mask
+
+    def run_ocil(relative_floor):
+        estimator = ShiftingHorizonEstimator(
+            quadrotor, dt=0.15, horizon=100, memory=None, initial_theta=guess,
+            filter_settings=FilterSettings.from_scalars(quadrotor, relative_floor=relative_floor),
+        )  # fmt: skip
+        reports = [estimator.update(r2_states[k]) for k in range(100)]
+        thetas = np.array([r.theta[non_goal] for r in reports])
+        return sum(r.status.startswith("skipped") for r in reports), thetas
+
+    skipped, thetas = run_ocil(0.0)
+    assert skipped > 0 and (thetas <= 1e-8).any()
+    skipped, thetas = run_ocil(None)
+    lower = 0.03 * np.abs(guess[non_goal])
+    assert skipped == 0 and (thetas >= lower).all() and (thetas == lower).any()

@@ -277,6 +277,9 @@ BAD_INPUTS = [
     ("filter.Q", -1, "filter.Q:"),
     ("filter.floor", -1e-8, "filter.floor:"),
     ("filter.floor", math.nan, "filter.floor:"),
+    ("filter.relative_floor", -0.01, "filter.relative_floor:"),
+    ("filter.relative_floor", 1.0, "filter.relative_floor: must be below 1"),
+    ("filter.relative_floor", "3 %", "filter.relative_floor:"),
     ("residual_convention", "ref", "residual_convention:"),
     ("residual_convention", None, "residual_convention:"),
     # values a new user mistyped: each fails before the run, naming the field
@@ -393,7 +396,12 @@ def scenarios(draw):
         ),
         initial_guess=guess,
         filter=FilterSpec(
-            P0=p0, P0_goal_position=p0_goal, R=r, Q=draw(non_negative), floor=draw(non_negative)
+            P0=p0,
+            P0_goal_position=p0_goal,
+            R=r,
+            Q=draw(non_negative),
+            floor=draw(non_negative),
+            relative_floor=draw(st.none() | st.floats(min_value=0.0, max_value=0.99)),
         ),
         residual_convention=draw(st.sampled_from(["paper", "reference-code"])),
     )

@@ -250,3 +250,21 @@ def test_observations_before_the_first_noisy_step_are_exact():
     np.testing.assert_array_equal(
         known.observation[1:] - known.true_state[1:], noisy.observation[1:] - noisy.true_state[1:]
     )
+
+
+def test_the_relative_floor_refers_to_the_initial_guess_set_in_the_context(quadrotor):
+    """A context's initial theta (a parameter) is the guess the relative floor refers to."""
+    scenario = reference_scenario("r2")
+    estimator = IntentionEstimator(
+        quadrotor, dt=0.15, horizon=100, memory=10, initial_theta=scenario.initial_theta(quadrotor),
+        filter_settings=scenario.filter_settings(quadrotor),
+    )  # fmt: skip
+    context = estimator.CreateDefaultContext()
+    guess = scenario.initial_theta(quadrotor)
+    guess[quadrotor.parameter_layout.labels.index("mass")] = 4.0
+    estimator.set_initial_theta(context, guess)
+    state = estimator.initial_state(context)
+    np.testing.assert_array_equal(state.initial_theta, guess)
+    np.testing.assert_array_equal(state.theta, guess)
+    lower = estimator.estimator.floored(np.zeros_like(guess), state.initial_theta)
+    assert lower[quadrotor.parameter_layout.labels.index("mass")] == 0.03 * 4.0

@@ -11,7 +11,6 @@ from pydrake.systems.framework import BasicVector, LeafSystem
 
 from oip_drake import estimator as core
 from oip_drake.adaptive_memory import AdaptiveMemory
-from oip_drake.ekf import apply_floor
 from oip_drake.estimator import EstimatorState, FilterSettings, ShiftingHorizonEstimator, UpdateReport
 from oip_drake.model import ControlModel
 from oip_drake.ocp import NewtonOptions
@@ -301,15 +300,13 @@ class IntentionEstimator(LeafSystem):
 
     def initial_state(self, context) -> EstimatorState:
         """The estimator state before any observation, from the parameters in ``context``."""
-        theta = apply_floor(
-            self.get_initial_theta(context),
-            self.model.parameter_layout.non_goal_mask,
-            self.estimator.filter_settings.floor,
-        )
+        initial_theta = self.get_initial_theta(context)
+        theta = self.estimator.floored(initial_theta, initial_theta)
         covariance = self.get_initial_covariance(context)
         return replace(
-            self.estimator.initial_state(), theta=theta, covariance=covariance, initial_covariance=covariance
-        )
+            self.estimator.initial_state(), theta=theta, covariance=covariance, initial_covariance=covariance,
+            initial_theta=initial_theta,
+        )  # fmt: skip
 
     # --- state and outputs ------------------------------------------------------------------
 
