@@ -277,6 +277,10 @@ def _add_replay_parser(commands) -> None:
         "--P0-goal", type=float, default=None, help="P0 on the goal's position entries (default: 0.01)"
     )
     replay.add_argument("--R", type=float, default=None, help="measurement variance, R = R I (default: 1e-4)")
+    replay.add_argument(
+        "--start-state", choices=("estimated", "observed"), default="estimated",
+        help="where each window's OCP starts (default: estimated)",
+    )  # fmt: skip
 
 
 def _column_map(text: str | None) -> dict | None:
@@ -319,6 +323,7 @@ def _replay(arguments) -> Path:
         memory=getattr(arguments, "memory", replay.DEFAULT_MEMORY),
         initial_goal=arguments.initial_goal,
         true_goal=arguments.true_goal,
+        start_state=arguments.start_state,
         **filter_values,
     )
     results = replay.replay(

@@ -31,6 +31,7 @@ from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput, MatrixGain, TrajectorySource, VectorLogSink
 from pydrake.trajectories import PiecewisePolynomial
 
+from oip_drake.estimator import resolved_relative_floor
 from oip_drake.measurement import selection_matrix
 from oip_drake.model import ControlModel
 from oip_drake.ocp import NewtonOptions
@@ -125,7 +126,8 @@ def structure_key(scenario: Scenario) -> tuple:
     return (
         scenario.model, scenario.dt, scenario.horizon, scenario.memory, scenario.noise.kind,
         scenario.noise.sigma, scenario.noise.first_step, settings.R, settings.Q, settings.floor,
-        settings.R_start, settings.relative_floor, scenario.residual_convention, scenario.measurement,
+        settings.R_start, resolved_relative_floor(settings.relative_floor, scenario.residual_convention),
+        scenario.residual_convention, scenario.measurement,
         len(scenario.goal_schedule), scenario.start_state,
     )  # fmt: skip
 

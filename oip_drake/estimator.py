@@ -57,18 +57,18 @@ ESTIMATOR_SOLVER_OPTIONS = NewtonOptions(
 #: inertia, a coefficient or a weight stays at or above 3 % of its initial guess. Measured with
 #: +-25 % guesses, OCIL (full horizon), where the filter drove an inertia or the torque
 #: coefficient to the absolute floor 1e-8 and the solves then failed:
-#: - 18 trials of the timing study (R2 schedule; 16 reached the floor): skipped updates 91 -> 0,
-#:   updates over 150 ms 27 -> 0, median final err13 3.74 -> 2.86 (0.001, 0.01 and 0.05 also
-#:   skipped none);
-#: - the 20-seed R3 stress run: runs with skipped updates 8 -> 1, median final err13 15.6 -> 5.7
-#:   (0.01: 4 runs, 8.9; 0.1: 1 run, 7.1; 0.2: none, 8.2 with 6 runs above 10).
-#: The shifting horizon (T_m = 10) did not come near it in these runs.
+#: - the timing study (R2 schedule, 100 trials): skipped updates 203 (in 27 trials) -> 0, updates
+#:   over 150 ms 0.54 % -> 0, median final err13 2.92 -> 2.70 (0.001, 0.01 and 0.05 also skipped
+#:   none on 18 of its trials);
+#: - the 20-seed R3 stress run: runs with skipped updates 2 -> 1, median final err13 10.2 -> 5.69.
+#:   0.01 left 4 runs skipping (a floor can itself make solves fail), 0.1 1 run (median 7.1),
+#:   0.2 none but 6 runs above err13 10. 3 % was chosen on these runs.
 DEFAULT_RELATIVE_FLOOR = 0.03
 
 
 def resolved_relative_floor(relative_floor: float | None, residual_convention: str) -> float:
-    """The relative floor in use: ``relative_floor``, or for None the convention's default
-    (:data:`DEFAULT_RELATIVE_FLOOR` for "paper", 0 for "reference-code")."""
+    """The relative floor in use: ``relative_floor``, or for None the default of
+    ``residual_convention`` (:data:`DEFAULT_RELATIVE_FLOOR` for "paper", 0 for "reference-code")."""
     if relative_floor is not None:
         return float(relative_floor)
     return DEFAULT_RELATIVE_FLOOR if residual_convention == "paper" else 0.0
@@ -427,7 +427,8 @@ class ShiftingHorizonEstimator:
         settings = replace(
             settings, relative_floor=resolved_relative_floor(settings.relative_floor, residual_convention)
         )
-        #: The validated filter settings, their relative floor resolved for the convention.
+        #: The validated filter settings, their relative floor resolved for the convention (so
+        #: reusing them for an estimator of the other convention carries this value over).
         self.filter_settings = settings
         self.solver = NewtonOCPSolver(model, self.dt, solver_options or ESTIMATOR_SOLVER_OPTIONS)
         self._detector_threshold = (

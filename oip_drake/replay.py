@@ -23,7 +23,7 @@ from pydrake.systems.analysis import Simulator
 
 from oip_drake.adaptive_memory import AdaptiveMemory, memory_json
 from oip_drake.diagrams import build_replay_diagram, logged
-from oip_drake.estimator import FilterSettings
+from oip_drake.estimator import FilterSettings, resolved_relative_floor
 from oip_drake.measurement import measurement_indices
 from oip_drake.model import ControlModel
 from oip_drake.models import get_model
@@ -68,6 +68,11 @@ class ReplaySettings:
             model's default.
         true_goal: the known goal (position entries or the full goal), or None.
         residual_convention: "paper" or "reference-code".
+        start_state: where each window's OCP starts, "estimated" (jointly with theta) or
+            "observed" (the observation there, unmeasured entries filled).
+        relative_floor: the fraction of its initial guess below which no non-goal entry of theta
+            is moved (see :class:`~oip_drake.estimator.FilterSettings`); None: the convention's
+            default (3 % with "paper", 0 with "reference-code").
     """
 
     dt: float | None = None
@@ -84,6 +89,8 @@ class ReplaySettings:
     initial_goal: Sequence[float] | None = None
     true_goal: Sequence[float] | None = None
     residual_convention: str = "paper"
+    start_state: str = "estimated"
+    relative_floor: float | None = None
 
 
 @dataclass
@@ -219,8 +226,16 @@ class ReplayResults:
             "interpolation": sampled.interpolation,
             "velocities": sampled.velocities,
             "window": None if settings.window is None else list(settings.window),
-            "filter": {"P0": settings.P0, "P0_goal_position": settings.P0_goal_position, "R": settings.R},
+            "filter": {
+                "P0": settings.P0,
+                "P0_goal_position": settings.P0_goal_position,
+                "R": settings.R,
+                "relative_floor": resolved_relative_floor(
+                    settings.relative_floor, settings.residual_convention
+                ),
+            },
             "residual_convention": settings.residual_convention,
+            "start_state": settings.start_state,
             "timing": sampled.timing.to_dict(),
             "steps": list(range(self.steps)),
             "times": plain(sampled.times[: self.steps]),
@@ -337,12 +352,12 @@ def replay(
     sampled = sampled.head(steps)
     filter_settings = FilterSettings.from_scalars(
         model, P0=settings.P0, P0_goal_position=settings.P0_goal_position, R=settings.R,
-        measurement_size=len(indices), Q_start=settings.Q_start,
+        measurement_size=len(indices), Q_start=settings.Q_start, relative_floor=settings.relative_floor,
     )  # fmt: skip
     estimator = IntentionEstimator(
         model, dt=dt, horizon=horizon, memory=settings.memory, initial_theta=theta,
         filter_settings=filter_settings, residual_convention=settings.residual_convention,
-        measurement=indices,
+        measurement=indices, start_state=settings.start_state,
     )  # fmt: skip
     handles = build_replay_diagram(sampled, estimator)
     context = handles.diagram.CreateDefaultContext()

@@ -340,11 +340,7 @@ class FilterSpec:
         _set(self, "Q", _number(self.Q, "filter.Q", minimum=0.0, largest=MAX_MAGNITUDE))
         _set(self, "floor", _number(self.floor, "filter.floor", minimum=0.0))
         if self.relative_floor is not None:
-            value = _number(self.relative_floor, "filter.relative_floor", minimum=0.0)
-            if not value < 1:
-                raise _fail(
-                    "filter.relative_floor", f"must be below 1 (a fraction of the guess), got {value}"
-                )
+            value = _number(self.relative_floor, "filter.relative_floor", minimum=0.0, below=1.0)
             _set(self, "relative_floor", value)
         if self.R_start is not None:
             _set(self, "R_start", _scalar_or_vector(self.R_start, "filter.R_start", positive=True))

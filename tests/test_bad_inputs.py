@@ -125,6 +125,15 @@ BAD_INPUTS = [
         ValueError,
         "relative_floor",
     ),
+    *[
+        (
+            f"relative floor {value!r}",
+            lambda value=value: estimator(filter_settings=replace(settings(), relative_floor=value)),
+            ValueError,
+            "relative_floor",
+        )
+        for value in (-0.1, float("nan"), "0.1")
+    ],
     (
         "relative floor a bool",
         lambda: estimator(filter_settings=replace(settings(), relative_floor=True)),

@@ -122,6 +122,9 @@ def test_resume_after_an_interruption_computes_only_the_missing_trials(tmp_path)
         # scenario dict is the same, its estimator settings are not.
         ("estimator_settings", lambda record: record["estimator_settings"]["solver_options"].update(
             max_iterations=1)),
+        # A record made with the absolute floor alone (before the relative floor, or with it off).
+        ("estimator_settings", lambda record: record["estimator_settings"].update(relative_floor=0.0)),
+        ("estimator_settings", lambda record: record["estimator_settings"].pop("relative_floor")),
     ],
 )  # fmt: skip
 def test_resume_runs_again_a_trial_made_with_other_settings(tmp_path, capsys, field, change):

@@ -278,7 +278,7 @@ BAD_INPUTS = [
     ("filter.floor", -1e-8, "filter.floor:"),
     ("filter.floor", math.nan, "filter.floor:"),
     ("filter.relative_floor", -0.01, "filter.relative_floor:"),
-    ("filter.relative_floor", 1.0, "filter.relative_floor: must be below 1"),
+    ("filter.relative_floor", 1.0, "filter.relative_floor: expected a number in [0, 1)"),
     ("filter.relative_floor", "3 %", "filter.relative_floor:"),
     ("residual_convention", "ref", "residual_convention:"),
     ("residual_convention", None, "residual_convention:"),

@@ -252,19 +252,31 @@ def test_observations_before_the_first_noisy_step_are_exact():
     )
 
 
-def test_the_relative_floor_refers_to_the_initial_guess_set_in_the_context(quadrotor):
-    """A context's initial theta (a parameter) is the guess the relative floor refers to."""
-    scenario = reference_scenario("r2")
-    estimator = IntentionEstimator(
-        quadrotor, dt=0.15, horizon=100, memory=10, initial_theta=scenario.initial_theta(quadrotor),
-        filter_settings=scenario.filter_settings(quadrotor),
+def test_updates_floor_against_the_guess_set_in_the_context(quadrotor, r2_states):
+    """The relative floor refers to the context's initial theta (a parameter), not to the guess
+    the system was built with: a mass guessed 3x too large in the context (built with the true
+    mass 1), a wide prior on it and relative_floor 0.5 stop the mass at 1.5, not at 0.5."""
+    from dataclasses import replace
+
+    from conftest import default_guess
+
+    mass = quadrotor.parameter_layout.labels.index("mass")
+    built = default_guess(quadrotor)
+    settings = FilterSettings.from_scalars(quadrotor, relative_floor=0.5)
+    P0 = settings.initial_covariance.copy()
+    P0[mass, mass] = 1e-2
+    system = IntentionEstimator(
+        quadrotor, dt=0.15, horizon=100, memory=10, initial_theta=built,
+        filter_settings=replace(settings, initial_covariance=P0),
     )  # fmt: skip
-    context = estimator.CreateDefaultContext()
-    guess = scenario.initial_theta(quadrotor)
-    guess[quadrotor.parameter_layout.labels.index("mass")] = 4.0
-    estimator.set_initial_theta(context, guess)
-    state = estimator.initial_state(context)
+    context = system.CreateDefaultContext()
+    guess = built.copy()
+    guess[mass] = 3.0
+    system.set_initial_theta(context, guess)
+    state = system.current_state(context)
     np.testing.assert_array_equal(state.initial_theta, guess)
-    np.testing.assert_array_equal(state.theta, guess)
-    lower = estimator.estimator.floored(np.zeros_like(guess), state.initial_theta)
-    assert lower[quadrotor.parameter_layout.labels.index("mass")] == 0.03 * 4.0
+    masses = []
+    for k in range(25):
+        state, report = system.estimator.advance(state, r2_states[k])
+        masses.append(report.theta[mass])
+    assert min(masses) == 1.5
