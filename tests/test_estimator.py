@@ -160,10 +160,11 @@ def test_bad_filter_matrices_are_rejected(quadrotor, P0, R, message):
 
 
 def test_a_solve_that_failed_is_not_repeated_from_the_same_inputs(quadrotor, r2_states, monkeypatch):
-    """OCIL with a solver capped at two warm iterations fails after R2's first switch; after a
-    failure its window, theta and start state do not move, so the next update would solve the
-    same problem from the same guess. Skipping that solve changes nothing but the work: every
-    report's status, theta and covariance equal those of an estimator that solves it again."""
+    """OCIL with a solver capped at two warm iterations (and the absolute floor alone) fails
+    after R2's first switch; after a failure its window, theta and start state do not move, so
+    the next update would solve the same problem from the same guess. Skipping that solve
+    changes nothing but the work: every report's status, theta and covariance equal those of an
+    estimator that solves it again."""
     import oip_drake.estimator as core
     from oip_drake.ocp import NewtonOCPSolver, NewtonOptions
 
@@ -180,7 +181,7 @@ def test_a_solve_that_failed_is_not_repeated_from_the_same_inputs(quadrotor, r2_
     def run_ocil():
         estimator = ShiftingHorizonEstimator(
             quadrotor, dt=0.15, horizon=40, memory=None, initial_theta=default_guess(quadrotor),
-            filter_settings=FilterSettings.from_scalars(quadrotor),
+            filter_settings=FilterSettings.from_scalars(quadrotor, relative_floor=0.0),
             solver_options=NewtonOptions(max_iterations=3, warm_max_iterations=2),
         )  # fmt: skip
         solves.clear()

@@ -38,9 +38,10 @@ def test_noisy_observations_find_the_goal_only_with_the_estimated_start(quadroto
     err_estimated = goal_errors(quadrotor, estimated, R2_SCHEDULE)[0]
     err_observed = goal_errors(quadrotor, observed, R2_SCHEDULE)[0]
     assert sum(r.status != "updated" for r in estimated[1:]) == 0
-    # Measured: 0.013 (estimated) against 51 (observed, 33 updates skipped).
+    # Measured: 0.0128 (estimated) against 0.067 (observed, no update skipped; with the absolute
+    # floor alone the observed start skipped 33 updates and ended at 51).
     assert err_estimated[-1] < 0.1, err_estimated[-1]
-    assert err_observed[-1] > 10 * err_estimated[-1]
+    assert err_observed[-1] > 3 * err_estimated[-1]
     last = estimated[-1]
     assert abs(np.linalg.norm(last.start_state[6:10]) - 1.0) < 1e-12
     # The filtered current state is closer to the truth than the observation's noise.
