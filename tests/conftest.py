@@ -46,6 +46,20 @@ def default_guess(model):
     return theta
 
 
+def wide_mass_prior(model, relative_floor):
+    """The default filter settings with ``relative_floor`` and a wide prior (1e-2) on the mass,
+    so that the filter moves the mass far within a few updates (the relative-floor tests)."""
+    from dataclasses import replace
+
+    from oip_drake.estimator import FilterSettings
+
+    settings = FilterSettings.from_scalars(model, relative_floor=relative_floor)
+    mass = model.parameter_layout.labels.index("mass")
+    P0 = settings.initial_covariance.copy()
+    P0[mass, mass] = 1e-2
+    return replace(settings, initial_covariance=P0)
+
+
 def goal_errors(model, reports, schedule):
     """err13 and err3 of each report against the goal in force at its step."""
     full_schedule = [(step, model.goal_from_position(goal)) for step, goal in schedule]

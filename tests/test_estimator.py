@@ -208,19 +208,16 @@ def test_a_solve_that_failed_is_not_repeated_from_the_same_inputs(quadrotor, r2_
 def test_relative_floor_keeps_each_non_goal_entry_above_its_fraction_of_the_guess(quadrotor, r2_states):
     """A mass guessed 3x too large (true 1) with a wide prior: the filter brings it to about 1
     with the absolute floor only; with relative_floor 0.5 it never goes below 1.5 and reaches it."""
-    from dataclasses import replace
+    from conftest import wide_mass_prior
 
     guess = default_guess(quadrotor)
     mass = quadrotor.parameter_layout.labels.index("mass")
     guess[mass] = 3.0
 
     def masses(relative_floor):
-        settings = FilterSettings.from_scalars(quadrotor, relative_floor=relative_floor)
-        P0 = settings.initial_covariance.copy()
-        P0[mass, mass] = 1e-2
         estimator = ShiftingHorizonEstimator(
             quadrotor, dt=0.15, horizon=100, memory=10, initial_theta=guess,
-            filter_settings=replace(settings, initial_covariance=P0),
+            filter_settings=wide_mass_prior(quadrotor, relative_floor),
         )  # fmt: skip
         reports = [estimator.update(r2_states[k]) for k in range(25)]
         assert all(r.status == "updated" for r in reports[1:])

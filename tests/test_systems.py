@@ -256,18 +256,13 @@ def test_updates_floor_against_the_guess_set_in_the_context(quadrotor, r2_states
     """The relative floor refers to the context's initial theta (a parameter), not to the guess
     the system was built with: a mass guessed 3x too large in the context (built with the true
     mass 1), a wide prior on it and relative_floor 0.5 stop the mass at 1.5, not at 0.5."""
-    from dataclasses import replace
-
-    from conftest import default_guess
+    from conftest import default_guess, wide_mass_prior
 
     mass = quadrotor.parameter_layout.labels.index("mass")
     built = default_guess(quadrotor)
-    settings = FilterSettings.from_scalars(quadrotor, relative_floor=0.5)
-    P0 = settings.initial_covariance.copy()
-    P0[mass, mass] = 1e-2
     system = IntentionEstimator(
         quadrotor, dt=0.15, horizon=100, memory=10, initial_theta=built,
-        filter_settings=replace(settings, initial_covariance=P0),
+        filter_settings=wide_mass_prior(quadrotor, 0.5),
     )  # fmt: skip
     context = system.CreateDefaultContext()
     guess = built.copy()
