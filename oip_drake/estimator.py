@@ -30,7 +30,7 @@ from oip_drake.adaptive_memory import AdaptiveMemory, DetectorState, detect, mat
 from oip_drake.ekf import apply_floor, kalman_update
 from oip_drake.measurement import measurement_indices
 from oip_drake.model import ControlModel
-from oip_drake.ocp import NewtonOCPSolver, NewtonOptions
+from oip_drake.ocp import NewtonOCPSolver, NewtonOptions, OCPSolution
 from oip_drake.pdp import PDPError, SolutionPass, predicted_solution, solution_sensitivity
 from oip_drake.validation import finite_vector, is_count, positive_number
 
@@ -42,8 +42,10 @@ START_STATES = ("estimated", "observed")
 
 #: The estimator's Newton settings. Warm-started solves converge in 1-4 iterations on clean data
 #: and in up to about 40 under noise, so a warm solve still unconverged after 40 is counted as
-#: failed (the update is skipped). Cold solves (the first one, and after a failed solve) from a
-#: noisy start state need up to about 130 (measured at uniform noise 1.0), so they may take 300.
+#: failed (and retried, see ShiftingHorizonEstimator._retried_solve). Cold solves (the first one,
+#: and the retries) from a noisy start state mostly converge within about 130 iterations
+#: (measured at uniform noise 1.0), so they may take 300; a few from a tilted or tumbling start
+#: state do not converge in 300 from the held start state and do from the line to the goal.
 #: The estimator keeps the "hold" cold state guess and no short-step rule: the solver's
 #: defaults ("line", short_step 0.2) need fewer iterations on the bench's cold solves, but in the
 #: noise study (100 trials per setting) they skipped more updates at the strongest noise (OCIL:
@@ -52,6 +54,20 @@ START_STATES = ("estimated", "observed")
 ESTIMATOR_SOLVER_OPTIONS = NewtonOptions(
     max_iterations=300, warm_max_iterations=40, cold_state_guess="hold", short_step=0.0
 )
+
+#: The last retry of a failed solve follows the path from the last solution's (theta, start
+#: state) to the update's in this many steps; a step that fails is halved, at most
+#: CONTINUATION_HALVINGS times along the whole path (at most 35 warm solves).
+CONTINUATION_STEPS = 4
+CONTINUATION_HALVINGS = 3
+
+#: The retries of a failed solve, in their order (ShiftingHorizonEstimator._retried_solve). The
+#: studies record it with each trial, so that a resumed study runs again what other rules made.
+FAILED_SOLVE_RETRIES = {
+    "order": ["cold", "other-state-guess", "continuation"],
+    "continuation_steps": CONTINUATION_STEPS,
+    "continuation_halvings": CONTINUATION_HALVINGS,
+}
 
 #: The relative floor of the paper convention (FilterSettings.relative_floor None): a mass, an
 #: inertia, a coefficient or a weight stays at or above 3 % of its initial guess. Measured with
@@ -431,6 +447,15 @@ class ShiftingHorizonEstimator:
         #: reusing them for an estimator of the other convention carries this value over).
         self.filter_settings = settings
         self.solver = NewtonOCPSolver(model, self.dt, solver_options or ESTIMATOR_SOLVER_OPTIONS)
+        other_guess = "hold" if self.solver.options.cold_state_guess == "line" else "line"
+        #: The solver of the retry from the other cold state guess: the straight line to the
+        #: goal ("hold" where the options say "line"); None for models whose goal is not of the
+        #: state's size, where the solver's "line" is "hold".
+        self._other_guess_solver = None
+        if model.goal_size == model.state_size:
+            self._other_guess_solver = NewtonOCPSolver(
+                model, self.dt, replace(self.solver.options, cold_state_guess=other_guess)
+            )
         self._detector_threshold = (
             memory.resolved_threshold(self.measurement_size) if isinstance(memory, AdaptiveMemory) else None
         )
@@ -556,7 +581,7 @@ class ShiftingHorizonEstimator:
         if state.failed_solves > 0 and _same_problem(problem, state.failed_problem):
             # Rule: the solver is deterministic, so a solve that failed to converge fails
             # again from the same inputs, and with a failure before this update it is not
-            # retried cold (OCIL after a failure: its window, theta and start state do not
+            # retried (OCIL after a failure: its window, theta and start state do not
             # move); the update is skipped without solving, as it would be.
             timings["ocp"] = time.perf_counter() - tic
             return finish(
@@ -573,12 +598,16 @@ class ShiftingHorizonEstimator:
                 new_state.failed_problem = tuple(
                     part.copy() if isinstance(part, np.ndarray) else part for part in problem
                 )
-            if not solution.converged and guess_states is not None and state.failed_solves == 0:
-                # Rule: the first warm solve that fails is retried once cold (from the model's
-                # nominal input): after a large correction the shifted solution can be a worse
-                # start. Later failures in a row are not retried (each retry costs a cold solve).
-                solution = self.solver.solve(theta, start_state, horizon, parameter_sensitivity=True)
-                iterations += solution.iterations
+            if not solution.converged and state.failed_solves == 0:
+                # Rule: the first failed solve after a successful update (or the first solve)
+                # is retried in the same update (see _retried_solve). Later failures in a row
+                # are not retried, which bounds their cost.
+                retried, retry_iterations = self._retried_solve(
+                    state, guess_states is not None, window_start, theta, start_state, horizon
+                )
+                iterations += retry_iterations
+                if retried is not None:
+                    solution = retried
         except np.linalg.LinAlgError:
             return finish(STATUS_SKIPPED_SOLVER, converged=False)
         timings["ocp"] = time.perf_counter() - tic
@@ -808,6 +837,91 @@ class ShiftingHorizonEstimator:
         if not all(np.isfinite(part).all() for part in guess):
             return None, None, None
         return guess
+
+    def _retried_solve(
+        self, state: EstimatorState, warm: bool, window_start: int, theta: np.ndarray,
+        start_state: np.ndarray, horizon: int,
+    ) -> tuple[OCPSolution | None, int]:  # fmt: skip
+        """The retries of a failed solve, in this order until one converges:
+
+        1. cold with the solver's own state guess, when the failed solve was warm (after a
+           large correction the shifted solution can be a worse start);
+        2. cold with the other state guess (see ``_other_guess_solver``): noisy start states
+           with a tilted or tumbling attitude need the straight line to the goal where the held
+           start state does not converge;
+        3. by continuation from the last solution (:meth:`_continued_solve`), when the failed
+           solve was warm: it stays on that solution's branch, where a cold solve may land in
+           another local minimum.
+
+        A retry that raises LinAlgError counts as failed. Returns the last retry's solution
+        (None if no retry returned one) and the solver iterations spent.
+        """
+        cold_solvers = [self.solver] if warm else []
+        if self._other_guess_solver is not None:
+            cold_solvers.append(self._other_guess_solver)
+        solution, iterations = None, 0
+        for solver in cold_solvers:
+            try:
+                solution = solver.solve(theta, start_state, horizon, parameter_sensitivity=True)
+            except np.linalg.LinAlgError:
+                continue
+            iterations += solution.iterations
+            if solution.converged:
+                return solution, iterations
+        if warm:
+            continued, continued_iterations = self._continued_solve(
+                state, window_start, theta, start_state, horizon
+            )
+            iterations += continued_iterations
+            if continued is not None:
+                solution = continued
+        return solution, iterations
+
+    def _continued_solve(
+        self, state: EstimatorState, window_start: int, theta: np.ndarray, start_state: np.ndarray,
+        horizon: int,
+    ) -> tuple[OCPSolution | None, int]:  # fmt: skip
+        """The OCP of (``theta``, ``start_state``) solved by continuation from the last solution.
+
+        The last solution's tail from ``window_start`` on is optimal for its own theta from its
+        own state there (the final time is fixed). Each continuation step moves theta and the
+        start state a fraction of the way to this update's (the state's quaternion, if any,
+        interpolated and normalised), warm-started from the step before; a step that fails is
+        retried at half the length, at most CONTINUATION_HALVINGS times along the whole path
+        (so at most 35 solves with the defaults). Returns the last solve (converged only if the
+        path was followed to its end; None if a solve raised LinAlgError) and the solver
+        iterations spent.
+        """
+        warm = state.warm_start
+        offset = window_start - warm.window_start
+        source_theta, source_start = warm.riccati.theta, warm.states[offset]
+        states, controls = warm.states[offset:], warm.controls[offset:]
+        costates = warm.costates[offset:]
+        reached, increment, iterations = 0.0, 1.0 / CONTINUATION_STEPS, 0
+        while True:
+            target = min(1.0, reached + increment)
+            if target == 1.0:
+                path_theta, path_start = theta, start_state
+            else:
+                path_theta = source_theta + target * (theta - source_theta)
+                path_start = self.model.normalised_state(source_start + target * (start_state - source_start))
+            try:
+                solution = self.solver.solve(
+                    path_theta, path_start, horizon, initial_controls=controls, initial_states=states,
+                    initial_costates=costates, parameter_sensitivity=target == 1.0,
+                )  # fmt: skip
+            except np.linalg.LinAlgError:
+                return None, iterations
+            iterations += solution.iterations
+            if solution.converged and target == 1.0:
+                return solution, iterations
+            if solution.converged:
+                reached = target
+                states, controls, costates = solution.states, solution.controls, solution.costates
+                continue
+            increment /= 2.0
+            if increment < 1.0 / (CONTINUATION_STEPS * 2**CONTINUATION_HALVINGS):
+                return solution, iterations
 
     def _report(self, step: int, status: str, state: EstimatorState) -> UpdateReport:
         goal = state.theta[self.model.parameter_layout.goal_slice].copy()

@@ -1,5 +1,7 @@
 """The whole pipeline against the reference code's numbers (docs/reproduction.md) and convergence."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from conftest import R2_SCHEDULE, R3_SCHEDULE, default_guess, goal_errors
@@ -196,10 +198,69 @@ def test_a_solve_that_failed_is_not_repeated_from_the_same_inputs(quadrotor, r2_
     assert failures >= 5 and updated >= 5 and [r.status for r in skipping] == [r.status for r in solving]
     for a, b in zip(skipping, solving, strict=True):
         assert np.array_equal(a.theta, b.theta) and np.array_equal(a.covariance, b.covariance), a.step
-    # Of the failures in a row the first two solve (the first also retries cold, the second
-    # starts from the re-anchored start state); the others repeat the second's inputs.
+    # Of the failures in a row the first two solve (the first also retries, the second starts
+    # from the re-anchored start state); the others repeat the second's inputs.
     assert len(skipping_solves) == len(solving_solves) - (failures - 2)
     assert solving_solves.count(True) == skipping_solves.count(True)
+
+
+def test_a_first_solve_that_fails_from_the_held_start_is_retried_from_the_line_to_the_goal(quadrotor):
+    """A noisy first observation with a tilted, tumbling attitude (OCIL, T = 80, noise study
+    style): the cold solve from the start state held over the horizon does not converge (measured:
+    not in 300 iterations), the retry from the straight line to the goal does (59), so the first
+    update is made where it used to be skipped. Capped at 100 iterations for a wide margin."""
+    from oip_drake.estimator import ESTIMATOR_SOLVER_OPTIONS
+
+    start = quadrotor.normalised_state(
+        np.array([-0.36, -0.53, -0.88, 0.24, 0.3, 0.11, 0.77, 0.41, -0.33, 0.35, -0.16, -0.75, 0.65])
+    )
+    estimator = ShiftingHorizonEstimator(
+        quadrotor, dt=0.15, horizon=80, memory=None, initial_theta=default_guess(quadrotor),
+        filter_settings=FilterSettings.from_scalars(quadrotor),
+        solver_options=replace(ESTIMATOR_SOLVER_OPTIONS, max_iterations=100),
+    )  # fmt: skip
+    assert estimator.solver.options.cold_state_guess == "hold"
+    estimator.update(start)
+    report = estimator.update(start)
+    assert report.status == "updated"
+    assert report.solver_iterations > 100
+
+
+def test_a_failed_solve_is_retried_by_continuation_from_the_last_solution(quadrotor, r2_states, monkeypatch):
+    """R2 (T_m = 10) with the warm solve of update 12 and both its cold retries made to fail:
+    the continuation from update 11's solution reaches the optimum the warm solve reaches, so
+    the update equals the unforced one (theta to 1e-8)."""
+    from oip_drake.ocp import NewtonOCPSolver
+
+    def run(forced_step):
+        estimator = ShiftingHorizonEstimator(
+            quadrotor, dt=0.15, horizon=100, memory=10, initial_theta=default_guess(quadrotor),
+            filter_settings=FilterSettings.from_scalars(quadrotor),
+        )  # fmt: skip
+        calls = []
+        solve = NewtonOCPSolver.solve
+
+        def failing(self, theta, initial_state, horizon, **kwargs):
+            solution = solve(self, theta, initial_state, horizon, **kwargs)
+            forced = estimator.state.step + 1 == forced_step
+            first, cold = not calls, kwargs.get("initial_states") is None
+            if forced:
+                calls.append(cold)
+            if forced and (first or cold):
+                return replace(solution, converged=False)
+            return solution
+
+        monkeypatch.setattr(NewtonOCPSolver, "solve", failing)
+        reports = [estimator.update(r2_states[k]) for k in range(13)]
+        monkeypatch.setattr(NewtonOCPSolver, "solve", solve)
+        return reports, calls
+
+    free, _ = run(forced_step=None)
+    forced, calls = run(forced_step=12)
+    # The warm solve, the two cold retries, then warm-started continuation steps.
+    assert calls[:3] == [False, True, True] and len(calls) >= 4 and not any(calls[3:])
+    assert forced[12].status == free[12].status == "updated"
+    np.testing.assert_allclose(forced[12].theta, free[12].theta, rtol=1e-8, atol=1e-12)
 
 
 # --- the relative floor ------------------------------------------------------------------------

@@ -125,6 +125,8 @@ def test_resume_after_an_interruption_computes_only_the_missing_trials(tmp_path)
         # A record made with the absolute floor alone (before the relative floor, or with it off).
         ("estimator_settings", lambda record: record["estimator_settings"].update(relative_floor=0.0)),
         ("estimator_settings", lambda record: record["estimator_settings"].pop("relative_floor")),
+        # A record made before the retries from the other state guess and by continuation.
+        ("estimator_settings", lambda record: record["estimator_settings"].pop("failed_solve_retries")),
     ],
 )  # fmt: skip
 def test_resume_runs_again_a_trial_made_with_other_settings(tmp_path, capsys, field, change):

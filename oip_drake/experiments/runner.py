@@ -56,15 +56,16 @@ def _as_stored(data: Any) -> Any:
 def estimator_settings(scenario: Scenario) -> dict:
     """What a trial's results depend on besides its scenario dict: adaptive memory's full
     settings (a scenario says only "adaptive" for the defaults, which may change), the
-    estimator's solver options and the relative floor in use (a scenario may leave it to the
-    default). Stored in each record and compared on resume."""
-    from oip_drake.estimator import ESTIMATOR_SOLVER_OPTIONS, resolved_relative_floor
+    estimator's solver options, the retries of a failed solve and the relative floor in use (a
+    scenario may leave it to the default). Stored in each record and compared on resume."""
+    from oip_drake.estimator import ESTIMATOR_SOLVER_OPTIONS, FAILED_SOLVE_RETRIES, resolved_relative_floor
 
     memory = scenario.memory
     relative_floor = resolved_relative_floor(scenario.filter.relative_floor, scenario.residual_convention)
     return _as_stored({
         "memory": memory.to_dict() if isinstance(memory, AdaptiveMemory) else memory,
         "solver_options": asdict(ESTIMATOR_SOLVER_OPTIONS),
+        "failed_solve_retries": FAILED_SOLVE_RETRIES,
         "relative_floor": relative_floor,
     })  # fmt: skip
 
