@@ -173,7 +173,7 @@ class SwitchIntervalExperiment(Experiment):
                 list(deltas), {method_label(m): v for m, v in means.items()},
                 out_dir / "switch_interval_error.png",
                 xlabel="switch interval Delta (steps)",
-                ylabel=f"mean after-switch err13 ({plotting.GOAL_ERROR_UNITS})",
+                ylabel=f"err13 ({plotting.GOAL_ERROR_UNITS})",
                 title="Mean err13 over the Delta steps after each switch",
             )
         )  # fmt: skip
