@@ -194,6 +194,7 @@ class FilterSettings:
         Q: float = 0.0,
         floor: float = 1e-8,
         relative_floor: float | None = None,
+        start_process_scale: float = 1.0,
     ) -> FilterSettings:
         """Settings from the noise standard deviation of each measured entry: R = diag(sigma^2).
 
@@ -204,17 +205,34 @@ class FilterSettings:
         ``sigma`` is one number or one per measured entry (``measurement`` as for the
         estimator). Defaults: P0 = 1e-4 on the dynamics parameters and weights (they are roughly
         known), 10 on the goal's position entries (a goal within a few metres), Q = 0 (theta is
-        constant between switches), Q_xi = R (the start noise) on the measured entries (the
-        start state may drift by a measurement's noise per window shift).
+        constant between switches), Q_xi = ``start_process_scale`` R on the measured entries (the
+        start state may drift by a measurement's noise per window shift, which lets the window
+        follow an agent that re-planned). For a goal that does not switch, a small scale is
+        better: with 0.01 the shifting horizon's median goal position error was 0.22-0.59x the
+        default's at k = 40 and 0.45-0.55x at the end (40 noise-study trials each at normal
+        noise 0.2 and 0.5 and uniform noise 1.0).
         """
-        size = len(measurement_indices(model, measurement))
+        indices = measurement_indices(model, measurement)
+        size = len(indices)
         sigmas = np.broadcast_to(np.asarray(sigma, dtype=float), (size,))
         if not (np.all(np.isfinite(sigmas)) and np.all(sigmas > 0)):
             raise ValueError(f"sigma: expected positive numbers, got {sigma!r}")
+        if not (
+            isinstance(start_process_scale, numbers.Real)
+            and not isinstance(start_process_scale, bool)
+            and np.isfinite(start_process_scale)
+            and start_process_scale >= 0
+        ):
+            raise ValueError(f"start_process_scale: expected a number >= 0, got {start_process_scale!r}")
         settings = cls.from_scalars(
             model, P0, P0_goal_position, 1.0, Q, floor, measurement_size=size, relative_floor=relative_floor
         )
-        return replace(settings, measurement_covariance=np.diag(sigmas**2))
+        settings = replace(settings, measurement_covariance=np.diag(sigmas**2))
+        if start_process_scale != 1.0:
+            start_process = np.zeros((model.state_size, model.state_size))
+            start_process[np.ix_(indices, indices)] = float(start_process_scale) * np.diag(sigmas**2)
+            settings = replace(settings, start_process_covariance=start_process)
+        return settings
 
 
 @dataclass

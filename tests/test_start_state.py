@@ -51,6 +51,27 @@ def test_noisy_observations_find_the_goal_only_with_the_estimated_start(quadroto
     assert np.linalg.eigvalsh(last.state_covariance).min() > -1e-12
 
 
+def test_start_process_scale_sets_q_xi_to_that_multiple_of_r_on_the_measured_entries(quadrotor):
+    """Q_xi = scale R on the measured entries (0 elsewhere); scale 1 keeps the default, which the
+    estimator resolves to R."""
+
+    def resolved_q_xi(settings, measurement=None):
+        return ShiftingHorizonEstimator(
+            quadrotor, dt=0.15, horizon=20, memory=5, initial_theta=default_guess(quadrotor),
+            filter_settings=settings, measurement=measurement,
+        ).filter_settings.start_process_covariance  # fmt: skip
+
+    sigmas = np.linspace(0.1, 0.3, 3)
+    default = resolved_q_xi(FilterSettings.from_noise(quadrotor, sigmas, "position"), "position")
+    small = resolved_q_xi(
+        FilterSettings.from_noise(quadrotor, sigmas, "position", start_process_scale=0.01), "position"
+    )
+    expected = np.zeros((13, 13))
+    expected[:3, :3] = np.diag(sigmas**2)
+    np.testing.assert_allclose(default, expected, rtol=1e-15)
+    np.testing.assert_allclose(small, 0.01 * expected, rtol=1e-15)
+
+
 def test_reference_code_convention_always_observes_the_start(quadrotor, r2_states):
     a = run(quadrotor, r2_states[:30], 30, "estimated", convention="reference-code")
     b = run(quadrotor, r2_states[:30], 30, "observed", convention="reference-code")
@@ -66,6 +87,9 @@ def test_bad_start_state_options_are_rejected(quadrotor):
         )  # fmt: skip
     with pytest.raises(ValueError, match="sigma"):
         FilterSettings.from_noise(quadrotor, -1.0)
+    for bad in (-0.1, float("nan"), True, "0.01"):
+        with pytest.raises(ValueError, match="start_process_scale"):
+            FilterSettings.from_noise(quadrotor, 0.5, start_process_scale=bad)
     from dataclasses import replace
 
     with pytest.raises(ValueError, match="reanchor_inflation"):
