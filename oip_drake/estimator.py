@@ -217,20 +217,14 @@ class FilterSettings:
         sigmas = np.broadcast_to(np.asarray(sigma, dtype=float), (size,))
         if not (np.all(np.isfinite(sigmas)) and np.all(sigmas > 0)):
             raise ValueError(f"sigma: expected positive numbers, got {sigma!r}")
-        if not (
-            isinstance(start_process_scale, numbers.Real)
-            and not isinstance(start_process_scale, bool)
-            and np.isfinite(start_process_scale)
-            and start_process_scale >= 0
-        ):
-            raise ValueError(f"start_process_scale: expected a number >= 0, got {start_process_scale!r}")
+        start_process_scale = positive_number(start_process_scale, "start_process_scale", allow_zero=True)
         settings = cls.from_scalars(
             model, P0, P0_goal_position, 1.0, Q, floor, measurement_size=size, relative_floor=relative_floor
         )
         settings = replace(settings, measurement_covariance=np.diag(sigmas**2))
         if start_process_scale != 1.0:
             start_process = np.zeros((model.state_size, model.state_size))
-            start_process[np.ix_(indices, indices)] = float(start_process_scale) * np.diag(sigmas**2)
+            start_process[np.ix_(indices, indices)] = start_process_scale * np.diag(sigmas**2)
             settings = replace(settings, start_process_covariance=start_process)
         return settings
 
