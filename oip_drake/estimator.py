@@ -207,10 +207,10 @@ class FilterSettings:
         known), 10 on the goal's position entries (a goal within a few metres), Q = 0 (theta is
         constant between switches), Q_xi = ``start_process_scale`` R on the measured entries (the
         start state may drift by a measurement's noise per window shift, which lets the window
-        follow an agent that re-planned). For a goal that does not switch, a small scale is
-        better: with 0.01 the shifting horizon's median goal position error was 0.22-0.59x the
-        default's at k = 40 and 0.45-0.55x at the end (40 noise-study trials each at normal
-        noise 0.2 and 0.5 and uniform noise 1.0).
+        follow an agent that re-planned). For a goal that does not switch, 0.1 is better: on
+        the noise study's fixed-goal trials the shifting horizon's median final goal position
+        error was 0.51-0.67x the default's at every noise level, with as few trials ending far
+        off; 0.01 moved the goal sooner but let more trials swing far off at strong noise.
         """
         indices = measurement_indices(model, measurement)
         size = len(indices)

@@ -310,7 +310,9 @@ class FilterSpec:
     entries and ``relative_floor`` the fraction of their initial guesses below which they are not
     moved either (None, the default: the estimator's default for the residual convention).
     ``R_start`` is the start state's noise covariance (``start_noise_covariance``), like
-    ``R`` a scalar or the diagonal; None (the default) means R.
+    ``R`` a scalar or the diagonal; None (the default) means R. ``Q_start`` is the start state's
+    drift per window shift (``start_process_covariance``) on the measured entries, a scalar or
+    the diagonal (>= 0; 0 on the entries not measured); None (the default) means ``R_start``.
     """
 
     P0: float | tuple[float, ...] = DEFAULT_P0
@@ -320,8 +322,9 @@ class FilterSpec:
     floor: float = DEFAULT_FLOOR
     R_start: float | tuple[float, ...] | None = None
     relative_floor: float | None = None
+    Q_start: float | tuple[float, ...] | None = None
 
-    KEYS = ("P0", "P0_goal_position", "R", "Q", "floor", "R_start", "relative_floor")
+    KEYS = ("P0", "P0_goal_position", "R", "Q", "floor", "R_start", "relative_floor", "Q_start")
 
     def __post_init__(self) -> None:
         _set(self, "P0", _scalar_or_vector(self.P0, "filter.P0", positive=False))
@@ -344,6 +347,8 @@ class FilterSpec:
             _set(self, "relative_floor", value)
         if self.R_start is not None:
             _set(self, "R_start", _scalar_or_vector(self.R_start, "filter.R_start", positive=True))
+        if self.Q_start is not None:
+            _set(self, "Q_start", _scalar_or_vector(self.Q_start, "filter.Q_start", positive=False))
 
     @classmethod
     def from_dict(cls, data: Any) -> FilterSpec:
@@ -370,6 +375,8 @@ class FilterSpec:
             result["R_start"] = plain(self.R_start)
         if self.relative_floor is not None:
             result["relative_floor"] = self.relative_floor
+        if self.Q_start is not None:
+            result["Q_start"] = plain(self.Q_start)
         return result
 
 
@@ -481,7 +488,7 @@ class Scenario:
             raise _fail("filter.P0", f"expected a number or {s} numbers, got {len(spec.P0)}")
         _set(self, "measurement", _measurement(self.measurement, model))
         measured = len(measurement_indices(model, self.measurement))
-        for name in ("R", "R_start"):
+        for name in ("R", "R_start", "Q_start"):
             value = getattr(spec, name)
             if isinstance(value, tuple) and len(value) != measured:
                 raise _fail(
@@ -655,11 +662,16 @@ class Scenario:
             settings = dataclasses.replace(settings, initial_covariance=np.diag(np.array(spec.P0)))
         if isinstance(spec.R, tuple):
             settings = dataclasses.replace(settings, measurement_covariance=np.diag(np.array(spec.R)))
+        measured = self.measurement_indices(model)
         if spec.R_start is not None:
-            diagonal = np.broadcast_to(
-                np.array(spec.R_start, dtype=float), (len(self.measurement_indices(model)),)
-            )
+            diagonal = np.broadcast_to(np.array(spec.R_start, dtype=float), (len(measured),))
             settings = dataclasses.replace(settings, start_noise_covariance=np.diag(diagonal))
+        if spec.Q_start is not None:
+            start_process = np.zeros((model.state_size, model.state_size))
+            start_process[measured, measured] = np.broadcast_to(
+                np.array(spec.Q_start, dtype=float), (len(measured),)
+            )
+            settings = dataclasses.replace(settings, start_process_covariance=start_process)
         return settings
 
 

@@ -104,6 +104,14 @@ def test_resume_after_an_interruption_computes_only_the_missing_trials(tmp_path)
     for name, path in finished.items():
         assert path.stat().st_mtime_ns == stamps[name] and path.read_text() == contents[name]
     assert len(_trial_files(out)) == 4 and (out / "summary.json").exists()
+    # A resume that computes nothing only redraws the summary and adds no wall time.
+    wall = json.loads((out / "study.json").read_text())["wall_seconds"]
+    assert wall > 0
+    result = run_study(
+        "three-switches", 2, out, executor=CountingExecutor(), resume=True, quick=True, progress=False
+    )
+    assert result.computed == 0 and result.wall_seconds == wall
+    assert json.loads((out / "study.json").read_text())["wall_seconds"] == wall
 
     # A corrupt trial file is recomputed; nothing else is.
     victim = next(iter(finished.values()))
@@ -230,3 +238,17 @@ def test_switch_tracking_pairs_share_their_case_and_differ_only_in_the_start_sta
         TrialSpec("switch-tracking", "two-switches/normal-0.05/estimated", 3, 0, True)
     )
     assert other.noise.seed != experiment.scenario(spec["estimated"]).noise.seed
+
+
+def test_noise_study_methods_share_their_trial_and_the_shifting_one_drifts_its_start_slowly():
+    experiment = get_experiment("noise")
+    for level in ("normal-0", "normal-0.5", "uniform-1.0"):
+        ocil, shifting = (
+            experiment.scenario(TrialSpec("noise", f"{level}/{method}", 4, 0, False)).to_dict()
+            for method in ("ocil", "shifting")
+        )
+        assert ocil.pop("memory") is None and shifting.pop("memory") == 10
+        assert "Q_start" not in ocil["filter"]
+        assert shifting["filter"].pop("Q_start") == pytest.approx(0.1 * shifting["filter"]["R"], rel=1e-12)
+        ocil.pop("name"), shifting.pop("name")
+        assert ocil == shifting

@@ -12,7 +12,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from oip_drake.estimator import FilterSettings
+from oip_drake.diagrams import structure_key
+from oip_drake.estimator import FilterSettings, ShiftingHorizonEstimator
 from oip_drake.models import get_model
 from oip_drake.scenarios import (
     REFERENCE_SCENARIOS,
@@ -513,6 +514,31 @@ def test_any_file_content_gives_a_scenario_or_a_scenario_error(tmp_path_factory,
         load_scenario(path)
     except ScenarioError:
         pass
+
+
+def test_q_start_sets_the_start_drift_on_the_measured_entries_and_reaches_the_estimator():
+    base = reference_scenario("r2").with_overrides(measurement="position")
+    scenario = base.with_overrides(filter={**base.filter.to_dict(), "Q_start": [1e-4, 2e-4, 0.0]})
+    expected = np.zeros((13, 13))
+    expected[[0, 1, 2], [0, 1, 2]] = [1e-4, 2e-4, 0.0]
+    np.testing.assert_array_equal(scenario.filter_settings().start_process_covariance, expected)
+    estimator = ShiftingHorizonEstimator(
+        scenario.model_instance(), dt=scenario.dt, horizon=scenario.horizon, memory=scenario.memory,
+        initial_theta=scenario.initial_theta(), filter_settings=scenario.filter_settings(),
+        measurement=scenario.measurement,
+    )  # fmt: skip
+    np.testing.assert_array_equal(estimator.filter_settings.start_process_covariance, expected)
+    default = ShiftingHorizonEstimator(
+        base.model_instance(), dt=base.dt, horizon=base.horizon, memory=base.memory,
+        initial_theta=base.initial_theta(), filter_settings=base.filter_settings(),
+        measurement=base.measurement,
+    )  # fmt: skip
+    assert not np.array_equal(default.filter_settings.start_process_covariance, expected)
+    assert Scenario.from_dict(scenario.to_dict()) == scenario and "Q_start" not in base.to_dict()["filter"]
+    assert structure_key(scenario) != structure_key(base)
+    for bad in ([1.0, 2.0], -1e-3):
+        with pytest.raises(ScenarioError, match=r"filter\.Q_start"):
+            base.with_overrides(filter={**base.filter.to_dict(), "Q_start": bad})
 
 
 def test_r_start_sets_the_start_noise_covariance_and_round_trips():

@@ -106,8 +106,10 @@ class AdaptiveExperiment(Experiment):
                     "switch-interval", f"delta-{delta}-shifting", spec.index, spec.base_seed, spec.quick
                 )
             )
+        # The noise study's OCIL trial: its filter is the estimator's default for the start state
+        # (that study's shifting horizon lowers the start-state drift for its fixed goal).
         return NoiseExperiment().scenario(
-            TrialSpec("noise", "normal-0/shifting", spec.index, spec.base_seed, spec.quick)
+            TrialSpec("noise", "normal-0/ocil", spec.index, spec.base_seed, spec.quick)
         )
 
     def summarize(self, records: dict[str, list[dict]], out_dir: Path, quick: bool) -> Summary:

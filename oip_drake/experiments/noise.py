@@ -58,6 +58,14 @@ NOISE_LEVELS: dict[str, tuple[str, float]] = {
     "uniform-1.0": ("uniform", 1.0),
 }
 NOISE_METHODS = ("ocil", "shifting")
+#: The shifting horizon's start-state drift per window shift in this study, as a fraction of R
+#: (filter ``Q_start``; the estimator's default, Q_xi = R, lets the window follow an agent that
+#: re-planned, which a fixed goal does not need). Measured on the study's 100 trials at normal
+#: 0.5 / uniform 1.0: Q_xi = R left the median err3 at k = 40 above the one at k = 10 (120 / 127
+#: against 107 / 111); 0.01 R gave 47 / 60 and a better final median, but 16 / 22 trials swung
+#: above 1000 on the way and 14 / 20 ended above 1 (7 / 14 with R); 0.1 R gave 80 / 85, the same
+#: final median as 0.01 R and a tail like R's (4 / 1 swings, 6 / 12 ending above 1).
+FIXED_GOAL_START_DRIFT = 0.1
 #: The comparison the authors' noise study makes: OCIL handed the true initial state (the first
 #: observation exact, the OCP started from it), at these levels.
 KNOWN_START_METHOD = "ocil-x0"
@@ -83,8 +91,8 @@ class NoiseExperiment(Experiment):
     name = "noise"
     description = (
         "fixed goal, T = 80, random goals and start velocities, +-25 % non-goal guesses, OCIL (full "
-        "horizon) and the shifting horizon T_m = 10, six noise levels, R = the true noise variance; at "
-        "normal 0.2 and 0.5 also OCIL handed the true initial state"
+        "horizon) and the shifting horizon T_m = 10 (start-state drift Q_start = 0.1 R), six noise "
+        "levels, R = the true noise variance; at normal 0.2 and 0.5 also OCIL handed the true initial state"
     )
 
     def settings(self, quick: bool) -> tuple[str, ...]:
@@ -104,6 +112,9 @@ class NoiseExperiment(Experiment):
         level, method = spec.setting.split("/")
         kind, sigma = NOISE_LEVELS[level]
         known_start = method == KNOWN_START_METHOD
+        settings = noise_filter(kind, sigma)
+        if method == "shifting":
+            settings["Q_start"] = FIXED_GOAL_START_DRIFT * settings["R"]
         return Scenario(
             name=f"noise-{level}-{method}",
             horizon=20 if spec.quick else 80,
@@ -112,7 +123,7 @@ class NoiseExperiment(Experiment):
             goal_schedule=[{"step": 0, "goal": goal}],
             noise={"kind": kind, "sigma": sigma, "seed": noise_seed, "first_step": 1 if known_start else 0},
             initial_guess={"relative_spread": RELATIVE_SPREAD, "seed": guess_seed},
-            filter=noise_filter(kind, sigma),
+            filter=settings,
             start_state="observed" if known_start else "estimated",
         )
 
@@ -176,7 +187,9 @@ class NoiseExperiment(Experiment):
         summary.notes.append(
             "Uniform noise of level a is uniform on [-a, a]; normal noise of level s has standard "
             "deviation s; noise is added to all 13 observed state entries. The estimator estimates "
-            "the window's start state jointly with theta (start_state = estimated). "
+            "the window's start state jointly with theta (start_state = estimated); with the shifting "
+            f"horizon its drift per window shift is Q_start = {FIXED_GOAL_START_DRIFT} R (a fixed goal; "
+            "the estimator's default, R, is for goals that switch). "
             f"{KNOWN_START_METHOD}: the authors' setup on the same trials, OCIL handed the true "
             "initial state (the observation at k = 0 exact, the OCP started from it, start_state = "
             "observed), which a user does not have; our filter settings."

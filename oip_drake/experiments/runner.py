@@ -280,7 +280,8 @@ class StudyResult:
         records: setting -> the trial records.
         computed: trials computed by this run.
         resumed: trials kept from an earlier run.
-        wall_seconds: wall time of this run (s).
+        wall_seconds: the study's wall time (s): this run's plus the earlier runs' it resumed;
+            a run that computes no trial adds nothing.
         summary: the tables, notes and figures written.
     """
 
@@ -397,17 +398,23 @@ def run_study(
             executor.shutdown(wait=True, cancel_futures=True)
         write_json_atomic(
             study_path,
-            {**meta, "trials": trials, "wall_seconds": previous_seconds + time.monotonic() - start},
+            {**meta, "trials": trials, "wall_seconds": previous_seconds + _elapsed(start, pending)},
         )
     by_setting = {
         setting: [records[(setting, index)] for index in range(trials)]
         for setting in experiment.settings(quick)
     }
     summary = experiment.summarize(by_setting, out, quick)
-    wall = previous_seconds + time.monotonic() - start
+    wall = previous_seconds + _elapsed(start, pending)
     write_summary(experiment, summary, out, trials=trials, base_seed=base_seed, quick=quick, wall=wall)
     write_json_atomic(study_path, {**meta, "trials": trials, "wall_seconds": wall})
     return StudyResult(out, by_setting, len(pending), resumed, wall, summary)
+
+
+def _elapsed(start: float, pending: list) -> float:
+    """The seconds this run adds to the study's wall time: none when it computed no trial (a
+    resume that only redraws the summary), so the summary keeps the time of the computing runs."""
+    return time.monotonic() - start if pending else 0.0
 
 
 def _run_pending(executor, pending, out, records, meter, window: int) -> None:
