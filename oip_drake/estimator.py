@@ -164,9 +164,11 @@ class FilterSettings:
         of the non-goal entries and ``relative_floor`` the fraction of their initial guesses
         below which they are not moved either (see the class). R has ``measurement_size`` rows
         (default: the state size, a full-state measurement). ``Q_start`` sets Q_xi = Q_start I
-        for an estimated start state (default: None, the start noise, i.e. R, on the measured
-        entries). Measured on R2 and R4: Q_xi = 0 leaves the start state on the old plan after a
-        switch (final err13 0.51 and 7.1 at noise 0), Q_xi = R ends at 0.0032 and 0.011.
+        on every state entry, measured or not, for an estimated start state (default: None, the
+        start noise, i.e. R, on the measured entries only; a scenario file's ``filter.Q_start``
+        and :meth:`from_noise` act on the measured entries only). Measured on R2 and R4: Q_xi
+        = 0 leaves the start state on the old plan after a switch (final err13 0.51 and 7.1 at
+        noise 0), Q_xi = R ends at 0.0032 and 0.011.
         """
         s = model.parameter_size
         n = model.state_size if measurement_size is None else int(measurement_size)
@@ -209,8 +211,9 @@ class FilterSettings:
         start state may drift by a measurement's noise per window shift, which lets the window
         follow an agent that re-planned). For a goal that does not switch, 0.1 is better: on
         the noise study's fixed-goal trials the shifting horizon's median final goal position
-        error was 0.51-0.67x the default's at every noise level, with as few trials ending far
-        off; 0.01 moved the goal sooner but let more trials swing far off at strong noise.
+        error was 0.51-0.67x the default's at every noisy level, with about as many trials
+        ending above 1 m^2 (a few more swung far off on the way); 0.01 moved the goal sooner but
+        let many more trials swing far off at strong noise.
         """
         indices = measurement_indices(model, measurement)
         size = len(indices)

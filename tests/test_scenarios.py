@@ -281,6 +281,8 @@ BAD_INPUTS = [
     ("filter.relative_floor", -0.01, "filter.relative_floor:"),
     ("filter.relative_floor", 1.0, "filter.relative_floor: expected a number in [0, 1)"),
     ("filter.relative_floor", "3 %", "filter.relative_floor:"),
+    ("filter.Q_start", -1e-9, "filter.Q_start:"),
+    ("filter.Q_start", [1e-4] * 12, "filter.Q_start: expected a number or 13 numbers"),
     ("residual_convention", "ref", "residual_convention:"),
     ("residual_convention", None, "residual_convention:"),
     # values a new user mistyped: each fails before the run, naming the field
@@ -403,6 +405,7 @@ def scenarios(draw):
             Q=draw(non_negative),
             floor=draw(non_negative),
             relative_floor=draw(st.none() | st.floats(min_value=0.0, max_value=0.99)),
+            Q_start=draw(st.none() | non_negative),
         ),
         residual_convention=draw(st.sampled_from(["paper", "reference-code"])),
     )
@@ -536,6 +539,15 @@ def test_q_start_sets_the_start_drift_on_the_measured_entries_and_reaches_the_es
     assert not np.array_equal(default.filter_settings.start_process_covariance, expected)
     assert Scenario.from_dict(scenario.to_dict()) == scenario and "Q_start" not in base.to_dict()["filter"]
     assert structure_key(scenario) != structure_key(base)
+    # A scalar is the diagonal on the measured entries only, also for indices with gaps; 0 is allowed.
+    for measurement, value in (("position", 3e-4), ([0, 5, 7], 3e-4), ("full", 0.0)):
+        spaced = base.with_overrides(
+            measurement=measurement, filter={**base.filter.to_dict(), "Q_start": value}
+        )
+        indices = list(spaced.measurement_indices())
+        expected = np.zeros((13, 13))
+        expected[indices, indices] = value
+        np.testing.assert_array_equal(spaced.filter_settings().start_process_covariance, expected)
     for bad in ([1.0, 2.0], -1e-3):
         with pytest.raises(ScenarioError, match=r"filter\.Q_start"):
             base.with_overrides(filter={**base.filter.to_dict(), "Q_start": bad})

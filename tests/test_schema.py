@@ -117,16 +117,22 @@ def _is_strict_json(data) -> bool:
     return True
 
 
-def test_noise_first_step_and_filter_r_start_are_valid_and_wrong_types_are_not():
+def test_noise_first_step_and_filter_r_start_and_q_start_are_valid_and_wrong_types_are_not():
     base = REFERENCE_SCENARIOS["r2"]
     scenario = base.with_overrides(
         noise={"kind": "normal", "sigma": 0.1, "seed": 1, "first_step": 1},
-        filter={**base.filter.to_dict(), "R_start": [1e-4] * 13},
+        filter={**base.filter.to_dict(), "R_start": [1e-4] * 13, "Q_start": [0.0] * 13},
     )
     document = scenario.to_dict()
     VALIDATOR.validate(document)
     assert document["noise"]["first_step"] == 1 and len(document["filter"]["R_start"]) == 13
-    for path, bad in (("noise", {"first_step": -1}), ("filter", {"R_start": 0.0})):
+    assert document["filter"]["Q_start"] == [0.0] * 13
+    for path, bad in (
+        ("noise", {"first_step": -1}),
+        ("filter", {"R_start": 0.0}),
+        ("filter", {"Q_start": -1e-3}),
+        ("filter", {"Q_start": "small"}),
+    ):
         broken = json.loads(json.dumps(document))
         broken[path].update(bad)
         assert not VALIDATOR.is_valid(broken), (path, bad)

@@ -72,6 +72,23 @@ def test_start_process_scale_sets_q_xi_to_that_multiple_of_r_on_the_measured_ent
     np.testing.assert_allclose(small, 0.01 * expected, rtol=1e-15)
 
 
+def test_q_xi_acts_only_from_the_first_window_shift(quadrotor, r2_states):
+    """Q_xi is added to xi's covariance when the window shifts, so with memory 5 the first
+    shift is the update at k = 6: the updates before it equal the default's bit for bit."""
+    noisy = r2_states + np.random.default_rng(11).normal(0.0, 0.05, r2_states.shape)
+    settings = {
+        scale: FilterSettings.from_noise(quadrotor, 0.05, start_process_scale=scale) for scale in (1.0, 0.1)
+    }
+    reports = {scale: run(quadrotor, noisy, 12, "estimated", settings[scale], memory=5) for scale in settings}
+    default, small = reports[1.0], reports[0.1]
+    assert all(r.status == "updated" for r in default[1:] + small[1:])
+    for k in range(6):
+        np.testing.assert_array_equal(default[k].theta, small[k].theta)
+        np.testing.assert_array_equal(default[k].start_state, small[k].start_state)
+    assert not np.array_equal(default[6].start_state, small[6].start_state)
+    assert not np.array_equal(default[-1].theta, small[-1].theta)
+
+
 def test_reference_code_convention_always_observes_the_start(quadrotor, r2_states):
     a = run(quadrotor, r2_states[:30], 30, "estimated", convention="reference-code")
     b = run(quadrotor, r2_states[:30], 30, "observed", convention="reference-code")

@@ -64,7 +64,7 @@ NOISE_METHODS = ("ocil", "shifting")
 #: 0.5 / uniform 1.0: Q_xi = R left the median err3 at k = 40 above the one at k = 10 (120 / 127
 #: against 107 / 111); 0.01 R gave 47 / 60 and a better final median, but 16 / 22 trials swung
 #: above 1000 on the way and 14 / 20 ended above 1 (7 / 14 with R); 0.1 R gave 80 / 85, the same
-#: final median as 0.01 R and a tail like R's (4 / 1 swings, 6 / 12 ending above 1).
+#: final median as 0.01 R, and 6 / 12 trials ending above 1 (R: 7 / 14), 4 / 1 swings.
 FIXED_GOAL_START_DRIFT = 0.1
 #: The comparison the authors' noise study makes: OCIL handed the true initial state (the first
 #: observation exact, the OCP started from it), at these levels.
