@@ -33,6 +33,7 @@ SCHEMA_CANNOT_SEE = {
     ("initial_guess", "23 numbers"),
     ("filter", "23 numbers"),
     ("filter.R", "12 numbers"),
+    ("filter.Q_start", "12 numbers"),
     ("horizon", 10**9),
 }
 
