@@ -28,7 +28,7 @@ import numpy as np
 
 from oip_drake.adaptive_memory import AdaptiveMemory, DetectorState, detect, matched_inflation, window_start
 from oip_drake.ekf import apply_floor, kalman_update
-from oip_drake.measurement import measurement_indices
+from oip_drake.measurement import measurement_indices, on_measured_entries
 from oip_drake.model import ControlModel
 from oip_drake.ocp import NewtonOCPSolver, NewtonOptions, OCPSolution
 from oip_drake.pdp import PDPError, SolutionPass, predicted_solution, solution_sensitivity
@@ -226,8 +226,9 @@ class FilterSettings:
         )
         settings = replace(settings, measurement_covariance=np.diag(sigmas**2))
         if start_process_scale != 1.0:
-            start_process = np.zeros((model.state_size, model.state_size))
-            start_process[np.ix_(indices, indices)] = start_process_scale * np.diag(sigmas**2)
+            start_process = on_measured_entries(
+                start_process_scale * np.diag(sigmas**2), indices, model.state_size
+            )
             settings = replace(settings, start_process_covariance=start_process)
         return settings
 
@@ -959,9 +960,9 @@ class ShiftingHorizonEstimator:
             self.observed_start_state(state, observations, window_start, step)
         )
         settings = self.filter_settings
-        prior = np.diag(np.full(n, settings.unmeasured_start_variance))
-        measured = np.array(self.measurement)
-        prior[np.ix_(measured, measured)] = settings.start_noise_covariance
+        prior = on_measured_entries(
+            settings.start_noise_covariance, self.measurement, n, settings.unmeasured_start_variance
+        )
         covariance = np.zeros((s + n, s + n))
         covariance[:s, :s] = state.covariance[:s, :s]
         covariance[s:, s:] = prior
@@ -1149,9 +1150,7 @@ def _validated_filter(
         else _psd_matrix(start_noise, measurement_size, "start_noise_covariance", positive_definite=True)
     )
     if Q_xi is None:
-        Q_xi = np.zeros((n, n))
-        if measured is not None:
-            Q_xi[np.ix_(measured, measured)] = start_noise
+        Q_xi = np.zeros((n, n)) if measured is None else on_measured_entries(start_noise, measured, n)
     inflation = settings.reanchor_inflation
     if inflation is not None and not (
         isinstance(inflation, (int, float)) and np.isfinite(inflation) and inflation >= 1

@@ -58,3 +58,14 @@ def measurement_indices(model: ControlModel, spec: str | Sequence[int] | None) -
 def selection_matrix(indices: Sequence[int], state_size: int) -> np.ndarray:
     """S (len(indices) x state_size), the rows of the identity that pick the measured entries."""
     return np.eye(state_size)[list(indices)]
+
+
+def on_measured_entries(
+    block: np.ndarray, indices: Sequence[int], size: int, unmeasured_variance: float = 0.0
+) -> np.ndarray:
+    """The ``size`` x ``size`` covariance of the state that holds ``block`` (a covariance of the
+    measured entries ``indices``) on those rows and columns, ``unmeasured_variance`` on the other
+    diagonal entries and 0 elsewhere."""
+    matrix = np.diag(np.full(size, float(unmeasured_variance)))
+    matrix[np.ix_(indices, indices)] = block
+    return matrix

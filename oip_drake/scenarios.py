@@ -33,7 +33,7 @@ import numpy as np
 from oip_drake.adaptive_memory import AdaptiveMemory, memory_json
 from oip_drake.agent import normalise_goal_schedule
 from oip_drake.estimator import RESIDUAL_CONVENTIONS, START_STATES, FilterSettings
-from oip_drake.measurement import MEASUREMENT_NAMES, measurement_indices
+from oip_drake.measurement import MEASUREMENT_NAMES, measurement_indices, on_measured_entries
 from oip_drake.model import ControlModel
 from oip_drake.models import get_model
 
@@ -667,10 +667,8 @@ class Scenario:
             diagonal = np.broadcast_to(np.array(spec.R_start, dtype=float), (len(measured),))
             settings = dataclasses.replace(settings, start_noise_covariance=np.diag(diagonal))
         if spec.Q_start is not None:
-            start_process = np.zeros((model.state_size, model.state_size))
-            start_process[measured, measured] = np.broadcast_to(
-                np.array(spec.Q_start, dtype=float), (len(measured),)
-            )
+            diagonal = np.broadcast_to(np.array(spec.Q_start, dtype=float), (len(measured),))
+            start_process = on_measured_entries(np.diag(diagonal), measured, model.state_size)
             settings = dataclasses.replace(settings, start_process_covariance=start_process)
         return settings
 
