@@ -43,17 +43,15 @@ START_STATES = ("estimated", "observed")
 #: The estimator's Newton settings. Warm-started solves converge in 1-4 iterations on clean data
 #: and in up to about 40 under noise, so a warm solve still unconverged after 40 is counted as
 #: failed (and retried, see ShiftingHorizonEstimator._retried_solve). Cold solves (the first one,
-#: and the retries) from a noisy start state mostly converge within about 130 iterations
-#: (measured at uniform noise 1.0), so they may take 300; a few from a tilted or tumbling start
-#: state do not converge in 300 from the held start state and do from the line to the goal.
-#: The estimator keeps the "hold" cold state guess and no short-step rule: the solver's
-#: defaults ("line", short_step 0.2) need fewer iterations on the bench's cold solves, but in the
-#: noise study (100 trials per setting) they skipped more updates at the strongest noise (OCIL:
-#: uniform 1.0 8.97 % against 4.48 %, normal 0.5 3.29 % against 2.67 %; median final err3 at
-#: normal 0.5 0.143 against 0.187, at uniform 1.0 0.283 against 0.231).
-ESTIMATOR_SOLVER_OPTIONS = NewtonOptions(
-    max_iterations=300, warm_max_iterations=40, cold_state_guess="hold", short_step=0.0
-)
+#: and the retries) may take 300. Cold solves keep the solver's defaults: the straight line to
+#: the goal as the state guess (the start state held over the horizon is the retry's guess) and
+#: the short-step rule with its ceiling. Against the held start state without the short-step
+#: rule (the previous setting), on the noise study (100 trials per setting): skipped updates at
+#: normal 0.5 / uniform 1.0 0.41 / 0.19 % against 0.53 / 0.71 % (OCIL), the other levels'
+#: results unchanged; on 30 of its trials, run back to back, 41.3 s against 58.6 s.
+#: (Before the retries of a failed solve existed, and without the ceiling, the line guess with
+#: the short-step rule had skipped more: OCIL at uniform 1.0 8.97 % against 4.48 %.)
+ESTIMATOR_SOLVER_OPTIONS = NewtonOptions(max_iterations=300, warm_max_iterations=40)
 
 #: The last retry of a failed solve follows the path from the last solution's (theta, start
 #: state) to the update's in this many steps; a step that fails is halved, at most
@@ -464,9 +462,10 @@ class ShiftingHorizonEstimator:
         self.filter_settings = settings
         self.solver = NewtonOCPSolver(model, self.dt, solver_options or ESTIMATOR_SOLVER_OPTIONS)
         other_guess = "hold" if self.solver.options.cold_state_guess == "line" else "line"
-        #: The solver of the retry from the other cold state guess: the straight line to the
-        #: goal ("hold" where the options say "line"); None for models whose goal is not of the
-        #: state's size, where the solver's "line" is "hold".
+        #: The solver of the retry from the other cold state guess: the start state held over
+        #: the horizon where the options say "line" (the default), else the line to the goal;
+        #: None for models whose goal is not of the state's size, where the solver's "line" is
+        #: "hold".
         self._other_guess_solver = None
         if model.goal_size == model.state_size:
             self._other_guess_solver = NewtonOCPSolver(
@@ -862,9 +861,9 @@ class ShiftingHorizonEstimator:
 
         1. cold with the solver's own state guess, when the failed solve was warm (after a
            large correction the shifted solution can be a worse start);
-        2. cold with the other state guess (see ``_other_guess_solver``): noisy start states
-           with a tilted or tumbling attitude need the straight line to the goal where the held
-           start state does not converge;
+        2. cold with the other state guess (see ``_other_guess_solver``): the two guesses
+           (the straight line to the goal, the start state held) fail on different noisy
+           starts;
         3. by continuation from the last solution (:meth:`_continued_solve`), when the failed
            solve was warm: it stays on that solution's branch, where a cold solve may land in
            another local minimum.

@@ -45,7 +45,8 @@ from oip_drake.validation import finite_vector, is_real, positive_number
 #: the initial state (both infeasible guesses that multiple shooting closes), "rollout" simulates
 #: the initial controls. Measured on the bench's cold solves (iterations, hold -> line): noisy
 #: starts 27 -> 23 (sigma 0.2) and 29 -> 13 (0.5); hover, zero and double thrust 4-5 either way;
-#: R3's OCP at k = 105 166 -> 247.
+#: R3's OCP at k = 105 166 -> 573 (without the short-step rule; the estimator's theta there
+#: moved in its last digits when the estimator's cold solves changed, and 247 became 573).
 COLD_STATE_GUESSES = ("line", "hold", "rollout")
 
 #: After a full step from an iterate whose gradient was below this, the next iterate is most
@@ -76,9 +77,20 @@ class NewtonOptions:
         short_step: an accepted step shorter than this (step size below it) raises the
             regularisation for the next iteration instead of lowering it, as a
             Levenberg-Marquardt trust region would; 0 turns the rule off. Measured on the bench's
-            cold solves (iterations, 0 -> 0.2): R3's OCP at k = 105 247 -> 18 (Gauss-Newton
+            cold solves (iterations, 0 -> 0.2): R3's OCP at k = 105 573 -> 18 (Gauss-Newton
             steps of size 0.001 otherwise crawl along a stiff valley), noisy starts 23 -> 20
             (sigma 0.2) and 13 -> 13 (0.5), hover, zero and double thrust unchanged (4-5).
+        short_step_max_regularisation: the short-step rule raises the regularisation at most to
+            this; a short step taken at this regularisation sets it back to 0 (damping has not
+            lengthened the steps, so the next iteration tries the undamped step again).
+            Measured on three noisy first solves of the noise study (OCIL, T = 80; trials 43
+            and 63 at normal 0.5, 31 at uniform 1.0), from both cold state guesses: without
+            the ceiling the regularisation rose to 1e50, every step shrank to 0.001 and 6 of
+            the 6 solves stopped with no descent step after 24-57 iterations; a ceiling of 1
+            without the reset left trial 63's two failing; with both all 6 converge (29-259
+            iterations, the line guess 36-78). Ceilings of 0.1 and 0.01 with the reset also
+            converge but take R3's OCP at k = 105 from 18 iterations to 30 and 43. The
+            bench's other cold solves never reach the ceiling.
     """
 
     gradient_tolerance: float = 1e-9
@@ -93,6 +105,7 @@ class NewtonOptions:
     max_exact_regularisation: float = 0.0
     cold_state_guess: str = "line"
     short_step: float = 0.2
+    short_step_max_regularisation: float = 1.0
 
     def __post_init__(self) -> None:
         for name in ("gradient_tolerance", "feasibility_tolerance"):
@@ -119,6 +132,10 @@ class NewtonOptions:
         _require(
             is_real(self.short_step) and 0 <= self.short_step <= 1,
             "short_step", "a number in [0, 1]", self.short_step,
+        )  # fmt: skip
+        _require(
+            is_real(self.short_step_max_regularisation) and self.short_step_max_regularisation > 0,
+            "short_step_max_regularisation", "a positive number", self.short_step_max_regularisation,
         )  # fmt: skip
 
 
@@ -477,7 +494,11 @@ class NewtonOCPSolver:
             iterations += 1
             speculate = step.step_size == 1.0 and gradient_norm <= _SPECULATION_GRADIENT
             if step.step_size < options.short_step:
-                regularisation = self._grow(regularisation)
+                if regularisation >= options.short_step_max_regularisation:
+                    # Damped to the ceiling and still short: damping does not help here.
+                    regularisation = 0.0
+                else:
+                    regularisation = min(self._grow(regularisation), options.short_step_max_regularisation)
             elif step.step_size == 1.0 or regularisation <= options.initial_regularisation:
                 regularisation = 0.0
             else:

@@ -206,24 +206,37 @@ def test_a_solve_that_failed_is_not_repeated_from_the_same_inputs(quadrotor, r2_
 
 def test_a_first_solve_that_fails_from_the_held_start_is_retried_from_the_line_to_the_goal(quadrotor):
     """A noisy first observation with a tilted, tumbling attitude (OCIL, T = 80, noise study
-    style): the cold solve from the start state held over the horizon does not converge (measured:
-    not in 300 iterations), the retry from the straight line to the goal does (59), so the first
-    update is made where it used to be skipped. Capped at 100 iterations for a wide margin."""
+    style), with the held start state as the cold guess and no short-step rule: that cold solve
+    does not converge (measured: not in 300 iterations), the retry from the straight line to the
+    goal does (59), so the first update is made where it used to be skipped. Capped at 100
+    iterations for a wide margin. The estimator's default (the line first, with the short-step
+    rule) makes the same update in its first solve, to the same optimum."""
     from oip_drake.estimator import ESTIMATOR_SOLVER_OPTIONS
 
     start = quadrotor.normalised_state(
         np.array([-0.36, -0.53, -0.88, 0.24, 0.3, 0.11, 0.77, 0.41, -0.33, 0.35, -0.16, -0.75, 0.65])
     )
-    estimator = ShiftingHorizonEstimator(
-        quadrotor, dt=0.15, horizon=80, memory=None, initial_theta=default_guess(quadrotor),
-        filter_settings=FilterSettings.from_scalars(quadrotor),
-        solver_options=replace(ESTIMATOR_SOLVER_OPTIONS, max_iterations=100),
-    )  # fmt: skip
-    assert estimator.solver.options.cold_state_guess == "hold"
-    estimator.update(start)
-    report = estimator.update(start)
+
+    def estimator_with(options):
+        return ShiftingHorizonEstimator(
+            quadrotor, dt=0.15, horizon=80, memory=None, initial_theta=default_guess(quadrotor),
+            filter_settings=FilterSettings.from_scalars(quadrotor), solver_options=options,
+        )  # fmt: skip
+
+    held = estimator_with(
+        replace(ESTIMATOR_SOLVER_OPTIONS, cold_state_guess="hold", short_step=0.0, max_iterations=100)
+    )
+    held.update(start)
+    report = held.update(start)
     assert report.status == "updated"
     assert report.solver_iterations > 100
+
+    default = estimator_with(ESTIMATOR_SOLVER_OPTIONS)
+    assert default.solver.options.cold_state_guess == "line"
+    default.update(start)
+    first = default.update(start)
+    assert first.status == "updated" and first.solver_iterations <= 100
+    np.testing.assert_allclose(first.theta, report.theta, rtol=1e-6, atol=1e-9)
 
 
 def test_a_failed_solve_is_retried_by_continuation_from_the_last_solution(quadrotor, r2_states, monkeypatch):

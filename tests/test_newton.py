@@ -93,6 +93,8 @@ def test_bad_options_are_rejected():
         NewtonOptions(cold_state_guess="zeros")
     with pytest.raises(ValueError, match="short_step"):
         NewtonOptions(short_step=1.5)
+    with pytest.raises(ValueError, match="short_step_max_regularisation"):
+        NewtonOptions(short_step_max_regularisation=0.0)
 
 
 @pytest.mark.parametrize("sigma", [0.2, 0.5])
@@ -118,16 +120,62 @@ def test_every_cold_state_guess_reaches_the_same_solution_from_a_noisy_start(sig
 
 def test_the_stiff_r3_problem_at_k_105_converges_within_25_iterations_to_the_same_solution():
     """R3's OCP at k = 105 (estimated inertia Jy 0.0086, N = 120): without the short-step rule the
-    Gauss-Newton steps crawl (step size 0.001; 166 iterations from "hold", 247 from "line")."""
+    Gauss-Newton steps crawl (step size 0.001; 166 iterations from "hold", 573 from "line")."""
     from oip_drake.bench import r3_theta_at
 
     model = get_model("quadrotor")
     theta, x0 = r3_theta_at(105)
     controls = np.tile(model.nominal_input(theta), (120, 1))
     fast = NewtonOCPSolver(model, 0.15).solve(theta, x0, 120, initial_controls=controls)
-    slow = NewtonOCPSolver(model, 0.15, NewtonOptions(max_iterations=300, short_step=0.0)).solve(
+    slow = NewtonOCPSolver(model, 0.15, NewtonOptions(max_iterations=1000, short_step=0.0)).solve(
         theta, x0, 120, initial_controls=controls
     )
     assert fast.converged and slow.converged
     assert fast.iterations <= 25 < slow.iterations, (fast.iterations, slow.iterations)
     np.testing.assert_allclose(fast.controls, slow.controls, atol=1e-7)
+
+
+def test_the_short_step_rule_stops_raising_the_regularisation_at_its_ceiling():
+    """The noise study's trial 43 at normal 0.5 (OCIL, T = 80): from its noisy first observation
+    the estimator's cold solves made steps of 0.001 that the short-step rule answered by raising
+    the regularisation without bound (to 1e50), until both state guesses stopped with no descent
+    step and, the window never moving, every update of the trial was skipped. With the ceiling
+    (and the reset to 0 of a regularisation that reached it) every update is made. (The reset
+    is for trial 63, whose first solves gave up with a ceiling of 1 alone; measured.)"""
+    from dataclasses import replace
+
+    from oip_drake.diagrams import simulate
+    from oip_drake.estimator import ESTIMATOR_SOLVER_OPTIONS
+    from oip_drake.experiments.base import TrialSpec
+    from oip_drake.experiments.registry import get_experiment
+
+    scenario = get_experiment("noise").scenario(TrialSpec("noise", "normal-0.5/ocil", 43, 0))
+    ceiling = simulate(scenario, solver_options=ESTIMATOR_SOLVER_OPTIONS)
+    assert all(status == "updated" for status in ceiling.status[1:])
+    unbounded = replace(ESTIMATOR_SOLVER_OPTIONS, short_step_max_regularisation=1e300)
+    no_ceiling = simulate(scenario, solver_options=unbounded)
+    assert no_ceiling.status[1] == "skipped-solver-failure"
+
+
+@pytest.mark.parametrize("guess", ["line", "hold"])
+def test_a_short_step_at_the_ceiling_resets_the_regularisation(guess):
+    """The first OCP of the noise study's trial 63 at normal 0.5 (OCIL, N = 80, from the
+    normalised noisy first observation and the initial guess): with a ceiling of 1 alone, the
+    steps stayed at 0.001 with the regularisation at 1 and both cold state guesses stopped with
+    no descent step (29 and 47 iterations, measured); resetting the regularisation to 0 after a
+    short step at the ceiling lets both converge."""
+    from dataclasses import replace
+
+    from oip_drake.diagrams import simulate
+    from oip_drake.estimator import ESTIMATOR_SOLVER_OPTIONS
+    from oip_drake.experiments.base import TrialSpec
+    from oip_drake.experiments.registry import get_experiment
+
+    scenario = get_experiment("noise").scenario(TrialSpec("noise", "normal-0.5/ocil", 63, 0))
+    first = simulate(replace(scenario, horizon=2))
+    model = get_model("quadrotor")
+    theta = np.asarray(first.theta[0])
+    start = model.normalised_state(np.asarray(first.observation[0]))
+    options = replace(ESTIMATOR_SOLVER_OPTIONS, cold_state_guess=guess)
+    solution = NewtonOCPSolver(model, 0.15, options).solve(theta, start, 80)
+    assert solution.converged, solution.message
