@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import shutil
+import signal
 import sys
 from importlib import metadata
 from pathlib import Path
@@ -204,6 +206,22 @@ def _add_experiment_parser(commands) -> None:
     experiment.add_argument("--quick", action="store_true", help=argparse.SUPPRESS)
 
 
+@contextlib.contextmanager
+def _termination_as_interrupt():
+    """SIGTERM (``kill``) stops a study as Ctrl-C does: the runner then shuts its worker
+    processes down and keeps the finished trials, where the default action would end this
+    process at once and leave the workers running without it."""
+
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 def _experiment(arguments) -> Path:
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -212,10 +230,11 @@ def _experiment(arguments) -> Path:
     get_experiment(arguments.name)
     out_dir = Path(arguments.out) if arguments.out else Path("out") / "experiments" / arguments.name
     try:
-        result = run_study(
-            arguments.name, arguments.trials, out_dir, workers=arguments.workers, resume=arguments.resume,
-            base_seed=arguments.seed, quick=arguments.quick,
-        )  # fmt: skip
+        with _termination_as_interrupt():
+            result = run_study(
+                arguments.name, arguments.trials, out_dir, workers=arguments.workers,
+                resume=arguments.resume, base_seed=arguments.seed, quick=arguments.quick,
+            )  # fmt: skip
     except KeyboardInterrupt:
         print(f"\noip-drake experiment: interrupted; the finished trials are in {out_dir / 'trials'}, "
               "continue with --resume", file=sys.stderr)  # fmt: skip

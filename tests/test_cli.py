@@ -2,6 +2,7 @@
 
 import argparse
 import json
+import sys
 from importlib import metadata
 from pathlib import Path
 
@@ -138,3 +139,46 @@ def test_simulate_start_state_option_overrides_the_scenario(tmp_path):
     )
     results = json.loads((tmp_path / "results.json").read_text())
     assert results["scenario"]["start_state"] == "observed"
+
+
+def _children(pid: int) -> list[int]:
+    """The PIDs of the live processes whose parent is ``pid`` (from /proc)."""
+    children = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            children.append(int(stat.parent.name))
+    return children
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads /proc (Linux)")
+def test_a_terminated_study_stops_its_workers_and_keeps_its_finished_trials(tmp_path):
+    """``kill`` (SIGTERM) on ``oip-drake experiment`` used to end the main process alone: its
+    spawned workers lived on, blocked on the dead pipe. Now it is handled as Ctrl-C."""
+    import signal
+    import subprocess
+    import time
+
+    out = tmp_path / "study"
+    command = [sys.executable, "-m", "oip_drake.cli", "experiment", "three-switches", "--quick"]
+    process = subprocess.Popen(
+        [*command, "--trials", "50", "--workers", "2", "--out", str(out)],
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    deadline = time.monotonic() + 180
+    while not list(out.glob("trials/*/*.json")):
+        assert process.poll() is None and time.monotonic() < deadline, "no trial finished"
+        time.sleep(0.2)
+    workers = _children(process.pid)
+    assert workers
+    process.send_signal(signal.SIGTERM)
+    _, stderr = process.communicate(timeout=120)
+    assert process.returncode == 130 and "interrupted" in stderr
+    deadline = time.monotonic() + 30
+    while any(Path(f"/proc/{pid}").exists() for pid in workers) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert not [pid for pid in workers if Path(f"/proc/{pid}").exists()]
+    assert (out / "study.json").exists() and not (out / "summary.json").exists()
