@@ -48,7 +48,8 @@ START_STATES = ("estimated", "observed")
 #: the short-step rule with its ceiling. Against the held start state without the short-step
 #: rule (the previous setting), on the noise study (100 trials per setting): skipped updates at
 #: normal 0.5 / uniform 1.0 0.41 / 0.19 % against 0.53 / 0.71 % (OCIL), the other levels'
-#: results unchanged; on 30 of its trials, run back to back, 41.3 s against 58.6 s.
+#: results unchanged; on 30 of its trials, run back to back (before the ceiling and reset were
+#: added), 41.3 s against 58.6 s.
 #: (Before the retries of a failed solve existed, and without the ceiling, the line guess with
 #: the short-step rule had skipped more: OCIL at uniform 1.0 8.97 % against 4.48 %.)
 ESTIMATOR_SOLVER_OPTIONS = NewtonOptions(max_iterations=300, warm_max_iterations=40)

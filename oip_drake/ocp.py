@@ -30,6 +30,7 @@ columns, gives the feedback gains and PDP's derivative data (:mod:`oip_drake.pdp
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -81,16 +82,18 @@ class NewtonOptions:
             steps of size 0.001 otherwise crawl along a stiff valley), noisy starts 23 -> 20
             (sigma 0.2) and 13 -> 13 (0.5), hover, zero and double thrust unchanged (4-5).
         short_step_max_regularisation: the short-step rule raises the regularisation at most to
-            this; a short step taken at this regularisation sets it back to 0 (damping has not
-            lengthened the steps, so the next iteration tries the undamped step again).
-            Measured on three noisy first solves of the noise study (OCIL, T = 80; trials 43
-            and 63 at normal 0.5, 31 at uniform 1.0), from both cold state guesses: without
-            the ceiling the regularisation rose to 1e50, every step shrank to 0.001 and 6 of
-            the 6 solves stopped with no descent step after 24-57 iterations; a ceiling of 1
-            without the reset left trial 63's two failing; with both all 6 converge (29-259
-            iterations, the line guess 36-78). Ceilings of 0.1 and 0.01 with the reset also
-            converge but take R3's OCP at k = 105 from 18 iterations to 30 and 43. The
-            bench's other cold solves never reach the ceiling.
+            this (a finite number >= ``initial_regularisation``); a short step accepted at a
+            regularisation at or above it (the line search may have needed more) sets it back to
+            0: damping has not lengthened the steps, so the next iteration tries the undamped
+            step again. Measured on three noisy first solves of the noise study (OCIL, T = 80;
+            trials 43 and 63 at normal 0.5, 31 at uniform 1.0), from both cold state guesses:
+            without the ceiling the regularisation rose to 1e50, every step shrank to 0.001 and
+            5 of the 6 solves stopped with no descent step after 24-57 iterations (trial 63's
+            line guess converged in 87); a ceiling of 1 without the reset made trial 63 fail
+            from both guesses; with both, all 6 converge (29-259 iterations, the line guess
+            36-78). Ceilings of 0.1 and 0.01 with the reset also converge but take R3's OCP at
+            k = 105 from 18 iterations to 30 and 43. The bench's other cold solves never reach
+            the ceiling.
     """
 
     gradient_tolerance: float = 1e-9
@@ -133,9 +136,10 @@ class NewtonOptions:
             is_real(self.short_step) and 0 <= self.short_step <= 1,
             "short_step", "a number in [0, 1]", self.short_step,
         )  # fmt: skip
+        ceiling = self.short_step_max_regularisation
         _require(
-            is_real(self.short_step_max_regularisation) and self.short_step_max_regularisation > 0,
-            "short_step_max_regularisation", "a positive number", self.short_step_max_regularisation,
+            is_real(ceiling) and math.isfinite(ceiling) and ceiling >= self.initial_regularisation,
+            "short_step_max_regularisation", "a finite number >= initial_regularisation", ceiling,
         )  # fmt: skip
 
 

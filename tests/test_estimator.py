@@ -210,7 +210,8 @@ def test_a_first_solve_that_fails_from_the_held_start_is_retried_from_the_line_t
     does not converge (measured: not in 300 iterations), the retry from the straight line to the
     goal does (59), so the first update is made where it used to be skipped. Capped at 100
     iterations for a wide margin. The estimator's default (the line first, with the short-step
-    rule) makes the same update in its first solve, to the same optimum."""
+    rule) makes the same update, to the same optimum, within that cap (measured: one solve, 43
+    iterations)."""
     from oip_drake.estimator import ESTIMATOR_SOLVER_OPTIONS
 
     start = quadrotor.normalised_state(

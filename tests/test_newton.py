@@ -93,8 +93,9 @@ def test_bad_options_are_rejected():
         NewtonOptions(cold_state_guess="zeros")
     with pytest.raises(ValueError, match="short_step"):
         NewtonOptions(short_step=1.5)
-    with pytest.raises(ValueError, match="short_step_max_regularisation"):
-        NewtonOptions(short_step_max_regularisation=0.0)
+    for ceiling in (0.0, 1e-7, float("inf"), float("nan")):
+        with pytest.raises(ValueError, match="short_step_max_regularisation"):
+            NewtonOptions(short_step_max_regularisation=ceiling)
 
 
 @pytest.mark.parametrize("sigma", [0.2, 0.5])
