@@ -1,8 +1,12 @@
 """The multiple-shooting Newton solver: infeasible starts, convergence tests, warm starts."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
+from oip_drake.diagrams import simulate
+from oip_drake.estimator import ESTIMATOR_SOLVER_OPTIONS
 from oip_drake.models import get_model
 from oip_drake.ocp import NewtonOCPSolver, NewtonOptions
 
@@ -136,6 +140,14 @@ def test_the_stiff_r3_problem_at_k_105_converges_within_25_iterations_to_the_sam
     np.testing.assert_allclose(fast.controls, slow.controls, atol=1e-7)
 
 
+def _noise_study_trial(index: int):
+    """The scenario of the noise study's trial ``index`` at normal 0.5 with OCIL (base seed 0)."""
+    from oip_drake.experiments.base import TrialSpec
+    from oip_drake.experiments.registry import get_experiment
+
+    return get_experiment("noise").scenario(TrialSpec("noise", "normal-0.5/ocil", index, 0))
+
+
 def test_the_short_step_rule_stops_raising_the_regularisation_at_its_ceiling():
     """The noise study's trial 43 at normal 0.5 (OCIL, T = 80): from its noisy first observation
     the estimator's cold solves made steps of 0.001 that the short-step rule answered by raising
@@ -143,14 +155,7 @@ def test_the_short_step_rule_stops_raising_the_regularisation_at_its_ceiling():
     step and, the window never moving, every update of the trial was skipped. With the ceiling
     (and the reset to 0 of a regularisation that reached it) every update is made. (The reset
     is for trial 63, whose first solves gave up with a ceiling of 1 alone; measured.)"""
-    from dataclasses import replace
-
-    from oip_drake.diagrams import simulate
-    from oip_drake.estimator import ESTIMATOR_SOLVER_OPTIONS
-    from oip_drake.experiments.base import TrialSpec
-    from oip_drake.experiments.registry import get_experiment
-
-    scenario = get_experiment("noise").scenario(TrialSpec("noise", "normal-0.5/ocil", 43, 0))
+    scenario = _noise_study_trial(43)
     ceiling = simulate(scenario, solver_options=ESTIMATOR_SOLVER_OPTIONS)
     assert all(status == "updated" for status in ceiling.status[1:])
     unbounded = replace(ESTIMATOR_SOLVER_OPTIONS, short_step_max_regularisation=1e300)
@@ -165,14 +170,7 @@ def test_a_short_step_at_the_ceiling_resets_the_regularisation(guess):
     steps stayed at 0.001 with the regularisation at 1 and both cold state guesses stopped with
     no descent step (29 and 47 iterations, measured); resetting the regularisation to 0 after a
     short step at the ceiling lets both converge."""
-    from dataclasses import replace
-
-    from oip_drake.diagrams import simulate
-    from oip_drake.estimator import ESTIMATOR_SOLVER_OPTIONS
-    from oip_drake.experiments.base import TrialSpec
-    from oip_drake.experiments.registry import get_experiment
-
-    scenario = get_experiment("noise").scenario(TrialSpec("noise", "normal-0.5/ocil", 63, 0))
+    scenario = _noise_study_trial(63)
     first = simulate(replace(scenario, horizon=2))
     model = get_model("quadrotor")
     theta = np.asarray(first.theta[0])
