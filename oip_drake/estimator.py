@@ -726,7 +726,8 @@ class ShiftingHorizonEstimator:
         shift = next_start - window_start
         reported_start = start_state
         if estimated:
-            new_start = reported_start = self.model.normalised_state(update.theta[s:])
+            new_start, covariance = self._normalised_start(update.theta[s:], covariance)
+            reported_start = new_start
             change = np.concatenate([new_theta - theta, new_start - start_state])
             state_estimate = solution.states[index] + derivative @ change
             if shift:
@@ -734,11 +735,13 @@ class ShiftingHorizonEstimator:
                 # by this update; its observation was this update's target at that step, so it
                 # is not fused again. P' = J P J' + Q_xi, J = [[I, 0], [X_o, Phi_o]].
                 jump = np.concatenate([sensitivity.state[shift], sensitivity.initial_state[shift]], axis=1)
-                new_start = self.model.normalised_state(solution.states[shift] + jump @ change)
+                moved = solution.states[shift] + jump @ change
+                new_start = self.model.normalised_state(moved)
                 J = np.eye(s + self.model.state_size)
-                J[s:] = jump
+                J[s:] = self.model.normalised_state_jacobian(moved) @ jump
                 covariance = J @ covariance @ J.T
-                covariance[s:, s:] += settings.start_process_covariance
+                tangent = self.model.normalised_state_jacobian(new_start)
+                covariance[s:, s:] += tangent @ settings.start_process_covariance @ tangent.T
                 anchor = observations[next_start]
                 if settings.reanchor_inflation is not None and np.isfinite(anchor).all():
                     new_start, covariance = self._reanchor(new_start, new_theta, covariance, anchor)
@@ -956,9 +959,6 @@ class ShiftingHorizonEstimator:
         the measured entries, the settings' unmeasured variance elsewhere, no correlation with
         theta."""
         n, s = self.model.state_size, self.model.parameter_size
-        start = self.model.normalised_state(
-            self.observed_start_state(state, observations, window_start, step)
-        )
         settings = self.filter_settings
         prior = on_measured_entries(
             settings.start_noise_covariance, self.measurement, n, settings.unmeasured_start_variance
@@ -966,6 +966,9 @@ class ShiftingHorizonEstimator:
         covariance = np.zeros((s + n, s + n))
         covariance[:s, :s] = state.covariance[:s, :s]
         covariance[s:, s:] = prior
+        start, covariance = self._normalised_start(
+            self.observed_start_state(state, observations, window_start, step), covariance
+        )
         return replace(state, start_estimate=start, start_window=window_start, covariance=covariance)
 
     def _reanchor(self, start, theta, covariance, observation):
@@ -988,7 +991,16 @@ class ShiftingHorizonEstimator:
             return start, covariance
         if not (_is_finite(update.theta) and _is_finite(update.covariance) and _is_psd(update.covariance)):
             return start, covariance
-        return self.model.normalised_state(update.theta[s:]), update.covariance
+        return self._normalised_start(update.theta[s:], update.covariance)
+
+    def _normalised_start(self, start: np.ndarray, covariance: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """xi projected onto the state manifold, and the joint covariance mapped through the
+        projection's derivative, so that the directions it removes carry no variance."""
+        s = self.model.parameter_size
+        transform = np.eye(covariance.shape[0])
+        transform[s:, s:] = self.model.normalised_state_jacobian(start)
+        covariance = transform @ covariance @ transform.T
+        return self.model.normalised_state(start), 0.5 * (covariance + covariance.T)
 
     def _inflated_entries(self) -> np.ndarray:
         """The indices (in the filter's vector) of the entries a detection inflates."""

@@ -204,6 +204,13 @@ class ControlModel(abc.ABC):
         """``x`` projected onto the model's state manifold (e.g. a unit quaternion); default: x."""
         return np.array(x, dtype=float)
 
+    def normalised_state_jacobian(self, x: np.ndarray) -> np.ndarray:
+        """The derivative of :meth:`normalised_state` at ``x`` (n x n); default: the identity.
+
+        The estimator maps its start-state covariance through it, so that a direction the
+        projection removes (e.g. a quaternion's norm) carries no variance."""
+        return np.eye(self.state_size)
+
     def nominal_input(self, theta: np.ndarray) -> np.ndarray:
         """An input that makes a sensible cold start for the OCP solver, given ``theta``
         (default: zeros)."""

@@ -159,3 +159,38 @@ def test_re_anchoring_moves_xi_towards_the_observation_and_holds_theta_and_its_c
         from oip_drake.ekf import kalman_update
 
         kalman_update(theta, covariance[:s, :s], np.eye(s)[:2], np.zeros(2), np.eye(2), held=np.array([0, 1]))
+
+
+def test_the_quadrotors_normalisation_derivative_matches_finite_differences(quadrotor):
+    x = np.random.default_rng(3).normal(0.0, 0.5, 13)
+    x[6:10] *= 1.7
+    step = 1e-6
+    columns = [
+        (quadrotor.normalised_state(x + step * e) - quadrotor.normalised_state(x - step * e)) / (2 * step)
+        for e in np.eye(13)
+    ]
+    assert np.allclose(quadrotor.normalised_state_jacobian(x), np.array(columns).T, atol=1e-8)
+
+
+@pytest.mark.parametrize("memory", [None, 10])
+def test_the_start_state_covariance_carries_no_variance_off_the_unit_quaternion(quadrotor, r2_states, memory):
+    """xi's quaternion is kept at unit norm, so the joint covariance has no variance along it
+    (neither in xi's block nor in its correlation with theta): the filter cannot explain an
+    innovation by a change of norm that the projection would undo."""
+    noisy = r2_states + np.random.default_rng(11).normal(0.0, 0.2, r2_states.shape)
+    estimator = ShiftingHorizonEstimator(
+        quadrotor, dt=0.15, horizon=30, memory=memory, initial_theta=default_guess(quadrotor),
+        filter_settings=FilterSettings.from_noise(quadrotor, 0.2), start_state="estimated",
+    )  # fmt: skip
+    s, checked = quadrotor.parameter_size, 0
+    for k in range(30):
+        report = estimator.update(noisy[k])
+        if estimator.state.start_estimate is None:
+            continue
+        covariance = estimator.state.covariance
+        radial = np.zeros(covariance.shape[0])
+        radial[s + 6 : s + 10] = estimator.state.start_estimate[6:10]
+        assert abs(np.linalg.norm(radial) - 1.0) < 1e-12
+        assert np.linalg.norm(covariance @ radial) <= 1e-12 * np.abs(covariance).max(), (k, report.status)
+        checked += 1
+    assert checked >= 29

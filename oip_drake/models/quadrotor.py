@@ -132,6 +132,17 @@ class Quadrotor(ControlModel):
             out[6:10] /= norm
         return out
 
+    def normalised_state_jacobian(self, x: np.ndarray) -> np.ndarray:
+        """The derivative of :meth:`normalised_state` at the state ``x``: (I - q q' / |q|^2) / |q|
+        on the quaternion q, the identity elsewhere."""
+        jacobian = np.eye(self.state_size)
+        quaternion = np.asarray(x, dtype=float)[6:10]
+        norm = np.linalg.norm(quaternion)
+        if norm > 0:
+            unit = quaternion / norm
+            jacobian[6:10, 6:10] = (np.eye(4) - np.outer(unit, unit)) / norm
+        return jacobian
+
     def nominal_input(self, theta: np.ndarray) -> np.ndarray:
         mass = theta[3]
         return np.full(4, mass * self.gravity / 4)
