@@ -494,19 +494,9 @@ class NewtonOCPSolver:
                 message = "no descent step found"
                 break
             iterate, gains, multipliers = step.iterate, step.gains, step.multipliers
-            regularisation = step.regularisation
             iterations += 1
             speculate = step.step_size == 1.0 and gradient_norm <= _SPECULATION_GRADIENT
-            if step.step_size < options.short_step:
-                if regularisation >= options.short_step_max_regularisation:
-                    # Damped to the ceiling and still short: damping does not help here.
-                    regularisation = 0.0
-                else:
-                    regularisation = min(self._grow(regularisation), options.short_step_max_regularisation)
-            elif step.step_size == 1.0 or regularisation <= options.initial_regularisation:
-                regularisation = 0.0
-            else:
-                regularisation /= options.regularisation_growth
+            regularisation = next_regularisation(step.step_size, step.regularisation, options)
         costates = multipliers
         if converged:
             # The costates of the returned iterate by their definition (the adjoint recursion);
@@ -582,7 +572,7 @@ class NewtonOCPSolver:
                     deviation = trial.states - iterate.states
                     multipliers = values[:, :, n] + np.einsum("kij,kj->ki", values[:, :, :n], deviation)
                     return _Step(trial, policy.gains, step_size, regularisation, multipliers)
-            regularisation = self._grow(regularisation)
+            regularisation = _grown(regularisation, self.options)
             if regularisation > cap:
                 return None
 
@@ -636,9 +626,28 @@ class NewtonOCPSolver:
             return None
         return _Iterate(new_states, new_controls, new_gaps, cost)
 
-    def _grow(self, regularisation: float) -> float:
-        options = self.options
-        return max(options.initial_regularisation, regularisation * options.regularisation_growth)
+
+def _grown(regularisation: float, options: NewtonOptions) -> float:
+    """``regularisation`` raised one step: by ``regularisation_growth``, at least to the initial value."""
+    return max(options.initial_regularisation, regularisation * options.regularisation_growth)
+
+
+def next_regularisation(step_size: float, regularisation: float, options: NewtonOptions) -> float:
+    """The regularisation of the next Newton iteration, after a step of ``step_size`` was
+    accepted at ``regularisation`` (see :class:`NewtonOptions`).
+
+    A short step (below ``short_step``) raises it by ``regularisation_growth``, at most to
+    ``short_step_max_regularisation``; one accepted at or above that ceiling sets it to 0, since
+    damping did not lengthen the steps. A full step, or one at the initial regularisation or
+    below, sets it to 0; any other step lowers it by ``regularisation_growth``.
+    """
+    if step_size < options.short_step:
+        if regularisation >= options.short_step_max_regularisation:
+            return 0.0
+        return min(_grown(regularisation, options), options.short_step_max_regularisation)
+    if step_size == 1.0 or regularisation <= options.initial_regularisation:
+        return 0.0
+    return regularisation / options.regularisation_growth
 
 
 def _newton_problem(first_order, hessians, gaps, h_x, h_xx, columns):

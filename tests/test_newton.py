@@ -8,7 +8,7 @@ import pytest
 from oip_drake.diagrams import simulate
 from oip_drake.estimator import ESTIMATOR_SOLVER_OPTIONS
 from oip_drake.models import get_model
-from oip_drake.ocp import NewtonOCPSolver, NewtonOptions
+from oip_drake.ocp import NewtonOCPSolver, NewtonOptions, next_regularisation
 
 TIGHT = NewtonOptions(gradient_tolerance=1e-11, max_iterations=100)
 HORIZON = 30
@@ -178,3 +178,29 @@ def test_a_short_step_at_the_ceiling_resets_the_regularisation(guess):
     options = replace(ESTIMATOR_SOLVER_OPTIONS, cold_state_guess=guess)
     solution = NewtonOCPSolver(model, 0.15, options).solve(theta, start, 80)
     assert solution.converged, solution.message
+
+
+def test_the_regularisation_rule_step_by_step():
+    """The rule between Newton iterations, on a scripted sequence of accepted steps (step size,
+    regularisation it was accepted at) -> next regularisation; defaults: short step 0.2,
+    ceiling 1, growth 10, initial 1e-6."""
+    options = NewtonOptions()
+    script = [
+        ((1.0, 0.0), 0.0),  # a full step: undamped next
+        ((0.5, 1e-3), 1e-4),  # a partial step: damping lowered
+        ((0.5, 1e-6), 0.0),  # ... down to the initial value, then off
+        ((0.1, 0.0), 1e-6),  # a short step raises it from 0 to the initial value ...
+        ((0.1, 1e-2), 0.1),  # ... and by the growth factor
+        ((0.01, 0.5), 1.0),  # ... at most to the ceiling
+        ((0.01, 1.0), 0.0),  # a short step at the ceiling: damping did not help, reset
+        ((0.001, 1e4), 0.0),  # ... also above it (the line search may have raised it)
+        ((1.0, 1e4), 0.0),
+    ]
+    for (step_size, regularisation), expected in script:
+        assert next_regularisation(step_size, regularisation, options) == pytest.approx(expected, abs=0.0), (
+            step_size,
+            regularisation,
+        )
+    no_rule = NewtonOptions(short_step=0.0)
+    assert next_regularisation(0.001, 1e-2, no_rule) == pytest.approx(1e-3)
+    assert next_regularisation(0.001, 1.0, NewtonOptions(short_step_max_regularisation=100.0)) == 10.0

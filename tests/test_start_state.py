@@ -38,7 +38,8 @@ def test_noisy_observations_find_the_goal_only_with_the_estimated_start(quadroto
     err_estimated = goal_errors(quadrotor, estimated, R2_SCHEDULE)[0]
     err_observed = goal_errors(quadrotor, observed, R2_SCHEDULE)[0]
     assert sum(r.status != "updated" for r in estimated[1:]) == 0
-    # Measured: 0.0128 (estimated) against 0.067 (observed, no update skipped; with the absolute
+    # Measured: 0.0115 (estimated; 0.0128 before xi's covariance was kept on the unit quaternion)
+    # against 0.067 (observed, no update skipped; with the absolute
     # floor alone the observed start skipped 33 updates and ended at 51).
     assert err_estimated[-1] < 0.1, err_estimated[-1]
     assert err_observed[-1] > 3 * err_estimated[-1]
