@@ -634,7 +634,7 @@ def _grown(regularisation: float, options: NewtonOptions) -> float:
 
 def next_regularisation(step_size: float, regularisation: float, options: NewtonOptions) -> float:
     """The regularisation of the next Newton iteration, after a step of ``step_size`` was
-    accepted at ``regularisation`` (see :class:`NewtonOptions`).
+    accepted at ``regularisation``, under the solver's ``options`` (:class:`NewtonOptions`).
 
     A short step (below ``short_step``) raises it by ``regularisation_growth``, at most to
     ``short_step_max_regularisation``; one accepted at or above that ceiling sets it to 0, since
