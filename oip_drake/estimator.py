@@ -727,13 +727,15 @@ class ShiftingHorizonEstimator:
         reported_start = start_state
         if estimated:
             new_start, covariance = self._normalised_start(update.theta[s:], covariance)
+            updated_covariance = covariance
             reported_start = new_start
             change = np.concatenate([new_theta - theta, new_start - start_state])
             state_estimate = solution.states[index] + derivative @ change
             if shift:
                 # Move xi to the next window start along the solution, corrected to first order
                 # by this update; its observation was this update's target at that step, so it
-                # is not fused again. P' = J P J' + Q_xi, J = [[I, 0], [X_o, Phi_o]].
+                # is not fused again. P' = J P J' + N Q_xi N', J = [[I, 0], [N X_o, N Phi_o]],
+                # N the derivative of the projection onto the state manifold.
                 jump = np.concatenate([sensitivity.state[shift], sensitivity.initial_state[shift]], axis=1)
                 moved = solution.states[shift] + jump @ change
                 new_start = self.model.normalised_state(moved)
@@ -748,8 +750,9 @@ class ShiftingHorizonEstimator:
             new_state.start_estimate = new_start
             new_state.start_window = next_start
         else:
+            updated_covariance = covariance
             state_estimate = solution.states[index] + derivative @ (new_theta - theta)
-        state_covariance = derivative @ update.covariance @ derivative.T
+        state_covariance = derivative @ updated_covariance @ derivative.T
         if detected:
             # The window restarts at the next update, with the detection's goal inflation.
             covariance = self._inflated_goal(covariance, state, added_variance)

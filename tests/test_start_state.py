@@ -1,5 +1,7 @@
 """The estimated start state: the joint filter on [theta; xi] against the observed start state."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from conftest import R2_SCHEDULE, R3_SCHEDULE, default_guess, goal_errors
@@ -108,7 +110,6 @@ def test_bad_start_state_options_are_rejected(quadrotor):
     for bad in (-0.1, float("nan"), True, "0.01"):
         with pytest.raises(ValueError, match="start_process_scale"):
             FilterSettings.from_noise(quadrotor, 0.5, start_process_scale=bad)
-    from dataclasses import replace
 
     with pytest.raises(ValueError, match="reanchor_inflation"):
         ShiftingHorizonEstimator(
@@ -126,7 +127,6 @@ def test_a_start_state_known_to_the_sensor_noise_of_zero_follows_the_observed_st
     """start_noise_covariance -> 0: xi's prior, Q_xi and the re-anchoring all trust the observation,
     so the estimated start state reduces to the observed one (an independent check of the joint
     filter: the two code paths differ in everything but the OCP)."""
-    from dataclasses import replace
 
     settings = FilterSettings.from_scalars(quadrotor)
     trusted = replace(settings, start_noise_covariance=1e-9 * settings.measurement_covariance)
@@ -173,15 +173,23 @@ def test_the_quadrotors_normalisation_derivative_matches_finite_differences(quad
     assert np.allclose(quadrotor.normalised_state_jacobian(x), np.array(columns).T, atol=1e-8)
 
 
-@pytest.mark.parametrize("memory", [None, 10])
-def test_the_start_state_covariance_carries_no_variance_off_the_unit_quaternion(quadrotor, r2_states, memory):
+@pytest.mark.parametrize(
+    ("memory", "reanchor_inflation"),
+    [(None, 2.0), (10, 2.0), (10, None)],
+    ids=["ocil", "shifting", "no-reanchoring"],
+)
+def test_the_start_state_covariance_carries_no_variance_off_the_unit_quaternion(
+    quadrotor, r2_states, memory, reanchor_inflation
+):
     """xi's quaternion is kept at unit norm, so the joint covariance has no variance along it
     (neither in xi's block nor in its correlation with theta): the filter cannot explain an
-    innovation by a change of norm that the projection would undo."""
+    innovation by a change of norm that the projection would undo. Without re-anchoring the
+    window shift's own mapping is what keeps it so."""
     noisy = r2_states + np.random.default_rng(11).normal(0.0, 0.2, r2_states.shape)
+    settings = replace(FilterSettings.from_noise(quadrotor, 0.2), reanchor_inflation=reanchor_inflation)
     estimator = ShiftingHorizonEstimator(
         quadrotor, dt=0.15, horizon=30, memory=memory, initial_theta=default_guess(quadrotor),
-        filter_settings=FilterSettings.from_noise(quadrotor, 0.2), start_state="estimated",
+        filter_settings=settings, start_state="estimated",
     )  # fmt: skip
     s, checked = quadrotor.parameter_size, 0
     for k in range(30):
