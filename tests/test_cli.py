@@ -182,3 +182,40 @@ def test_a_terminated_study_stops_its_workers_and_keeps_its_finished_trials(tmp_
         time.sleep(0.2)
     assert not [pid for pid in workers if Path(f"/proc/{pid}").exists()]
     assert (out / "study.json").exists() and not (out / "summary.json").exists()
+
+
+def _running(pid: int) -> bool:
+    """Whether process ``pid`` exists and is not a zombie (an orphan's reaper may be slow)."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return False
+    return stat.rsplit(")", 1)[1].split()[0] not in ("Z", "X")
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads /proc (Linux)")
+def test_a_killed_study_leaves_no_workers_running(tmp_path):
+    """SIGKILL cannot be handled by the study; its workers notice that their parent is gone and
+    end themselves (before, they ran on, re-parented, until their trials were done)."""
+    import signal
+    import subprocess
+    import time
+
+    out = tmp_path / "study"
+    command = [sys.executable, "-m", "oip_drake.cli", "experiment", "three-switches", "--quick"]
+    process = subprocess.Popen(
+        [*command, "--trials", "50", "--workers", "2", "--out", str(out)],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )  # fmt: skip
+    deadline = time.monotonic() + 180
+    while not list(out.glob("trials/*/*.json")):
+        assert process.poll() is None and time.monotonic() < deadline, "no trial finished"
+        time.sleep(0.2)
+    workers = _children(process.pid)
+    assert workers and all(_running(pid) for pid in workers)
+    process.send_signal(signal.SIGKILL)
+    process.wait(timeout=30)
+    deadline = time.monotonic() + 20
+    while any(_running(pid) for pid in workers) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert not [pid for pid in workers if _running(pid)]

@@ -24,6 +24,7 @@ import multiprocessing
 import os
 import sys
 import tempfile
+import threading
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -180,11 +181,32 @@ class SerialExecutor(cf.Executor):
 
 
 def process_pool(workers: int) -> cf.ProcessPoolExecutor:
-    """A pool of ``workers`` spawned processes, each with one BLAS / OpenMP thread."""
+    """A pool of ``workers`` spawned processes, each with one BLAS / OpenMP thread.
+
+    Each worker ends itself once the process that made the pool is gone, so a study killed with
+    SIGKILL (which the runner cannot catch) leaves no workers behind running its trials.
+    """
     for variable in _THREAD_VARIABLES:
         os.environ[variable] = "1"
     os.environ.setdefault("MPLBACKEND", "Agg")
-    return cf.ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
+    return cf.ProcessPoolExecutor(
+        max_workers=workers,
+        mp_context=multiprocessing.get_context("spawn"),
+        initializer=_exit_with_parent,
+        initargs=(os.getpid(),),
+    )
+
+
+def _exit_with_parent(parent: int, poll_seconds: float = 1.0) -> None:
+    """Worker initializer: a daemon thread ends this process when its parent ``parent`` is gone
+    (the worker is then re-parented, and ``os.getppid`` changes)."""
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(poll_seconds)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
 
 
 def write_json_atomic(path: Path, data: Any) -> Path:
