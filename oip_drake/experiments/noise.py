@@ -19,6 +19,7 @@ from oip_drake.experiments.base import (
 )
 from oip_drake.experiments.summaries import (
     Summary,
+    band,
     fmt,
     method_label,
     non_finite_trials,
@@ -135,7 +136,7 @@ class NoiseExperiment(Experiment):
         from oip_drake import plotting
 
         summary = Summary()
-        rows, panels = [], {}
+        rows, panels, median_panels = [], {}, {}
         checkpoints = (5, 10, 19) if quick else (10, 40, 79)
         for setting, trials in records.items():
             level, method = setting.split("/")
@@ -153,6 +154,12 @@ class NoiseExperiment(Experiment):
                 {"label": f"{method_label(method)}: mean err13, band +-3 std",
                  "steps": np.arange(errors.shape[1]), "center": mean, "low": mean - 3 * std,
                  "high": mean + 3 * std}
+            )  # fmt: skip
+            centre, low, high = band(position)
+            median_panel = median_panels.setdefault(level, {"title": level.replace("-", " "), "series": []})
+            median_panel["series"].append(
+                {"label": f"{method_label(method)}: median err3, band 10-90 %",
+                 "steps": np.arange(position.shape[1]), "center": centre, "low": low, "high": high}
             )  # fmt: skip
             summary.numbers[setting] = {
                 "final_err3_median": float(np.nanmedian(position[:, -1])),
@@ -174,6 +181,13 @@ class NoiseExperiment(Experiment):
                 list(panels.values()), out_dir / "noise_err13.png",
                 ylabel=f"err13, mean ({plotting.GOAL_ERROR_UNITS})", ncols=3, dt=SAMPLE_PERIOD,
                 suptitle="Fixed goal: goal error over time per noise level (mean, +-3 std)",
+            )
+        )  # fmt: skip
+        summary.figures.append(
+            plotting.plot_band_panels(
+                list(median_panels.values()), out_dir / "noise_err3_median.png",
+                ylabel=f"err3, median ({plotting.POSITION_ERROR_UNITS})", ncols=3, dt=SAMPLE_PERIOD,
+                suptitle="Fixed goal: goal position error per noise level (median, band 10-90 % of trials)",
             )
         )  # fmt: skip
         trajectory = next((r for r in records.get("normal-0.5/shifting", []) if "trajectory" in r), None)
