@@ -3,8 +3,12 @@
 Run as ``oip-drake bench`` or ``python -m oip_drake.bench``. Timing is single-threaded: the
 BLAS thread count is pinned to 1 before numpy loads (when this module is the entry point).
 Reports median, p95, p99 and max, since shared machines are noisy. ``--json FILE`` writes the
-figures as ``{"machine", "updates": {label: {median_ms, p95_ms, p99_ms, max_ms, ocp_ms, pdp_ms,
-filter_ms, iterations}}, "cold_solves": [{start, horizon, iterations, converged, seconds}]}``.
+figures as ``{"machine", "cpu_share", "load_average", "updates": {label: {median_ms, p95_ms, p99_ms,
+max_ms, ocp_ms, pdp_ms, filter_ms, iterations}}, "cold_solves": [{start, horizon, iterations,
+converged, seconds}]}``. ``cpu_share`` is the share of the estimator runs' wall time this process
+ran on a CPU (about 1 on an idle machine; lower when other processes took turns on its core), and
+``load_average`` the system's 1, 5 and 15 minute load averages at their end (null where the OS has
+none): both say how much a shared machine slowed the figures down.
 """
 
 from __future__ import annotations
@@ -79,6 +83,18 @@ def machine_description() -> str:
         f"drake {drake_version}, numpy {np.__version__}, OPENBLAS_NUM_THREADS="
         f"{os.environ.get('OPENBLAS_NUM_THREADS')}"
     )
+
+
+#: Below this share of wall time on a CPU, the bench says that other processes slowed it down.
+BUSY_CPU_SHARE = 0.95
+
+
+def load_average() -> list[float] | None:
+    """The system's 1, 5 and 15 minute load averages, or None where the OS does not report them."""
+    try:
+        return [float(value) for value in os.getloadavg()]
+    except (AttributeError, OSError):
+        return None
 
 
 def run_estimator(name: str, horizon: int, memory: int | None, schedule, convention: str) -> EstimatorRun:
@@ -263,16 +279,31 @@ def run(arguments: argparse.Namespace) -> int:
     :func:`~oip_drake.bench_options.add_bench_arguments`); prints the tables, returns 0."""
     machine = machine_description()
     print(f"machine: {machine}")
+    wall, cpu = time.perf_counter(), time.process_time()
     runs = [
         run_estimator("R2 paper", 100, 10, R2_SCHEDULE, "paper"),
         run_estimator("R2 reference-code", 100, 10, R2_SCHEDULE, "reference-code"),
         run_estimator("R4 paper", 120, 10, R3_SCHEDULE, "paper"),
     ]
+    cpu_share = (time.process_time() - cpu) / (time.perf_counter() - wall)
     figures = {
         "machine": machine,
+        "cpu_share": cpu_share,
+        "load_average": load_average(),
         "updates": {run.name: update_figures(run) for run in runs},
         "cold_solves": [],
     }
+    print(f"the estimator runs had a CPU for {100 * cpu_share:.0f} % of their wall time", end="")
+    if figures["load_average"] is not None:
+        print(
+            " (load average over 1 / 5 / 15 min: {:.2f} / {:.2f} / {:.2f})".format(*figures["load_average"])
+        )
+    else:
+        print()
+    if cpu_share < BUSY_CPU_SHARE:
+        print(
+            "  other processes took the CPU part of the time: these timings are slower than an idle machine's"
+        )
     print("\nper-update time in ms (median p95 p99 max); OCP / PDP / filter medians; Newton iterations")
     header = "  ".join(f"{label:>6s}" for label in ("median", "p95", "p99", "max", "ocp", "pdp", "filter"))
     print(f"{'scenario':20s} {header}  iters  final err13")

@@ -219,3 +219,20 @@ def test_a_killed_study_leaves_no_workers_running(tmp_path):
     while any(_running(pid) for pid in workers) and time.monotonic() < deadline:
         time.sleep(0.2)
     assert not [pid for pid in workers if _running(pid)]
+
+
+def test_bench_json_reports_the_update_figures_and_how_busy_the_machine_was(tmp_path, capsys):
+    path = tmp_path / "bench.json"
+    assert main(["bench", "--no-snopt", "--no-cold", "--json", str(path)]) == 0
+    figures = json.loads(path.read_text())
+    assert set(figures["updates"]) == {"R2 paper", "R2 reference-code", "R4 paper"}
+    for row in figures["updates"].values():
+        assert 0 < row["median_ms"] <= row["p95_ms"] <= row["p99_ms"] <= row["max_ms"]
+    assert figures["cold_solves"] == []
+    # A process's CPU time cannot exceed its wall time by more than the clocks' resolution.
+    assert 0 < figures["cpu_share"] <= 1.01
+    load = figures["load_average"]
+    assert load is None or (len(load) == 3 and all(value >= 0 for value in load))
+    out = capsys.readouterr().out
+    assert f"had a CPU for {100 * figures['cpu_share']:.0f} %" in out
+    assert ("slower than an idle machine's" in out) == (figures["cpu_share"] < 0.95)
