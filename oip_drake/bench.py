@@ -8,7 +8,8 @@ max_ms, ocp_ms, pdp_ms, filter_ms, iterations}}, "cold_solves": [{start, horizon
 converged, seconds}]}``. ``cpu_share`` is the share of the estimator runs' wall time this process
 ran on a CPU (about 1 on an idle machine; lower when other processes took turns on its core), and
 ``load_average`` the system's 1, 5 and 15 minute load averages at their end (null where the OS has
-none): both say how much a shared machine slowed the figures down.
+none): both say how much other processes took its CPU. Neither sees a slowdown while the process
+runs (a busy sibling hyperthread, shared caches, clock speed).
 """
 
 from __future__ import annotations
@@ -95,6 +96,21 @@ def load_average() -> list[float] | None:
         return [float(value) for value in os.getloadavg()]
     except (AttributeError, OSError):
         return None
+
+
+def cpu_share_report(cpu_share: float, load: list[float] | None) -> str:
+    """The lines that say how much of the estimator runs' wall time the bench had a CPU
+    (``cpu_share``, 0..1), with the 1, 5 and 15 minute ``load`` averages (None: not shown), and
+    a warning below :data:`BUSY_CPU_SHARE`."""
+    line = f"the estimator runs had a CPU for {100 * cpu_share:.1f} % of their wall time"
+    if load is not None:
+        line += f" (load average over 1 / 5 / 15 min: {load[0]:.2f} / {load[1]:.2f} / {load[2]:.2f})"
+    if cpu_share < BUSY_CPU_SHARE:
+        line += (
+            f"\n  below {100 * BUSY_CPU_SHARE:.0f} %: other processes took the CPU for part of the time, so "
+            "these timings are slower than an idle machine's"
+        )
+    return line
 
 
 def run_estimator(name: str, horizon: int, memory: int | None, schedule, convention: str) -> EstimatorRun:
@@ -293,17 +309,7 @@ def run(arguments: argparse.Namespace) -> int:
         "updates": {run.name: update_figures(run) for run in runs},
         "cold_solves": [],
     }
-    print(f"the estimator runs had a CPU for {100 * cpu_share:.0f} % of their wall time", end="")
-    if figures["load_average"] is not None:
-        print(
-            " (load average over 1 / 5 / 15 min: {:.2f} / {:.2f} / {:.2f})".format(*figures["load_average"])
-        )
-    else:
-        print()
-    if cpu_share < BUSY_CPU_SHARE:
-        print(
-            "  other processes took the CPU part of the time: these timings are slower than an idle machine's"
-        )
+    print(cpu_share_report(cpu_share, figures["load_average"]))
     print("\nper-update time in ms (median p95 p99 max); OCP / PDP / filter medians; Newton iterations")
     header = "  ".join(f"{label:>6s}" for label in ("median", "p95", "p99", "max", "ocp", "pdp", "filter"))
     print(f"{'scenario':20s} {header}  iters  final err13")

@@ -2,6 +2,7 @@
 
 import argparse
 import json
+import os
 import sys
 from importlib import metadata
 from pathlib import Path
@@ -184,19 +185,30 @@ def test_a_terminated_study_stops_its_workers_and_keeps_its_finished_trials(tmp_
     assert (out / "study.json").exists() and not (out / "summary.json").exists()
 
 
-def _running(pid: int) -> bool:
-    """Whether process ``pid`` exists and is not a zombie (an orphan's reaper may be slow)."""
+def _process_start(pid: int) -> int | None:
+    """The start time (clock ticks after boot) of live process ``pid``; None when it is gone
+    or a zombie (an orphan's reaper may be slow). Comparing start times guards against a PID
+    reused by a new process."""
     try:
-        stat = Path(f"/proc/{pid}/stat").read_text()
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+    return None if fields[0] in ("Z", "X") else int(fields[19])
+
+
+def _is_worker(pid: int) -> bool:
+    """Whether ``pid`` is a spawned pool worker (not multiprocessing's resource tracker)."""
+    try:
+        return b"spawn_main" in Path(f"/proc/{pid}/cmdline").read_bytes()
     except OSError:
         return False
-    return stat.rsplit(")", 1)[1].split()[0] not in ("Z", "X")
 
 
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads /proc (Linux)")
 def test_a_killed_study_leaves_no_workers_running(tmp_path):
     """SIGKILL cannot be handled by the study; its workers notice that their parent is gone and
-    end themselves (before, they ran on, re-parented, until their trials were done)."""
+    end themselves (before, they stayed blocked on the dead parent's queue, re-parented, for
+    good)."""
     import signal
     import subprocess
     import time
@@ -207,32 +219,63 @@ def test_a_killed_study_leaves_no_workers_running(tmp_path):
         [*command, "--trials", "50", "--workers", "2", "--out", str(out)],
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
     )  # fmt: skip
-    deadline = time.monotonic() + 180
-    while not list(out.glob("trials/*/*.json")):
-        assert process.poll() is None and time.monotonic() < deadline, "no trial finished"
-        time.sleep(0.2)
-    workers = _children(process.pid)
-    assert workers and all(_running(pid) for pid in workers)
-    process.send_signal(signal.SIGKILL)
-    process.wait(timeout=30)
-    deadline = time.monotonic() + 20
-    while any(_running(pid) for pid in workers) and time.monotonic() < deadline:
-        time.sleep(0.2)
-    assert not [pid for pid in workers if _running(pid)]
+    workers: dict[int, int | None] = {}
+    try:
+        deadline = time.monotonic() + 180
+        while not list(out.glob("trials/*/*.json")):
+            assert process.poll() is None and time.monotonic() < deadline, "no trial finished"
+            time.sleep(0.2)
+        workers = {pid: _process_start(pid) for pid in _children(process.pid) if _is_worker(pid)}
+        assert workers and None not in workers.values()
+        process.send_signal(signal.SIGKILL)
+        process.wait(timeout=30)
+
+        def running() -> list[int]:
+            return [pid for pid, start in workers.items() if _process_start(pid) == start]
+
+        deadline = time.monotonic() + 20
+        while running() and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert not running()
+    finally:
+        if process.poll() is None:
+            process.kill()
+        for pid, start in workers.items():
+            if _process_start(pid) == start:
+                os.kill(pid, signal.SIGKILL)
 
 
-def test_bench_json_reports_the_update_figures_and_how_busy_the_machine_was(tmp_path, capsys):
+def test_bench_json_reports_the_update_figures_and_how_busy_the_machine_was(tmp_path):
+    """The bench's entry point (which pins BLAS to one thread) writes every update figure and
+    the share of wall time it had a CPU, and prints that share."""
+    import subprocess
+
+    from oip_drake import bench
+
     path = tmp_path / "bench.json"
-    assert main(["bench", "--no-snopt", "--no-cold", "--json", str(path)]) == 0
+    command = [sys.executable, "-m", "oip_drake.bench", "--no-snopt", "--no-cold", "--json", str(path)]
+    out = subprocess.run(command, capture_output=True, text=True, check=True, timeout=600).stdout
     figures = json.loads(path.read_text())
     assert set(figures["updates"]) == {"R2 paper", "R2 reference-code", "R4 paper"}
     for row in figures["updates"].values():
         assert 0 < row["median_ms"] <= row["p95_ms"] <= row["p99_ms"] <= row["max_ms"]
     assert figures["cold_solves"] == []
-    # A process's CPU time cannot exceed its wall time by more than the clocks' resolution.
+    # One thread: its CPU time cannot exceed the wall time by more than the clocks' resolution.
     assert 0 < figures["cpu_share"] <= 1.01
     load = figures["load_average"]
     assert load is None or (len(load) == 3 and all(value >= 0 for value in load))
-    out = capsys.readouterr().out
-    assert f"had a CPU for {100 * figures['cpu_share']:.0f} %" in out
-    assert ("slower than an idle machine's" in out) == (figures["cpu_share"] < 0.95)
+    assert bench.cpu_share_report(figures["cpu_share"], load) in out
+
+
+def test_bench_says_when_other_processes_took_its_cpu():
+    from oip_drake.bench import BUSY_CPU_SHARE, cpu_share_report
+
+    idle = cpu_share_report(0.99, [1.0, 1.1, 0.9])
+    assert idle == (
+        "the estimator runs had a CPU for 99.0 % of their wall time "
+        "(load average over 1 / 5 / 15 min: 1.00 / 1.10 / 0.90)"
+    )
+    busy = cpu_share_report(BUSY_CPU_SHARE - 0.001, None)
+    assert busy.startswith("the estimator runs had a CPU for 94.9 % of their wall time\n")
+    assert "other processes took the CPU for part of the time" in busy
+    assert "\n" not in cpu_share_report(BUSY_CPU_SHARE, None)

@@ -164,6 +164,9 @@ def test_each_experiment_runs_end_to_end_and_writes_figures_and_tables(name, tmp
     settings = experiment.settings(True)
     assert len(_trial_files(out)) == 2 * len(settings)
     assert summary["trials_per_setting"] == 2 and summary["tables"] and summary["figures"]
+    if name == "noise":
+        # The paper's mean +-3 std figure, and the medians that a few far-off trials cannot move.
+        assert {"noise_err13.png", "noise_err3_median.png"} <= set(summary["figures"])
     for table in summary["tables"]:
         assert table["rows"] and all(len(row) == len(table["headers"]) for row in table["rows"])
     markdown = (out / "summary.md").read_text()

@@ -190,19 +190,20 @@ def process_pool(workers: int) -> cf.ProcessPoolExecutor:
         os.environ[variable] = "1"
     os.environ.setdefault("MPLBACKEND", "Agg")
     return cf.ProcessPoolExecutor(
-        max_workers=workers,
-        mp_context=multiprocessing.get_context("spawn"),
-        initializer=_exit_with_parent,
-        initargs=(os.getpid(),),
+        max_workers=workers, mp_context=multiprocessing.get_context("spawn"), initializer=_exit_with_parent
     )
 
 
-def _exit_with_parent(parent: int, poll_seconds: float = 1.0) -> None:
-    """Worker initializer: a daemon thread ends this process when its parent ``parent`` is gone
-    (the worker is then re-parented, and ``os.getppid`` changes)."""
+def _exit_with_parent(poll_seconds: float = 1.0) -> None:
+    """Worker initializer: a daemon thread ends this process once the process that started it
+    is gone (the worker is then re-parented, and ``os.getppid`` changes). The parent is read
+    here, in the worker, so this holds for any start method (with a fork server, the server is
+    the parent, and it ends with the main process). A worker writes no files (the runner writes
+    the trial files), so nothing is lost by ``os._exit``."""
+    parent_pid = os.getppid()
 
     def watch() -> None:
-        while os.getppid() == parent:
+        while os.getppid() == parent_pid:
             time.sleep(poll_seconds)
         os._exit(1)
 
