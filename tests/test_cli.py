@@ -142,17 +142,19 @@ def test_simulate_start_state_option_overrides_the_scenario(tmp_path):
     assert results["scenario"]["start_state"] == "observed"
 
 
+def _stat_fields(pid: int) -> list[str] | None:
+    """The fields of ``/proc/PID/stat`` after the command name (state, parent, ...); None when
+    the process is gone."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+
+
 def _children(pid: int) -> list[int]:
     """The PIDs of the live processes whose parent is ``pid`` (from /proc)."""
-    children = []
-    for stat in Path("/proc").glob("[0-9]*/stat"):
-        try:
-            fields = stat.read_text().rsplit(")", 1)[1].split()
-        except OSError:
-            continue
-        if int(fields[1]) == pid:
-            children.append(int(stat.parent.name))
-    return children
+    children = [int(path.name) for path in Path("/proc").glob("[0-9]*")]
+    return [child for child in children if (fields := _stat_fields(child)) and int(fields[1]) == pid]
 
 
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads /proc (Linux)")
@@ -189,11 +191,8 @@ def _process_start(pid: int) -> int | None:
     """The start time (clock ticks after boot) of live process ``pid``; None when it is gone
     or a zombie (an orphan's reaper may be slow). Comparing start times guards against a PID
     reused by a new process."""
-    try:
-        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    except OSError:
-        return None
-    return None if fields[0] in ("Z", "X") else int(fields[19])
+    fields = _stat_fields(pid)
+    return None if fields is None or fields[0] in ("Z", "X") else int(fields[19])
 
 
 def _is_worker(pid: int) -> bool:

@@ -30,6 +30,11 @@ from oip_drake.experiments.summaries import (
 from oip_drake.scenarios import Scenario
 
 
+def _add_series(panels: dict[str, dict], level: str, series: dict) -> None:
+    """Appends ``series`` to the figure panel of noise ``level`` in ``panels`` (made at first use)."""
+    panels.setdefault(level, {"title": level.replace("-", " "), "series": []})["series"].append(series)
+
+
 def hover_with_velocity(velocity: Sequence[float]) -> list[float]:
     """The quadrotor's hover state at the origin with linear ``velocity`` (3 numbers)."""
     state = [0.0] * 13
@@ -150,17 +155,16 @@ class NoiseExperiment(Experiment):
                 f"{100 * skipped / max(attempted, 1):.2f} %", non_finite_trials(trials),
             ])  # fmt: skip
             mean, std = np.nanmean(errors, axis=0), np.nanstd(errors, axis=0)
-            panels.setdefault(level, {"title": level.replace("-", " "), "series": []})["series"].append(
-                {"label": f"{method_label(method)}: mean err13, band +-3 std",
-                 "steps": np.arange(errors.shape[1]), "center": mean, "low": mean - 3 * std,
-                 "high": mean + 3 * std}
-            )  # fmt: skip
+            _add_series(panels, level, {
+                "label": f"{method_label(method)}: mean err13, band +-3 std",
+                "steps": np.arange(errors.shape[1]), "center": mean, "low": mean - 3 * std,
+                "high": mean + 3 * std,
+            })  # fmt: skip
             centre, low, high = band(position)
-            median_panel = median_panels.setdefault(level, {"title": level.replace("-", " "), "series": []})
-            median_panel["series"].append(
-                {"label": f"{method_label(method)}: median err3, band 10-90 %",
-                 "steps": np.arange(position.shape[1]), "center": centre, "low": low, "high": high}
-            )  # fmt: skip
+            _add_series(median_panels, level, {
+                "label": f"{method_label(method)}: median err3, band 10-90 %",
+                "steps": np.arange(position.shape[1]), "center": centre, "low": low, "high": high,
+            })  # fmt: skip
             summary.numbers[setting] = {
                 "final_err3_median": float(np.nanmedian(position[:, -1])),
                 "final_err13_median": float(np.nanmedian(errors[:, -1])),
@@ -176,20 +180,22 @@ class NoiseExperiment(Experiment):
              *(f"err3 at k = {k}" for k in checkpoints), "skipped updates", "trials with NaN"],
             rows,
         ))  # fmt: skip
-        summary.figures.append(
-            plotting.plot_band_panels(
-                list(panels.values()), out_dir / "noise_err13.png",
-                ylabel=f"err13, mean ({plotting.GOAL_ERROR_UNITS})", ncols=3, dt=SAMPLE_PERIOD,
-                suptitle="Fixed goal: goal error over time per noise level (mean, +-3 std)",
+        for figure_panels, name, ylabel, title in (
+            (panels, "noise_err13.png", f"err13, mean ({plotting.GOAL_ERROR_UNITS})",
+             "Fixed goal: goal error over time per noise level (mean, +-3 std)"),
+            (median_panels, "noise_err3_median.png", f"err3, median ({plotting.POSITION_ERROR_UNITS})",
+             "Fixed goal: goal position error per noise level (median, band 10-90 % of trials)"),
+        ):  # fmt: skip
+            summary.figures.append(
+                plotting.plot_band_panels(
+                    list(figure_panels.values()),
+                    out_dir / name,
+                    ylabel=ylabel,
+                    ncols=3,
+                    dt=SAMPLE_PERIOD,
+                    suptitle=title,
+                )
             )
-        )  # fmt: skip
-        summary.figures.append(
-            plotting.plot_band_panels(
-                list(median_panels.values()), out_dir / "noise_err3_median.png",
-                ylabel=f"err3, median ({plotting.POSITION_ERROR_UNITS})", ncols=3, dt=SAMPLE_PERIOD,
-                suptitle="Fixed goal: goal position error per noise level (median, band 10-90 % of trials)",
-            )
-        )  # fmt: skip
         trajectory = next((r for r in records.get("normal-0.5/shifting", []) if "trajectory" in r), None)
         if trajectory is not None:
             summary.figures.append(

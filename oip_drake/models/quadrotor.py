@@ -124,23 +124,26 @@ class Quadrotor(ControlModel):
         x0[6] = 1.0
         return x0
 
+    #: The quaternion's entries in the state, which :meth:`normalised_state` scales to unit norm.
+    QUATERNION = slice(6, 10)
+
     def normalised_state(self, x: np.ndarray) -> np.ndarray:
         """The state ``x`` with its quaternion (entries 6..9) scaled to unit norm."""
         out = np.array(x, dtype=float)
-        norm = np.linalg.norm(out[6:10])
+        norm = np.linalg.norm(out[self.QUATERNION])
         if norm > 0:
-            out[6:10] /= norm
+            out[self.QUATERNION] /= norm
         return out
 
     def normalised_state_jacobian(self, x: np.ndarray) -> np.ndarray:
         """The derivative of :meth:`normalised_state` at the state ``x``: (I - q q' / |q|^2) / |q|
         on the quaternion q, the identity elsewhere."""
         jacobian = np.eye(self.state_size)
-        quaternion = np.asarray(x, dtype=float)[6:10]
+        quaternion = np.asarray(x, dtype=float)[self.QUATERNION]
         norm = np.linalg.norm(quaternion)
         if norm > 0:
             unit = quaternion / norm
-            jacobian[6:10, 6:10] = (np.eye(4) - np.outer(unit, unit)) / norm
+            jacobian[self.QUATERNION, self.QUATERNION] = (np.eye(4) - np.outer(unit, unit)) / norm
         return jacobian
 
     def nominal_input(self, theta: np.ndarray) -> np.ndarray:
