@@ -27,7 +27,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from oip_drake.adaptive_memory import AdaptiveMemory, DetectorState, detect, matched_inflation, window_start
-from oip_drake.ekf import apply_floor, kalman_update
+from oip_drake.ekf import FilterUpdate, apply_floor, kalman_update
 from oip_drake.measurement import measurement_indices, on_measured_entries
 from oip_drake.model import ControlModel
 from oip_drake.ocp import NewtonOCPSolver, NewtonOptions, OCPSolution
@@ -96,6 +96,12 @@ STATUS_SKIPPED_OBSERVATION = "skipped-non-finite-observation"
 STATUS_SKIPPED_SOLVER = "skipped-solver-failure"
 STATUS_SKIPPED_UPDATE = "skipped-invalid-update"
 STATUS_SKIPPED_GATE = "skipped-innovation-gate"
+
+#: A start-state hypothesis whose log-likelihood falls this far below the best one's (a
+#: likelihood ratio of e^20, 5e8) is dropped before the comparison ends. Measured on 41 noise-study
+#: trials at normal 0.5 and uniform 1.0: the same hypothesis is kept as without the rule, with
+#: about half the hypotheses' updates (a wrong attitude's solves take many Newton iterations).
+HYPOTHESIS_LOG_LIKELIHOOD_MARGIN = 20.0
 STATUS_HORIZON_ENDED = "skipped-horizon-ended"
 
 
@@ -132,6 +138,14 @@ class FilterSettings:
             also fused into xi (xi only: theta is held), with the start noise multiplied by this
             factor (a second use of that observation, hence the inflation); None: xi is only
             propagated along the solution.
+        start_hypothesis_steps: with an estimated start state, the number of steps (from the
+            first update) over which the model's other start-state hypotheses
+            (:meth:`ControlModel.start_state_hypotheses`, e.g. the quadrotor turned half a turn
+            when its observed quaternion is very noisy) run beside the observed one; then the
+            one whose innovations had the highest likelihood is kept. 0 turns them off. Why:
+            with normal noise 0.5 on a quadrotor's quaternion, 9 of the 41 full-horizon trials
+            whose first observation was over 90 degrees off the true attitude diverged from it
+            (err3 above 1000).
     """
 
     initial_covariance: np.ndarray
@@ -143,6 +157,7 @@ class FilterSettings:
     start_process_covariance: np.ndarray | None = None
     reanchor_inflation: float | None = 2.0
     relative_floor: float | None = None
+    start_hypothesis_steps: int = 10
 
     @classmethod
     def from_scalars(
@@ -284,6 +299,11 @@ class EstimatorState:
             None after a successful update.
         initial_theta: the initial guess of this run, to which the relative floor refers; None:
             the estimator's ``initial_theta``.
+        log_likelihood: while start-state hypotheses are compared, the log-likelihood of this
+            hypothesis's innovations so far (the sum of log N(e; 0, S)); 0 otherwise.
+        rivals: the other start-state hypotheses still compared with this one (states of their
+            own); empty once the comparison has ended, or when there is none.
+        hypothesis_steps: the steps made while the hypotheses were compared.
     """
 
     step: int
@@ -298,6 +318,9 @@ class EstimatorState:
     initial_covariance: np.ndarray | None = None
     failed_problem: tuple | None = None
     initial_theta: np.ndarray | None = None
+    log_likelihood: float = 0.0
+    rivals: tuple[EstimatorState, ...] = ()
+    hypothesis_steps: int = 0
 
 
 @dataclass
@@ -329,6 +352,9 @@ class UpdateReport:
             the reset that follows a detection); NaN otherwise.
         goal_inflation: at a detection, the variance v added to the goal's inflated entries
             (times P0's shape; :attr:`AdaptiveMemory.goal_variance`); NaN otherwise.
+        start_hypotheses: the start-state hypotheses run at this update (1 without a
+            comparison); the other fields are those of the most likely one, ``timings`` and
+            ``solver_iterations`` the sums over all of them.
         timings: wall time (s) of the OCP solve, PDP, the filter and the whole step.
     """
 
@@ -350,6 +376,7 @@ class UpdateReport:
     detection: bool = False
     detector_statistic: float = float("nan")
     goal_inflation: float = float("nan")
+    start_hypotheses: int = 1
     timings: dict[str, float] = field(default_factory=lambda: dict(ocp=0.0, pdp=0.0, filter=0.0, total=0.0))
 
     @property
@@ -533,13 +560,76 @@ class ShiftingHorizonEstimator:
 
     def advance(self, state: EstimatorState, observation: np.ndarray) -> tuple[EstimatorState, UpdateReport]:
         """Takes the observation of the next step; returns the new state and a report."""
-        return self._advance(state, observation, detecting=True)
+        members = (
+            (replace(state, rivals=()), *state.rivals)
+            if state.rivals
+            else self._start_hypotheses(state, observation)
+        )
+        if not members:
+            return self._advance(state, observation, detecting=True)
+        return self._compared(members, observation)
+
+    def _start_hypotheses(self, state: EstimatorState, observation: np.ndarray) -> tuple[EstimatorState, ...]:
+        """At the first update with an estimated start state: ``state`` anchored at the observed
+        start state and at each of the model's other hypotheses, when the model offers any
+        (:meth:`ControlModel.start_state_hypotheses`); else none."""
+        if state.start_estimate is not None or not self.estimates_start_state:
+            return ()
+        step = state.step + 1
+        observation = np.asarray(observation, dtype=float).reshape(-1)
+        if not (
+            self.filter_settings.start_hypothesis_steps > 0
+            and 1 <= step < self.horizon
+            and observation.shape == (self.measurement_size,)
+            and np.all(np.isfinite(observation))
+        ):
+            return ()
+        observations = state.observations.copy()
+        observations[step] = observation
+        window_start, _ = self.window(step, state)
+        observed = self.observed_start_state(state, observations, window_start, step)
+        measured = np.zeros(self.model.state_size, dtype=bool)
+        measured[list(self.measurement)] = True
+        alternatives = self.model.start_state_hypotheses(observed, self._start_prior(), measured)
+        if not alternatives:
+            return ()
+        return tuple(
+            self._anchored(state, observations, window_start, step, start=start)
+            for start in (observed, *alternatives)
+        )
+
+    def _compared(
+        self, members: tuple[EstimatorState, ...], observation: np.ndarray
+    ) -> tuple[EstimatorState, UpdateReport]:
+        """One step of every start-state hypothesis in ``members`` (the first the reported one):
+        the most likely one is reported and carries the others as rivals for
+        ``start_hypothesis_steps`` steps. A hypothesis whose update was skipped while another's
+        was made is dropped, and so is one :data:`HYPOTHESIS_LOG_LIKELIHOOD_MARGIN` below the
+        best; when no update was made (e.g. a non-finite observation) all are kept."""
+        results = [self._advance(member, observation, detecting=True, comparing=True) for member in members]
+        kept = [result for result in results if result[1].status == STATUS_UPDATED] or results
+        # max keeps the first of equals: the hypothesis reported so far, when no update was made.
+        best_state, report = max(kept, key=lambda result: result[0].log_likelihood)
+        least = best_state.log_likelihood - HYPOTHESIS_LOG_LIKELIHOOD_MARGIN
+        rivals = tuple(
+            result[0] for result in kept if result[0] is not best_state and result[0].log_likelihood >= least
+        )
+        steps = members[0].hypothesis_steps + 1
+        if steps >= self.filter_settings.start_hypothesis_steps or not rivals:
+            new_state = replace(best_state, rivals=(), hypothesis_steps=0, log_likelihood=0.0)
+        else:
+            new_state = replace(best_state, rivals=rivals, hypothesis_steps=steps)
+        report.start_hypotheses = len(members)
+        report.solver_iterations = sum(result[1].solver_iterations for result in results)
+        report.timings = {part: sum(result[1].timings[part] for result in results) for part in report.timings}
+        return new_state, report
 
     def _advance(
-        self, state: EstimatorState, observation: np.ndarray, detecting: bool
+        self, state: EstimatorState, observation: np.ndarray, detecting: bool, comparing: bool = False
     ) -> tuple[EstimatorState, UpdateReport]:
         """:meth:`advance`; without ``detecting`` the change detector does not see this update
-        (the second pass of an update that detected a switch)."""
+        (the second pass of an update that detected a switch); with ``comparing`` the update's
+        log-likelihood is added to the state's (start-state hypotheses)."""
         started = time.perf_counter()
         observation = np.array(observation, dtype=float).reshape(-1)
         size = self.measurement_size
@@ -673,6 +763,8 @@ class ShiftingHorizonEstimator:
         except np.linalg.LinAlgError:
             return finish(STATUS_SKIPPED_UPDATE, **solved)
         solved["normalised_innovation"] = update.normalised_innovation
+        if comparing:
+            new_state.log_likelihood = state.log_likelihood + _log_likelihood(update)
         timings["filter"] = time.perf_counter() - tic
         detector, detected = state.detector, False
         if self.adaptive and detecting:
@@ -700,7 +792,9 @@ class ShiftingHorizonEstimator:
                 # Rule: the update is made again in the restarted window, with the inflated
                 # covariance, so that the goal moves at the detection already (the first pass
                 # served the detector). If that update is not made, this one stands.
-                second_state, report = self._advance(restart, observation, detecting=False)
+                second_state, report = self._advance(
+                    restart, observation, detecting=False, comparing=comparing
+                )
                 if report.status == STATUS_UPDATED:
                     report.detection = True
                     report.detector_statistic = solved["detector_statistic"]
@@ -956,22 +1050,29 @@ class ShiftingHorizonEstimator:
             goal=goal,
         )
 
-    def _anchored(self, state: EstimatorState, observations: np.ndarray, window_start: int, step: int):
-        """``state`` with xi taken from the observations at ``window_start`` (the fill rules for
-        unmeasured entries) and its prior covariance: the start noise covariance (default R) on
-        the measured entries, the settings' unmeasured variance elsewhere, no correlation with
-        theta."""
-        n, s = self.model.state_size, self.model.parameter_size
+    def _start_prior(self) -> np.ndarray:
+        """xi's prior covariance at an anchoring (n x n): the start noise covariance (default R)
+        on the measured entries, the settings' unmeasured variance elsewhere."""
         settings = self.filter_settings
-        prior = on_measured_entries(
-            settings.start_noise_covariance, self.measurement, n, settings.unmeasured_start_variance
-        )
+        return on_measured_entries(
+            settings.start_noise_covariance, self.measurement, self.model.state_size,
+            settings.unmeasured_start_variance,
+        )  # fmt: skip
+
+    def _anchored(
+        self, state: EstimatorState, observations: np.ndarray, window_start: int, step: int,
+        start: np.ndarray | None = None,
+    ) -> EstimatorState:  # fmt: skip
+        """``state`` with xi taken from the observations at ``window_start`` (the fill rules for
+        unmeasured entries; or ``start``, a start-state hypothesis) and its prior covariance
+        (:meth:`_start_prior`, no correlation with theta)."""
+        n, s = self.model.state_size, self.model.parameter_size
         covariance = np.zeros((s + n, s + n))
         covariance[:s, :s] = state.covariance[:s, :s]
-        covariance[s:, s:] = prior
-        start, covariance = self._normalised_start(
-            self.observed_start_state(state, observations, window_start, step), covariance
-        )
+        covariance[s:, s:] = self._start_prior()
+        if start is None:
+            start = self.observed_start_state(state, observations, window_start, step)
+        start, covariance = self._normalised_start(start, covariance)
         return replace(state, start_estimate=start, start_window=window_start, covariance=covariance)
 
     def _reanchor(self, start, theta, covariance, observation):
@@ -1106,6 +1207,13 @@ def _block_diagonal(first: np.ndarray, second: np.ndarray) -> np.ndarray:
     return out
 
 
+def _log_likelihood(update: FilterUpdate) -> float:
+    """log N(e; 0, S) of an update's innovation e."""
+    S = update.innovation_covariance
+    _, log_determinant = np.linalg.slogdet(S)
+    return -0.5 * (update.normalised_innovation + log_determinant + S.shape[0] * np.log(2 * np.pi))
+
+
 def _is_finite(array: np.ndarray) -> bool:
     return bool(np.all(np.isfinite(array)))
 
@@ -1174,6 +1282,13 @@ def _validated_filter(
     variance = settings.unmeasured_start_variance
     if not (isinstance(variance, (int, float)) and np.isfinite(variance) and variance > 0):
         raise ValueError(f"unmeasured_start_variance: expected a positive number, got {variance!r}")
+    hypothesis_steps = settings.start_hypothesis_steps
+    if not (
+        isinstance(hypothesis_steps, (int, np.integer))
+        and not isinstance(hypothesis_steps, bool)
+        and hypothesis_steps >= 0
+    ):
+        raise ValueError(f"start_hypothesis_steps: expected an integer >= 0, got {hypothesis_steps!r}")
     return FilterSettings(
         initial_covariance=_psd_matrix(settings.initial_covariance, s, "P0", positive_definite=False),
         measurement_covariance=R,
@@ -1184,4 +1299,5 @@ def _validated_filter(
         start_process_covariance=_psd_matrix(Q_xi, n, "start_process_covariance", positive_definite=False),
         start_noise_covariance=start_noise,
         relative_floor=None if relative_floor is None else float(relative_floor),
+        start_hypothesis_steps=int(hypothesis_steps),
     )

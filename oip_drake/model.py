@@ -211,6 +211,17 @@ class ControlModel(abc.ABC):
         projection removes (e.g. a quaternion's norm) carries no variance."""
         return np.eye(self.state_size)
 
+    def start_state_hypotheses(
+        self, x: np.ndarray, covariance: np.ndarray, measured: np.ndarray
+    ) -> list[np.ndarray]:
+        """Other start states that an observation ``x`` with the prior ``covariance`` (n x n) does
+        not rule out, for observations so noisy that a filter linearised at ``x`` may settle in
+        the wrong basin (e.g. a quadrotor's attitude from a quaternion with noise 0.5 on each
+        entry); ``measured`` is a boolean mask of the measured entries. The estimator compares
+        them by the likelihood of their first innovations and keeps the best (see
+        :class:`~oip_drake.estimator.FilterSettings`). Default: none."""
+        return []
+
     def nominal_input(self, theta: np.ndarray) -> np.ndarray:
         """An input that makes a sensible cold start for the OCP solver, given ``theta``
         (default: zeros)."""

@@ -148,13 +148,17 @@ def _noise_study_trial(index: int):
     return get_experiment("noise").scenario(TrialSpec("noise", "normal-0.5/ocil", index, 0))
 
 
-def test_the_short_step_rule_stops_raising_the_regularisation_at_its_ceiling():
+def test_the_short_step_rule_stops_raising_the_regularisation_at_its_ceiling(monkeypatch):
     """The noise study's trial 43 at normal 0.5 (OCIL, T = 80): from its noisy first observation
     the estimator's cold solves made steps of 0.001 that the short-step rule answered by raising
     the regularisation without bound (to 1e50), until both state guesses stopped with no descent
     step and, the window never moving, every update of the trial was skipped. With the ceiling
     (and the reset to 0 of a regularisation that reached it) every update is made. (The reset
-    is for trial 63, whose first solves gave up with a ceiling of 1 alone; measured.)"""
+    is for trial 63, whose first solves gave up with a ceiling of 1 alone; measured.) The
+    start-state hypotheses are off: the rule is checked from the observed attitude alone."""
+    from oip_drake.models.quadrotor import Quadrotor
+
+    monkeypatch.setattr(Quadrotor, "start_state_hypotheses", lambda self, x, covariance, measured: [])
     scenario = _noise_study_trial(43)
     ceiling = simulate(scenario, solver_options=ESTIMATOR_SOLVER_OPTIONS)
     assert all(status == "updated" for status in ceiling.status[1:])

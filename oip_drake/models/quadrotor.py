@@ -28,6 +28,20 @@ def rotation_matrix(q):
     )
 
 
+def quaternion_product(p, q):
+    """The Hamilton product p (x) q of quaternions [w, x, y, z]."""
+    pw, px, py, pz = p
+    qw, qx, qy, qz = q
+    return np.array(
+        [
+            pw * qw - px * qx - py * qy - pz * qz,
+            pw * qx + px * qw + py * qz - pz * qy,
+            pw * qy - px * qz + py * qw + pz * qx,
+            pw * qz + px * qy - py * qx + pz * qw,
+        ]
+    )
+
+
 def quaternion_rate(q, w):
     """q' = 1/2 Omega(w) q for the quaternion ``q`` and the body rate ``w``."""
     wx, wy, wz = w
@@ -145,6 +159,33 @@ class Quadrotor(ControlModel):
             unit = quaternion / norm
             jacobian[self.QUATERNION, self.QUATERNION] = (np.eye(4) - np.outer(unit, unit)) / norm
         return jacobian
+
+    #: The prior variance of each quaternion entry from which the half-turn hypotheses are
+    #: offered: a half-turn about a body axis moves the unit quaternion q to q (x) i (or j, k),
+    #: orthogonal to q at distance sqrt(2), which is inside the 99 % region of a 3-degree-of-
+    #: freedom attitude error (chi-square 11.34) when 2 / variance <= 11.34.
+    HALF_TURN_VARIANCE = 2.0 / 11.34
+
+    def start_state_hypotheses(
+        self, x: np.ndarray, covariance: np.ndarray, measured: np.ndarray
+    ) -> list[np.ndarray]:
+        """The observed start state ``x`` turned half a turn about each body axis (q (x) i,
+        q (x) j, q (x) k), when the quaternion is measured (``measured``) and its prior variance
+        in ``covariance`` is at least :attr:`HALF_TURN_VARIANCE` on every entry (normal noise
+        above about 0.42): with noise 0.5 on each entry the normalised observed quaternion is
+        more than 90 degrees from the true attitude in 4 of 10 trials. Otherwise none."""
+        quaternion = self.QUATERNION
+        variances = np.diag(np.asarray(covariance, dtype=float))[quaternion]
+        if not (np.all(np.asarray(measured)[quaternion]) and np.all(variances >= self.HALF_TURN_VARIANCE)):
+            return []
+        out = []
+        for axis in range(3):
+            unit = np.zeros(4)
+            unit[1 + axis] = 1.0
+            turned = np.array(x, dtype=float)
+            turned[quaternion] = quaternion_product(turned[quaternion], unit)
+            out.append(turned)
+        return out
 
     def nominal_input(self, theta: np.ndarray) -> np.ndarray:
         mass = theta[3]

@@ -1,0 +1,184 @@
+"""Start-state hypotheses: the quadrotor's half turns, compared by the likelihood of the innovations."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from conftest import default_guess
+
+from oip_drake.diagrams import simulate
+from oip_drake.ekf import kalman_update
+from oip_drake.estimator import (
+    HYPOTHESIS_LOG_LIKELIHOOD_MARGIN,
+    FilterSettings,
+    ShiftingHorizonEstimator,
+    UpdateReport,
+    _log_likelihood,
+)
+from oip_drake.experiments.base import TrialSpec
+from oip_drake.experiments.registry import get_experiment
+from oip_drake.models.quadrotor import Quadrotor, quaternion_product, rotation_matrix
+
+
+def _observed_start(rng):
+    x = np.zeros(13)
+    x[3:6] = rng.normal(0.0, 0.5, 3)
+    quaternion = rng.normal(0.0, 1.0, 4)
+    x[6:10] = 1.7 * quaternion / np.linalg.norm(quaternion)  # a noisy observation: not unit norm
+    return x
+
+
+def test_the_quadrotor_offers_the_three_half_turns_only_for_a_measured_and_very_noisy_attitude(quadrotor):
+    x = _observed_start(np.random.default_rng(3))
+    measured = np.ones(13, dtype=bool)
+    wide = 0.25 * np.eye(13)
+    turned = quadrotor.start_state_hypotheses(x, wide, measured)
+    assert len(turned) == 3
+    rotation = rotation_matrix(x[6:10] / np.linalg.norm(x[6:10]))
+    for axis, other in enumerate(turned):
+        np.testing.assert_array_equal(np.delete(other, range(6, 10)), np.delete(x, range(6, 10)))
+        q = other[6:10]
+        assert abs(np.linalg.norm(q) - np.linalg.norm(x[6:10])) < 1e-12
+        assert abs(q @ x[6:10]) < 1e-12  # a half turn: orthogonal quaternions
+        # A half turn about body axis ``axis``: R(q (x) e) = R(q) diag(+-1) with +1 on that axis.
+        flip = -np.ones(3)
+        flip[axis] = 1.0
+        np.testing.assert_allclose(rotation_matrix(q / np.linalg.norm(q)), rotation * flip, atol=1e-12)
+    threshold = Quadrotor.HALF_TURN_VARIANCE
+    assert quadrotor.start_state_hypotheses(x, 0.99 * threshold * np.eye(13), measured) == []
+    assert len(quadrotor.start_state_hypotheses(x, threshold * np.eye(13), measured)) == 3
+    unmeasured_attitude = measured.copy()
+    unmeasured_attitude[7] = False
+    assert quadrotor.start_state_hypotheses(x, wide, unmeasured_attitude) == []
+
+
+def test_the_hamilton_product_matches_the_composition_of_rotations():
+    rng = np.random.default_rng(0)
+    p, q = rng.normal(size=4), rng.normal(size=4)
+    p, q = p / np.linalg.norm(p), q / np.linalg.norm(q)
+    np.testing.assert_allclose(
+        rotation_matrix(quaternion_product(p, q)), rotation_matrix(p) @ rotation_matrix(q), atol=1e-12
+    )
+
+
+def test_the_log_likelihood_is_the_gaussian_density_of_the_innovation():
+    rng = np.random.default_rng(1)
+    C = rng.normal(size=(3, 4))
+    S = C @ C.T + 0.3 * np.eye(3)
+    e = rng.normal(size=3)
+    update = kalman_update(np.zeros(4), np.eye(4), C, e, 0.3 * np.eye(3))
+    expected = -0.5 * e @ np.linalg.solve(S, e) - 0.5 * np.log(np.linalg.det(2 * np.pi * S))
+    assert abs(_log_likelihood(update) - expected) < 1e-12
+
+
+def _noisy_estimator(model, steps, start_state="estimated"):
+    settings = replace(FilterSettings.from_noise(model, 0.5), start_hypothesis_steps=steps)
+    return ShiftingHorizonEstimator(
+        model, dt=0.15, horizon=25, memory=None, initial_theta=default_guess(model),
+        filter_settings=settings, start_state=start_state,
+    )  # fmt: skip
+
+
+def test_the_most_likely_hypothesis_is_reported_and_the_comparison_ends_after_its_steps(quadrotor, r2_states):
+    observations = r2_states[:25] + np.random.default_rng(11).normal(0.0, 0.5, (25, 13))
+    observations[2] = np.nan  # a step without an update keeps every hypothesis
+    estimator = _noisy_estimator(quadrotor, steps=3)
+    state = estimator.initial_state()
+    counts, rivals = [], []
+    for k in range(8):
+        state, report = estimator.advance(state, observations[k])
+        counts.append(report.start_hypotheses)
+        rivals.append(len(state.rivals))
+        if state.rivals:
+            gaps = [state.log_likelihood - rival.log_likelihood for rival in state.rivals]
+            assert all(0 <= gap <= HYPOTHESIS_LOG_LIKELIHOOD_MARGIN for gap in gaps), gaps
+            assert all(rival.step == state.step and not rival.rivals for rival in state.rivals)
+            # Each hypothesis keeps its own start state: four different attitudes.
+            attitudes = [state.start_estimate[6:10]] + [rival.start_estimate[6:10] for rival in state.rivals]
+            assert min(abs(a @ b) for i, a in enumerate(attitudes) for b in attitudes[i + 1 :]) < 0.9
+        expected = "skipped-non-finite-observation" if k == 2 else "initial" if k == 0 else "updated"
+        assert report.status == expected, (k, report.status)
+    assert counts == [1, 4, 4, 4, 1, 1, 1, 1]
+    assert rivals[1] == rivals[2] and rivals[3:] == [0] * 5
+    assert not state.rivals and state.log_likelihood == 0.0 and state.hypothesis_steps == 0
+
+    # The same run again gives bit-identical estimates (the comparison is deterministic).
+    again = estimator.initial_state()
+    for k in range(8):
+        again, _ = estimator.advance(again, observations[k])
+    np.testing.assert_array_equal(again.theta, state.theta)
+    np.testing.assert_array_equal(again.start_estimate, state.start_estimate)
+
+
+def test_the_comparison_rule_keeps_the_most_likely_and_drops_skipped_and_unlikely_hypotheses(
+    quadrotor, monkeypatch
+):
+    """The rule of one comparison step on scripted updates: (log-likelihood gained, status) per
+    member -> which member is reported and which are kept as rivals."""
+    estimator = _noisy_estimator(quadrotor, steps=4)
+    script = {}
+
+    def scripted_advance(member, observation, detecting, comparing=False):
+        gain, status = script[member.step]
+        new = replace(member, step=member.step + 1, log_likelihood=member.log_likelihood + gain)
+        return new, UpdateReport(
+            step=new.step, status=status, theta=new.theta, covariance=new.covariance, goal=None
+        )
+
+    monkeypatch.setattr(estimator, "_advance", scripted_advance)
+    base = estimator.initial_state()
+    members = tuple(replace(base, step=i) for i in range(4))  # the step tells the script's row
+    margin = HYPOTHESIS_LOG_LIKELIHOOD_MARGIN
+
+    def compare(rows, hypothesis_steps=0):
+        script.clear()
+        script.update(dict(enumerate(rows)))
+        first = replace(members[0], hypothesis_steps=hypothesis_steps)
+        state, report = estimator._compared((first, *members[1:]), np.zeros(13))
+        return state.step - 1, sorted(rival.step - 1 for rival in state.rivals), state, report
+
+    updated, skipped = "updated", "skipped-solver-failure"
+    best, rivals, _, report = compare(
+        [(-3.0, updated), (-1.0, updated), (-1.0 - margin - 0.1, updated), (-2.0, updated)]
+    )
+    assert (best, rivals, report.start_hypotheses) == (1, [0, 3], 4)
+    best, rivals, _, _ = compare([(-3.0, updated), (0.0, skipped), (-2.0, updated), (-9.0, skipped)])
+    assert (best, rivals) == (2, [0])
+    best, rivals, _, _ = compare([(0.0, skipped)] * 4)  # no update: all kept, the first reported
+    assert (best, rivals) == (0, [1, 2, 3])
+    best, rivals, state, _ = compare([(-3.0, updated), (-1.0, updated), (-2.0, updated), (-2.0, updated)], 3)
+    assert (best, rivals, state.log_likelihood, state.hypothesis_steps) == (1, [], 0.0, 0)  # the last step
+
+
+@pytest.mark.parametrize("steps, start_state", [(0, "estimated"), (3, "observed")])
+def test_no_hypotheses_when_turned_off_or_with_the_observed_start(quadrotor, r2_states, steps, start_state):
+    observations = r2_states[:25] + np.random.default_rng(11).normal(0.0, 0.5, (25, 13))
+    estimator = _noisy_estimator(quadrotor, steps, start_state)
+    state = estimator.initial_state()
+    for k in range(4):
+        state, report = estimator.advance(state, observations[k])
+        assert report.start_hypotheses == 1 and not state.rivals
+
+
+@pytest.mark.parametrize("bad", [-1, 1.5, True, "10"])
+def test_bad_hypothesis_step_counts_are_rejected(quadrotor, bad):
+    settings = replace(FilterSettings.from_noise(quadrotor, 0.5), start_hypothesis_steps=bad)
+    with pytest.raises(ValueError, match="start_hypothesis_steps"):
+        ShiftingHorizonEstimator(
+            quadrotor, dt=0.15, horizon=20, memory=None, initial_theta=default_guess(quadrotor),
+            filter_settings=settings,
+        )  # fmt: skip
+
+
+def test_a_noise_study_trial_that_diverged_from_a_flipped_first_attitude_now_finds_the_goal(monkeypatch):
+    """Trial 58 of the noise study at normal noise 0.5 (full horizon): its first observation's
+    normalised quaternion is 161 degrees from the true attitude. Measured: without hypotheses
+    err3 passes 2000 and ends at 1950 with 44 updates skipped; with them it ends at 0.096."""
+    scenario = get_experiment("noise").scenario(TrialSpec("noise", "normal-0.5/ocil", 58, 0))
+    with_hypotheses = simulate(scenario)
+    errors = np.asarray(with_hypotheses.goal_position_error, dtype=float)
+    assert errors[-1] < 1.0, errors[-1]
+    assert all(status == "updated" for status in with_hypotheses.status[1:])
+    monkeypatch.setattr(Quadrotor, "start_state_hypotheses", lambda self, x, covariance, measured: [])
+    without = np.asarray(simulate(scenario).goal_position_error, dtype=float)
+    assert np.nanmax(without) > 1000.0, np.nanmax(without)
