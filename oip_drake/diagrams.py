@@ -126,7 +126,7 @@ def structure_key(scenario: Scenario) -> tuple:
     return (
         scenario.model, scenario.dt, scenario.horizon, scenario.memory, scenario.noise.kind,
         scenario.noise.sigma, scenario.noise.first_step, settings.R, settings.Q, settings.floor,
-        settings.R_start, settings.Q_start,
+        settings.R_start, settings.Q_start, settings.start_hypothesis_steps,
         resolved_relative_floor(settings.relative_floor, scenario.residual_convention),
         scenario.residual_convention, scenario.measurement,
         len(scenario.goal_schedule), scenario.start_state,

@@ -313,6 +313,9 @@ class FilterSpec:
     ``R`` a scalar or the diagonal; None (the default) means R. ``Q_start`` is the start state's
     drift per window shift (``start_process_covariance``) on the measured entries, a scalar or
     the diagonal (>= 0; 0 on the entries not measured); None (the default) means ``R_start``.
+    ``start_hypothesis_steps`` is the number of steps over which the model's other start-state
+    hypotheses run beside the observed one (``FilterSettings.start_hypothesis_steps``; 0: none);
+    None (the default) means the estimator's default, 10.
     """
 
     P0: float | tuple[float, ...] = DEFAULT_P0
@@ -323,8 +326,12 @@ class FilterSpec:
     R_start: float | tuple[float, ...] | None = None
     relative_floor: float | None = None
     Q_start: float | tuple[float, ...] | None = None
+    start_hypothesis_steps: int | None = None
 
-    KEYS = ("P0", "P0_goal_position", "R", "Q", "floor", "R_start", "relative_floor", "Q_start")
+    KEYS = (
+        "P0", "P0_goal_position", "R", "Q", "floor", "R_start", "relative_floor", "Q_start",
+        "start_hypothesis_steps",
+    )  # fmt: skip
 
     def __post_init__(self) -> None:
         _set(self, "P0", _scalar_or_vector(self.P0, "filter.P0", positive=False))
@@ -349,6 +356,9 @@ class FilterSpec:
             _set(self, "R_start", _scalar_or_vector(self.R_start, "filter.R_start", positive=True))
         if self.Q_start is not None:
             _set(self, "Q_start", _scalar_or_vector(self.Q_start, "filter.Q_start", positive=False))
+        if self.start_hypothesis_steps is not None:
+            steps = _integer(self.start_hypothesis_steps, "filter.start_hypothesis_steps", minimum=0)
+            _set(self, "start_hypothesis_steps", steps)
 
     @classmethod
     def from_dict(cls, data: Any) -> FilterSpec:
@@ -377,6 +387,8 @@ class FilterSpec:
             result["relative_floor"] = self.relative_floor
         if self.Q_start is not None:
             result["Q_start"] = plain(self.Q_start)
+        if self.start_hypothesis_steps is not None:
+            result["start_hypothesis_steps"] = self.start_hypothesis_steps
         return result
 
 
@@ -670,6 +682,8 @@ class Scenario:
             diagonal = np.broadcast_to(np.array(spec.Q_start, dtype=float), (len(measured),))
             start_process = on_measured_entries(np.diag(diagonal), measured, model.state_size)
             settings = dataclasses.replace(settings, start_process_covariance=start_process)
+        if spec.start_hypothesis_steps is not None:
+            settings = dataclasses.replace(settings, start_hypothesis_steps=spec.start_hypothesis_steps)
         return settings
 
 

@@ -283,6 +283,9 @@ BAD_INPUTS = [
     ("filter.relative_floor", "3 %", "filter.relative_floor:"),
     ("filter.Q_start", -1e-9, "filter.Q_start:"),
     ("filter.Q_start", [1e-4] * 12, "filter.Q_start: expected a number or 13 numbers"),
+    ("filter.start_hypothesis_steps", -1, "filter.start_hypothesis_steps: expected an integer >= 0"),
+    ("filter.start_hypothesis_steps", 2.5, "filter.start_hypothesis_steps:"),
+    ("filter.start_hypothesis_steps", "10", "filter.start_hypothesis_steps:"),
     ("residual_convention", "ref", "residual_convention:"),
     ("residual_convention", None, "residual_convention:"),
     # values a new user mistyped: each fails before the run, naming the field
@@ -406,6 +409,7 @@ def scenarios(draw):
             floor=draw(non_negative),
             relative_floor=draw(st.none() | st.floats(min_value=0.0, max_value=0.99)),
             Q_start=draw(st.none() | non_negative),
+            start_hypothesis_steps=draw(st.none() | st.integers(min_value=0, max_value=50)),
         ),
         residual_convention=draw(st.sampled_from(["paper", "reference-code"])),
     )
@@ -551,6 +555,18 @@ def test_q_start_sets_the_start_drift_on_the_measured_entries_and_reaches_the_es
     for bad in ([1.0, 2.0], -1e-3):
         with pytest.raises(ScenarioError, match=r"filter\.Q_start"):
             base.with_overrides(filter={**base.filter.to_dict(), "Q_start": bad})
+
+
+def test_start_hypothesis_steps_reach_the_estimator_and_round_trip():
+    base = reference_scenario("r2")
+    assert "start_hypothesis_steps" not in base.to_dict()["filter"]
+    assert base.filter_settings().start_hypothesis_steps == FilterSettings.start_hypothesis_steps == 10
+    for steps in (0, 3):
+        scenario = base.with_overrides(filter={**base.filter.to_dict(), "start_hypothesis_steps": steps})
+        assert scenario.filter_settings().start_hypothesis_steps == steps
+        assert Scenario.from_dict(scenario.to_dict()) == scenario
+        assert scenario.to_dict()["filter"]["start_hypothesis_steps"] == steps
+        assert structure_key(scenario) != structure_key(base)  # no shared diagram with the default
 
 
 def test_r_start_sets_the_start_noise_covariance_and_round_trips():
