@@ -332,6 +332,8 @@ class SimulationResults:
         goal_position_error: (T,) err3, the same over the goal's position entries.
         update_seconds: (T,) the wall time of the update at k (s).
         solver_iterations: (T,) the Newton iterations of the update's OCP solve.
+        start_hypotheses: (T,) the start-state hypotheses run at the update (1 without a
+            comparison; see ``FilterSettings.start_hypothesis_steps``).
         theta: (T, s) the whole estimate.
         parameter_variance: (T, s) the diagonal of its covariance P.
         status: (T,) each step's outcome (``initial``, ``updated`` or a ``skipped-...`` reason).
@@ -370,6 +372,7 @@ class SimulationResults:
     state_variance: np.ndarray | None = None
     memory: np.ndarray | None = None
     detections: list[dict] = field(default_factory=list)
+    start_hypotheses: np.ndarray | None = None
 
     def to_json_dict(self) -> dict:
         """Plain JSON (non-finite numbers as null), with extra keys for plotting."""
@@ -384,6 +387,9 @@ class SimulationResults:
             "goal_position_error": plain(self.goal_position_error),
             "update_seconds": plain(self.update_seconds),
             "solver_iterations": [int(i) for i in self.solver_iterations],
+            "start_hypotheses": None
+            if self.start_hypotheses is None
+            else [int(i) for i in self.start_hypotheses],
             "theta": plain(self.theta),
             "parameter_variance": plain(self.parameter_variance),
             "status": list(self.status),
@@ -486,6 +492,7 @@ def results_from_logs(handles: SimulationDiagram, context, steps: int, predicted
         goal_position_error=np.sum(difference[:, positions] ** 2, axis=1),
         update_seconds=timings["update_seconds"],
         solver_iterations=status[:, STATUS_FIELDS.index("solver_iterations")].astype(int),
+        start_hypotheses=status[:, STATUS_FIELDS.index("start_hypotheses")].astype(int),
         theta=theta,
         parameter_variance=variance,
         status=[STATUS_NAMES.get(int(c), "unknown") for c in status[:, code]],

@@ -96,13 +96,13 @@ STATUS_SKIPPED_OBSERVATION = "skipped-non-finite-observation"
 STATUS_SKIPPED_SOLVER = "skipped-solver-failure"
 STATUS_SKIPPED_UPDATE = "skipped-invalid-update"
 STATUS_SKIPPED_GATE = "skipped-innovation-gate"
+STATUS_HORIZON_ENDED = "skipped-horizon-ended"
 
 #: A start-state hypothesis whose log-likelihood falls this far below the best one's (a
-#: likelihood ratio of e^20, 5e8) is dropped before the comparison ends. Measured on 41 noise-study
-#: trials at normal 0.5 and uniform 1.0: the same hypothesis is kept as without the rule, with
-#: about half the hypotheses' updates (a wrong attitude's solves take many Newton iterations).
+#: likelihood ratio of e^20, 5e8) is dropped before the comparison ends. Measured on the 400
+#: noise-study trials at normal 0.5 and uniform 1.0: every trial record the same as without the
+#: rule, in 0.55-0.63x the trial time (a wrong attitude's solves take many Newton iterations).
 HYPOTHESIS_LOG_LIKELIHOOD_MARGIN = 20.0
-STATUS_HORIZON_ENDED = "skipped-horizon-ended"
 
 
 @dataclass(frozen=True)
@@ -304,6 +304,11 @@ class EstimatorState:
         rivals: the other start-state hypotheses still compared with this one (states of their
             own); empty once the comparison has ended, or when there is none.
         hypothesis_steps: the steps made while the hypotheses were compared.
+        start_anchor: after start-state hypotheses were compared, the start state the kept one
+            was anchored at (the observed one, filled, or a hypothesis); a failed solve in the
+            same window re-anchors xi there, so a hypothesis once kept is not replaced by the
+            observation. None otherwise.
+        anchor_window: the window start ``start_anchor`` belongs to (-1: none).
     """
 
     step: int
@@ -321,6 +326,8 @@ class EstimatorState:
     log_likelihood: float = 0.0
     rivals: tuple[EstimatorState, ...] = ()
     hypothesis_steps: int = 0
+    start_anchor: np.ndarray | None = None
+    anchor_window: int = -1
 
 
 @dataclass
@@ -570,23 +577,26 @@ class ShiftingHorizonEstimator:
         return self._compared(members, observation)
 
     def _start_hypotheses(self, state: EstimatorState, observation: np.ndarray) -> tuple[EstimatorState, ...]:
-        """At the first update with an estimated start state: ``state`` anchored at the observed
-        start state and at each of the model's other hypotheses, when the model offers any
-        (:meth:`ControlModel.start_state_hypotheses`); else none."""
-        if state.start_estimate is not None or not self.estimates_start_state:
-            return ()
+        """When an update with an estimated start state anchors xi at the observation (the first
+        update, or one after a failed solve in a window not anchored before): ``state``
+        anchored at the observed start state and at each of the model's other hypotheses, when
+        the model offers any (:meth:`ControlModel.start_state_hypotheses`); else none."""
         step = state.step + 1
         observation = np.asarray(observation, dtype=float).reshape(-1)
         if not (
-            self.filter_settings.start_hypothesis_steps > 0
+            self.estimates_start_state
+            and self.filter_settings.start_hypothesis_steps > 0
             and 1 <= step < self.horizon
             and observation.shape == (self.measurement_size,)
             and np.all(np.isfinite(observation))
         ):
             return ()
+        window_start, _ = self.window(step, state)
+        anchored = state.start_estimate is not None and state.start_window == window_start
+        if anchored or state.anchor_window == window_start:
+            return ()  # xi is not anchored at the observation at this update
         observations = state.observations.copy()
         observations[step] = observation
-        window_start, _ = self.window(step, state)
         observed = self.observed_start_state(state, observations, window_start, step)
         measured = np.zeros(self.model.state_size, dtype=bool)
         measured[list(self.measurement)] = True
@@ -647,8 +657,9 @@ class ShiftingHorizonEstimator:
             """Reports ``new_state`` (theta and P held unless updated); ``details`` are report fields."""
             if status == STATUS_SKIPPED_SOLVER:
                 new_state.failed_solves = state.failed_solves + 1
-                # Rule: a failed solve re-anchors the start state at the observations next time;
-                # else (a fixed window, as OCIL's) the same failing problem would return.
+                # Rule: a failed solve re-anchors the start state next time (at the observations, or at
+                # a start-state hypothesis kept for the window); else (a fixed window, as OCIL's) the
+                # same failing problem would return.
                 new_state.start_window = -1
             report = self._report(step, status, new_state)
             for name, value in details.items():
@@ -666,10 +677,13 @@ class ShiftingHorizonEstimator:
         estimated = self.estimates_start_state
         if estimated and (state.start_estimate is None or state.start_window != window_start):
             # The first window, or a window the last update could not move the estimate to (a
-            # failed solve): (re-)anchor the start state at the observations.
-            state = self._anchored(state, observations, window_start, step)
+            # failed solve): (re-)anchor the start state at the observations, or at the start
+            # this window was anchored at before (a start-state hypothesis once kept).
+            anchor = state.start_anchor if state.anchor_window == window_start else None
+            state = self._anchored(state, observations, window_start, step, start=anchor)
             new_state = replace(new_state, covariance=state.covariance, start_estimate=state.start_estimate,
-                                start_window=window_start)  # fmt: skip
+                                start_window=window_start, start_anchor=state.start_anchor,
+                                anchor_window=state.anchor_window)  # fmt: skip
         if estimated:
             start_state = state.start_estimate
         else:
@@ -763,8 +777,6 @@ class ShiftingHorizonEstimator:
         except np.linalg.LinAlgError:
             return finish(STATUS_SKIPPED_UPDATE, **solved)
         solved["normalised_innovation"] = update.normalised_innovation
-        if comparing:
-            new_state.log_likelihood = state.log_likelihood + _log_likelihood(update)
         timings["filter"] = time.perf_counter() - tic
         detector, detected = state.detector, False
         if self.adaptive and detecting:
@@ -854,6 +866,8 @@ class ShiftingHorizonEstimator:
         new_state.theta = new_theta
         new_state.covariance = covariance
         new_state.detector = detector
+        if comparing:
+            new_state.log_likelihood = state.log_likelihood + _log_likelihood(update)
         new_state.failed_solves = 0
         new_state.failed_problem = None
         new_state.warm_start = WarmStart(
@@ -1064,16 +1078,22 @@ class ShiftingHorizonEstimator:
         start: np.ndarray | None = None,
     ) -> EstimatorState:  # fmt: skip
         """``state`` with xi taken from the observations at ``window_start`` (the fill rules for
-        unmeasured entries; or ``start``, a start-state hypothesis) and its prior covariance
-        (:meth:`_start_prior`, no correlation with theta)."""
+        unmeasured entries; or ``start``, a start-state hypothesis, then recorded as the
+        window's anchor) and its prior covariance (:meth:`_start_prior`, no correlation with
+        theta)."""
         n, s = self.model.state_size, self.model.parameter_size
         covariance = np.zeros((s + n, s + n))
         covariance[:s, :s] = state.covariance[:s, :s]
         covariance[s:, s:] = self._start_prior()
-        if start is None:
+        given = start is not None
+        if not given:
             start = self.observed_start_state(state, observations, window_start, step)
-        start, covariance = self._normalised_start(start, covariance)
-        return replace(state, start_estimate=start, start_window=window_start, covariance=covariance)
+        anchor = np.array(start, dtype=float)
+        start, covariance = self._normalised_start(anchor, covariance)
+        return replace(
+            state, start_estimate=start, start_window=window_start, covariance=covariance,
+            start_anchor=anchor if given else None, anchor_window=window_start if given else -1,
+        )  # fmt: skip
 
     def _reanchor(self, start, theta, covariance, observation):
         """Fuses ``observation`` of the state at the new window start into xi (the start noise

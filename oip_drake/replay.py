@@ -109,6 +109,7 @@ class ReplayResults:
         status: each step's outcome.
         update_seconds: wall time of each update (s).
         solver_iterations: Newton iterations of each update.
+        start_hypotheses: the start-state hypotheses run at each update (1 without a comparison).
         observation: what the estimator saw (steps, measured entries).
         recorded_state: the resampled states (steps, n), NaN where not recorded.
         predicted_trajectories: step -> the predicted trajectory at that step.
@@ -135,6 +136,7 @@ class ReplayResults:
     available_steps: int | None = None  # resampled steps of the window (None: as many as replayed)
     memory: np.ndarray | None = None
     detections: list[dict] = field(default_factory=list)
+    start_hypotheses: np.ndarray | None = None
 
     @property
     def steps(self) -> int:
@@ -248,6 +250,9 @@ class ReplayResults:
             "skipped_steps": skipped,
             "update_seconds": plain(self.update_seconds),
             "solver_iterations": [int(i) for i in self.solver_iterations],
+            "start_hypotheses": None
+            if self.start_hypotheses is None
+            else [int(i) for i in self.start_hypotheses],
             "memory_in_use": None if self.memory is None else plain(self.memory),
             "detections": list(self.detections),
             "observation": plain(self.observation),
@@ -385,6 +390,7 @@ def replay(
         status=[STATUS_NAMES.get(int(c), "unknown") for c in status[:, STATUS_FIELDS.index("code")]],
         update_seconds=estimator.profile.series(steps)["update_seconds"],
         solver_iterations=status[:, STATUS_FIELDS.index("solver_iterations")].astype(int),
+        start_hypotheses=status[:, STATUS_FIELDS.index("start_hypotheses")].astype(int),
         observation=logged(handles, context, "observation", steps),
         recorded_state=sampled.states(model),
         predicted_trajectories=predicted,

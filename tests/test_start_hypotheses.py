@@ -18,6 +18,7 @@ from oip_drake.estimator import (
 from oip_drake.experiments.base import TrialSpec
 from oip_drake.experiments.registry import get_experiment
 from oip_drake.models.quadrotor import Quadrotor, quaternion_product, rotation_matrix
+from oip_drake.ocp import NewtonOCPSolver
 
 
 def _observed_start(rng):
@@ -95,7 +96,7 @@ def test_the_most_likely_hypothesis_is_reported_and_the_comparison_ends_after_it
             assert all(rival.step == state.step and not rival.rivals for rival in state.rivals)
             # Each hypothesis keeps its own start state: four different attitudes.
             attitudes = [state.start_estimate[6:10]] + [rival.start_estimate[6:10] for rival in state.rivals]
-            assert min(abs(a @ b) for i, a in enumerate(attitudes) for b in attitudes[i + 1 :]) < 0.9
+            assert max(abs(a @ b) for i, a in enumerate(attitudes) for b in attitudes[i + 1 :]) < 0.9
         expected = "skipped-non-finite-observation" if k == 2 else "initial" if k == 0 else "updated"
         assert report.status == expected, (k, report.status)
     assert counts == [1, 4, 4, 4, 1, 1, 1, 1]
@@ -179,6 +180,97 @@ def test_a_noise_study_trial_that_diverged_from_a_flipped_first_attitude_now_fin
     errors = np.asarray(with_hypotheses.goal_position_error, dtype=float)
     assert errors[-1] < 1.0, errors[-1]
     assert all(status == "updated" for status in with_hypotheses.status[1:])
+    # The Drake system's status output carries the hypotheses run: four at the first update.
+    counts = list(with_hypotheses.start_hypotheses)
+    assert counts[:2] == [1, 4] and set(counts[11:]) == {1} and max(counts) == 4
     monkeypatch.setattr(Quadrotor, "start_state_hypotheses", lambda self, x, covariance, measured: [])
     without = np.asarray(simulate(scenario).goal_position_error, dtype=float)
     assert np.nanmax(without) > 1000.0, np.nanmax(without)
+
+
+def _flipped_observations(r2_states, seed=5):
+    """R2 with normal noise 0.5, the first observation's attitude turned half a turn about x
+    (q (x) i): the observed start is 180 degrees off and a hypothesis is the truth."""
+    observations = r2_states[:25] + np.random.default_rng(seed).normal(0.0, 0.5, (25, 13))
+    observations[0, 6:10] = quaternion_product(r2_states[0, 6:10], [0.0, 1.0, 0.0, 0.0])
+    observations[0, 6:10] += np.random.default_rng(seed + 1).normal(0.0, 0.1, 4)
+    return observations
+
+
+class _FailingSolves:
+    """Makes every OCP solve raise LinAlgError (a skipped update) while ``on`` is set."""
+
+    def __init__(self, monkeypatch):
+        self.on = False
+        self.starts = []
+        original = NewtonOCPSolver.solve
+
+        def solve(solver, theta, initial_state, *args, **kwargs):
+            if self.on:
+                raise np.linalg.LinAlgError("forced failure")
+            self.starts.append(np.array(initial_state))
+            return original(solver, theta, initial_state, *args, **kwargs)
+
+        monkeypatch.setattr(NewtonOCPSolver, "solve", solve)
+
+
+def test_gated_updates_add_no_likelihood_and_keep_every_hypothesis(quadrotor, r2_states):
+    settings = replace(FilterSettings.from_noise(quadrotor, 0.5), start_hypothesis_steps=3)
+    estimator = ShiftingHorizonEstimator(
+        quadrotor, dt=0.15, horizon=25, memory=None, initial_theta=default_guess(quadrotor),
+        filter_settings=settings, innovation_gate=1e-9,
+    )  # fmt: skip
+    state = estimator.initial_state()
+    observations = _flipped_observations(r2_states)
+    for k in range(3):
+        state, report = estimator.advance(state, observations[k])
+        if k:
+            assert report.status == "skipped-innovation-gate" and report.start_hypotheses == 4
+            assert len(state.rivals) == 3
+            assert state.log_likelihood == 0.0 and all(rival.log_likelihood == 0.0 for rival in state.rivals)
+
+
+def test_hypotheses_whose_solves_all_failed_keep_their_own_start_attitudes(quadrotor, r2_states, monkeypatch):
+    failing = _FailingSolves(monkeypatch)
+    estimator = _noisy_estimator(quadrotor, steps=4)
+    observations = _flipped_observations(r2_states)
+    state, _ = estimator.advance(estimator.initial_state(), observations[0])
+    failing.on = True
+    state, report = estimator.advance(state, observations[1])
+    assert (
+        report.status == "skipped-solver-failure" and report.start_hypotheses == 4 and len(state.rivals) == 3
+    )
+    failing.on = False
+    state, report = estimator.advance(state, observations[2])
+    assert report.start_hypotheses == 4
+    # Each hypothesis was re-anchored at its own start: four distinct first solves' attitudes.
+    attitudes = [start[6:10] for start in failing.starts]
+    assert len(attitudes) == 4
+    assert max(abs(a @ b) for i, a in enumerate(attitudes) for b in attitudes[i + 1 :]) < 1e-9
+
+
+def test_a_failed_solve_after_the_comparison_re_anchors_at_the_kept_hypothesis(
+    quadrotor, r2_states, monkeypatch
+):
+    """OCIL (window fixed at 0): the failure rule re-anchors xi; it must not go back to the
+    observed attitude that the comparison rejected."""
+    failing = _FailingSolves(monkeypatch)
+    estimator = _noisy_estimator(quadrotor, steps=3)
+    observations = _flipped_observations(r2_states)
+    state = estimator.initial_state()
+    for k in range(5):
+        state, report = estimator.advance(state, observations[k])
+    assert not state.rivals and state.anchor_window == 0
+    observed = estimator.model.normalised_state(observations[0])[6:10]
+    kept = estimator.model.normalised_state(state.start_anchor)[6:10]
+    assert abs(kept @ observed) < 1e-9, "the comparison kept a half turn"
+    failing.on = True
+    state, report = estimator.advance(state, observations[5])
+    assert report.status == "skipped-solver-failure"
+    failing.on = False
+    failing.starts.clear()
+    state, report = estimator.advance(state, observations[6])
+    assert report.status == "updated" and report.start_hypotheses == 1
+    np.testing.assert_allclose(
+        failing.starts[0], estimator.model.normalised_state(state.start_anchor), atol=0
+    )

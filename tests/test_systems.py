@@ -224,8 +224,10 @@ def test_results_json_has_the_documented_keys_and_shapes(tmp_path):
     data = json.loads(path.read_text())
     steps = SHORT.horizon
     for key in ("steps", "goal_estimate", "true_goal", "goal_error", "goal_position_error", "update_seconds",
-                "solver_iterations", "theta", "parameter_variance", "status"):  # fmt: skip
+                "solver_iterations", "start_hypotheses", "theta", "parameter_variance",
+                "status"):  # fmt: skip
         assert len(data[key]) == steps, key
+    assert set(data["start_hypotheses"]) == {1}  # no noise: no start-state hypotheses
     assert data["scenario"]["name"] == "short" and data["steps"] == list(range(steps))
     assert len(data["goal_estimate"][0]) == 13 and len(data["theta"][0]) == 24
     assert data["status"][0] == "initial" and set(data["status"][1:]) == {"updated"}

@@ -20,7 +20,7 @@ from oip_drake.systems.lifetime import weak_method
 #: see :class:`UpdateProfile`.)
 STATUS_FIELDS = (
     "code", "step", "converged", "solver_iterations", "normalised_innovation", "window_start", "detection",
-    "detector_statistic", "goal_inflation",
+    "detector_statistic", "goal_inflation", "start_hypotheses",
 )  # fmt: skip
 #: The status before the first observation (the ``status`` output until the update at step 0).
 STATUS_WAITING = "waiting-for-first-observation"
@@ -65,7 +65,7 @@ def status_vector(report: UpdateReport | None) -> np.ndarray:
     statistic or goal inflation (no innovation computed, a fixed memory, no detection) is
     written as 0."""
     if report is None:
-        return np.array([STATUS_CODES[STATUS_WAITING], -1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+        return np.array([STATUS_CODES[STATUS_WAITING], -1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0])
 
     def finite(value: float) -> float:
         return value if np.isfinite(value) else 0.0
@@ -81,6 +81,7 @@ def status_vector(report: UpdateReport | None) -> np.ndarray:
             float(report.detection),
             finite(report.detector_statistic),
             finite(report.goal_inflation),
+            report.start_hypotheses,
         ]
     )
 
@@ -178,7 +179,8 @@ class IntentionEstimator(LeafSystem):
     ``window_start`` the step the update's window started at, so that step - window_start is the
     memory in use; ``detection`` 1 when adaptive memory detected a goal switch at the update and
     ``detector_statistic`` its change detector's statistic, ``goal_inflation`` the variance the
-    detection added to the goal's entries of the covariance; all three 0 with a fixed memory).
+    detection added to the goal's entries of the covariance; all three 0 with a fixed memory;
+    ``start_hypotheses`` the start-state hypotheses run at the update, 1 without a comparison).
 
     Args:
         model: the agent's control model.
