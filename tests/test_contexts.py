@@ -4,7 +4,7 @@ import inspect
 
 import numpy as np
 import pytest
-from pydrake.systems.analysis import Simulator
+from pydrake.systems.analysis import InitializeParams, Simulator
 
 from oip_drake.diagrams import build_intention_prediction_diagram, logged, run_to_end, simulate
 from oip_drake.estimator import ShiftingHorizonEstimator
@@ -66,6 +66,45 @@ def test_resimulating_a_context_is_bit_identical():
     np.testing.assert_array_equal(a.state.covariance, b.state.covariance)
     # The timings went to the profile, one record per update.
     assert sorted(estimator.profile.records) == list(range(steps))
+
+
+def test_a_context_cloned_mid_run_continues_bit_identically():
+    """Cloned in the middle of the start-state hypotheses' comparison (noise-study trial 58 at
+    normal 0.5, full horizon) and continued in a new Simulator with the initialization events
+    suppressed (else the agent's would plan again from step 0), the clone ends where the
+    uninterrupted run does."""
+    from oip_drake.experiments.base import TrialSpec
+    from oip_drake.experiments.registry import get_experiment
+
+    scenario = (
+        get_experiment("noise")
+        .scenario(TrialSpec("noise", "normal-0.5/ocil", 58, 0))
+        .with_overrides(horizon=16)
+    )
+    handles = build_intention_prediction_diagram(scenario)
+    estimator, dt = handles.estimator, scenario.dt
+
+    def memory(context):
+        return estimator.get_memory(estimator.GetMyContextFromRoot(context))
+
+    reference = handles.create_context()
+    simulator = Simulator(handles.diagram, reference)
+    simulator.Initialize()
+    simulator.AdvanceTo(14.25 * dt)
+    context = handles.create_context()
+    simulator = Simulator(handles.diagram, context)
+    simulator.Initialize()
+    simulator.AdvanceTo(3.25 * dt)
+    assert memory(context).state.rivals, "the clone is taken while hypotheses are compared"
+    clone = context.Clone()
+    simulator.AdvanceTo(14.25 * dt)
+    resumed = Simulator(handles.diagram, clone)
+    resumed.Initialize(InitializeParams(suppress_initialization_events=True))
+    resumed.AdvanceTo(14.25 * dt)
+    for run in (context, clone):
+        np.testing.assert_array_equal(memory(run).state.theta, memory(reference).state.theta)
+        np.testing.assert_array_equal(memory(run).state.observations, memory(reference).state.observations)
+        np.testing.assert_array_equal(memory(run).status, memory(reference).status)
 
 
 def test_initial_guess_is_a_context_parameter():
