@@ -139,7 +139,7 @@ class FilterSettings:
             factor (a second use of that observation, hence the inflation); None: xi is only
             propagated along the solution.
         start_hypothesis_steps: with an estimated start state, the number of steps (from the
-            first update) over which the model's other start-state hypotheses
+            first update of a run) over which the model's other start-state hypotheses
             (:meth:`ControlModel.start_state_hypotheses`, e.g. the quadrotor turned half a turn
             when its observed quaternion is very noisy) run beside the observed one; then the
             one whose innovations had the highest likelihood is kept. 0 turns them off. Why:
@@ -577,10 +577,10 @@ class ShiftingHorizonEstimator:
         return self._compared(members, observation)
 
     def _start_hypotheses(self, state: EstimatorState, observation: np.ndarray) -> tuple[EstimatorState, ...]:
-        """When an update with an estimated start state anchors xi at the observation (the first
-        update, or one after a failed solve in a window not anchored before): ``state``
-        anchored at the observed start state and at each of the model's other hypotheses, when
-        the model offers any (:meth:`ControlModel.start_state_hypotheses`); else none."""
+        """At the first anchoring of xi in a run (the first update with an estimated start
+        state): ``state`` anchored at the observed start state and at each of the model's other
+        hypotheses, when the model offers any (:meth:`ControlModel.start_state_hypotheses`);
+        else none."""
         step = state.step + 1
         observation = np.asarray(observation, dtype=float).reshape(-1)
         if not (
@@ -591,10 +591,9 @@ class ShiftingHorizonEstimator:
             and np.all(np.isfinite(observation))
         ):
             return ()
+        if state.start_estimate is not None:
+            return ()  # not the first anchoring of the run
         window_start, _ = self.window(step, state)
-        anchored = state.start_estimate is not None and state.start_window == window_start
-        if anchored or state.anchor_window == window_start:
-            return ()  # xi is not anchored at the observation at this update
         observations = state.observations.copy()
         observations[step] = observation
         observed = self.observed_start_state(state, observations, window_start, step)
@@ -615,9 +614,15 @@ class ShiftingHorizonEstimator:
         the most likely one is reported and carries the others as rivals for
         ``start_hypothesis_steps`` steps. A hypothesis whose update was skipped while another's
         was made is dropped, and so is one :data:`HYPOTHESIS_LOG_LIKELIHOOD_MARGIN` below the
-        best; when no update was made (e.g. a non-finite observation) all are kept."""
+        best; when no update was made all are kept (a non-finite observation, the gate), except
+        when every solve failed: then the comparison ends with the first member."""
         results = [self._advance(member, observation, detecting=True, comparing=True) for member in members]
-        kept = [result for result in results if result[1].status == STATUS_UPDATED] or results
+        considered = results
+        if all(result[1].status == STATUS_SKIPPED_SOLVER for result in results):
+            # Every solve failed: the comparison ends with the hypothesis reported so far (each
+            # would be re-anchored, in a window that moved at the observation: copies of one).
+            considered = results[:1]
+        kept = [result for result in considered if result[1].status == STATUS_UPDATED] or considered
         # max keeps the first of equals: the hypothesis reported so far, when no update was made.
         best_state, report = max(kept, key=lambda result: result[0].log_likelihood)
         least = best_state.log_likelihood - HYPOTHESIS_LOG_LIKELIHOOD_MARGIN

@@ -145,8 +145,11 @@ def test_the_comparison_rule_keeps_the_most_likely_and_drops_skipped_and_unlikel
     assert (best, rivals, report.start_hypotheses) == (1, [0, 3], 4)
     best, rivals, _, _ = compare([(-3.0, updated), (0.0, skipped), (-2.0, updated), (-9.0, skipped)])
     assert (best, rivals) == (2, [0])
-    best, rivals, _, _ = compare([(0.0, skipped)] * 4)  # no update: all kept, the first reported
+    gated = "skipped-innovation-gate"
+    best, rivals, _, _ = compare([(0.0, gated)] * 4)  # no update: all kept, the first reported
     assert (best, rivals) == (0, [1, 2, 3])
+    best, rivals, state, report = compare([(0.0, skipped)] * 4)  # every solve failed: it ends
+    assert (best, rivals, state.hypothesis_steps, report.start_hypotheses) == (0, [], 0, 4)
     best, rivals, state, _ = compare([(-3.0, updated), (-1.0, updated), (-2.0, updated), (-2.0, updated)], 3)
     assert (best, rivals, state.log_likelihood, state.hypothesis_steps) == (1, [], 0.0, 0)  # the last step
 
@@ -230,23 +233,36 @@ def test_gated_updates_add_no_likelihood_and_keep_every_hypothesis(quadrotor, r2
             assert state.log_likelihood == 0.0 and all(rival.log_likelihood == 0.0 for rival in state.rivals)
 
 
-def test_hypotheses_whose_solves_all_failed_keep_their_own_start_attitudes(quadrotor, r2_states, monkeypatch):
-    failing = _FailingSolves(monkeypatch)
-    estimator = _noisy_estimator(quadrotor, steps=4)
-    observations = _flipped_observations(r2_states)
-    state, _ = estimator.advance(estimator.initial_state(), observations[0])
-    failing.on = True
-    state, report = estimator.advance(state, observations[1])
-    assert (
-        report.status == "skipped-solver-failure" and report.start_hypotheses == 4 and len(state.rivals) == 3
-    )
-    failing.on = False
-    state, report = estimator.advance(state, observations[2])
-    assert report.start_hypotheses == 4
-    # Each hypothesis was re-anchored at its own start: four distinct first solves' attitudes.
-    attitudes = [start[6:10] for start in failing.starts]
-    assert len(attitudes) == 4
-    assert max(abs(a @ b) for i, a in enumerate(attitudes) for b in attitudes[i + 1 :]) < 1e-9
+def test_a_step_where_every_hypothesis_failed_ends_the_comparison(quadrotor, r2_states, monkeypatch):
+    """With the fixed window of OCIL and with a shifting window that moved during the comparison:
+    the comparison ends with the hypothesis reported so far (no copies of one filter run on),
+    and later failures start no new comparison."""
+    for memory, fail_at in ((None, (1,)), (2, (3, 9, 10))):
+        failing = _FailingSolves(monkeypatch)
+        settings = FilterSettings.from_noise(quadrotor, 0.5)
+        estimator = ShiftingHorizonEstimator(
+            quadrotor, dt=0.15, horizon=25, memory=memory, initial_theta=default_guess(quadrotor),
+            filter_settings=settings,
+        )  # fmt: skip
+        observations = _flipped_observations(r2_states)
+        state = estimator.initial_state()
+        counts = []
+        for k in range(16):
+            failing.on = k in fail_at
+            failing.starts.clear()
+            state, report = estimator.advance(state, observations[k])
+            counts.append(report.start_hypotheses)
+            if k == fail_at[0] - 1 and k >= 1:
+                assert state.rivals, "the failure comes while hypotheses are compared"
+            if k == fail_at[0]:
+                assert report.status == "skipped-solver-failure" and not state.rivals, (memory, k)
+            if k == fail_at[0] + 1 and memory is None:
+                # Re-anchored at the start it was anchored at: the observed one.
+                np.testing.assert_allclose(
+                    failing.starts[0], estimator.model.normalised_state(observations[0])
+                )
+        first_failure = fail_at[0]
+        assert counts[1] == 4 and set(counts[first_failure + 1 :]) == {1}, (memory, counts)
 
 
 def test_a_failed_solve_after_the_comparison_re_anchors_at_the_kept_hypothesis(
