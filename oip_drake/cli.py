@@ -300,6 +300,11 @@ def _add_replay_parser(commands) -> None:
         "--start-state", choices=("estimated", "observed"), default="estimated",
         help="where each window's OCP starts (default: estimated)",
     )  # fmt: skip
+    replay.add_argument(
+        "--start-hypothesis-steps", type=int, default=10, metavar="N",
+        help="steps over which half-turned start attitudes run beside the observed one when the "
+        "attitude is measured and very noisy (R >= 0.176); 0: off (default: 10)",
+    )  # fmt: skip
 
 
 def _column_map(text: str | None) -> dict | None:
@@ -343,6 +348,7 @@ def _replay(arguments) -> Path:
         initial_goal=arguments.initial_goal,
         true_goal=arguments.true_goal,
         start_state=arguments.start_state,
+        start_hypothesis_steps=arguments.start_hypothesis_steps,
         **filter_values,
     )
     results = replay.replay(

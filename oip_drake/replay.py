@@ -15,7 +15,7 @@ import json
 import numbers
 import os
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -73,6 +73,9 @@ class ReplaySettings:
         relative_floor: the fraction of its initial guess below which no non-goal entry of theta
             is moved (see :class:`~oip_drake.estimator.FilterSettings`); None: the convention's
             default (3 % with "paper", 0 with "reference-code").
+        start_hypothesis_steps: the steps over which the model's other start-state hypotheses
+            run beside the observed start (:class:`~oip_drake.estimator.FilterSettings`; offered
+            only for a very noisy measured attitude); 0 turns them off.
     """
 
     dt: float | None = None
@@ -91,6 +94,7 @@ class ReplaySettings:
     residual_convention: str = "paper"
     start_state: str = "estimated"
     relative_floor: float | None = None
+    start_hypothesis_steps: int = 10
 
 
 @dataclass
@@ -235,6 +239,7 @@ class ReplayResults:
                 "relative_floor": resolved_relative_floor(
                     settings.relative_floor, settings.residual_convention
                 ),
+                "start_hypothesis_steps": settings.start_hypothesis_steps,
             },
             "residual_convention": settings.residual_convention,
             "start_state": settings.start_state,
@@ -359,6 +364,7 @@ def replay(
         model, P0=settings.P0, P0_goal_position=settings.P0_goal_position, R=settings.R,
         measurement_size=len(indices), Q_start=settings.Q_start, relative_floor=settings.relative_floor,
     )  # fmt: skip
+    filter_settings = replace(filter_settings, start_hypothesis_steps=settings.start_hypothesis_steps)
     estimator = IntentionEstimator(
         model, dt=dt, horizon=horizon, memory=settings.memory, initial_theta=theta,
         filter_settings=filter_settings, residual_convention=settings.residual_convention,

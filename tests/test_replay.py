@@ -97,6 +97,23 @@ def test_replay_with_the_observed_start_state_through_the_cli(tmp_path):
     assert finals["observed"] < 0.5 * finals["estimated"] < 0.05
 
 
+def test_start_hypotheses_run_in_a_replay_of_a_very_noisy_attitude_and_the_cli_turns_them_off(tmp_path):
+    """Every entry measured with R = 0.25 (noise 0.5): the quadrotor's half-turned start
+    attitudes run from the first update; --start-hypothesis-steps 0 turns them off."""
+    path = make_recording(tmp_path / "flight.csv", "quadrotor-hardware", QUADROTOR_GOAL)
+    counts = {}
+    for steps in (10, 0):
+        out = tmp_path / f"steps-{steps}"
+        arguments = ["replay", str(path), "--model", "quadrotor-hardware", "--measure", "full",
+                     "--velocities", "--R", "0.25", "--horizon", "14", "--out", str(out), "--no-plots",
+                     "--start-hypothesis-steps", str(steps)]  # fmt: skip
+        assert cli.main(arguments) == 0
+        data = json.loads((out / "results.json").read_text())
+        assert data["filter"]["start_hypothesis_steps"] == steps
+        counts[steps] = data["start_hypotheses"]
+    assert counts[10][:2] == [1, 4] and set(counts[0]) == {1}
+
+
 def test_gap_steps_are_skipped_and_reported(tmp_path):
     path = make_recording(tmp_path / "gappy.csv", "ground-robot", ROBOT_GOAL, gap=(3.02, 3.38))
     results = replay(path, "ground-robot", ReplaySettings(true_goal=ROBOT_GOAL))
