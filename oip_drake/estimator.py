@@ -300,7 +300,8 @@ class EstimatorState:
         initial_theta: the initial guess of this run, to which the relative floor refers; None:
             the estimator's ``initial_theta``.
         log_likelihood: while start-state hypotheses are compared, the log-likelihood of this
-            hypothesis's innovations so far (the sum of log N(e; 0, S)); 0 otherwise.
+            hypothesis's innovations so far (the sum of log N(e; 0, S) over the updates made);
+            0 otherwise.
         rivals: the other start-state hypotheses still compared with this one (states of their
             own); empty once the comparison has ended, or when there is none.
         hypothesis_steps: the steps made while the hypotheses were compared.
@@ -581,18 +582,17 @@ class ShiftingHorizonEstimator:
         state): ``state`` anchored at the observed start state and at each of the model's other
         hypotheses, when the model offers any (:meth:`ControlModel.start_state_hypotheses`);
         else none."""
+        if state.start_estimate is not None or not self.estimates_start_state:
+            return ()  # not the first anchoring of the run (every later update returns here)
         step = state.step + 1
         observation = np.asarray(observation, dtype=float).reshape(-1)
         if not (
-            self.estimates_start_state
-            and self.filter_settings.start_hypothesis_steps > 0
+            self.filter_settings.start_hypothesis_steps > 0
             and 1 <= step < self.horizon
             and observation.shape == (self.measurement_size,)
             and np.all(np.isfinite(observation))
         ):
             return ()
-        if state.start_estimate is not None:
-            return ()  # not the first anchoring of the run
         window_start, _ = self.window(step, state)
         observations = state.observations.copy()
         observations[step] = observation
