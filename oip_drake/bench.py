@@ -25,6 +25,7 @@ import platform  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
 from dataclasses import dataclass  # noqa: E402
+from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
@@ -290,9 +291,23 @@ def main(argv: list[str] | None = None) -> int:
     return run(parser.parse_args(argv))
 
 
+def writable_output(path: str) -> Path:
+    """``path`` as a file this process can write, its folder created if missing; raises OSError
+    otherwise. Checked before the bench runs, so a bad ``--json`` costs no benchmark minutes."""
+    output = Path(path)
+    if output.is_dir():
+        raise IsADirectoryError(f"{path}: is a folder, expected a file name")
+    output.parent.mkdir(parents=True, exist_ok=True)
+    target = output if output.exists() else output.parent
+    if not os.access(target, os.W_OK):
+        raise PermissionError(f"{path}: cannot write there")
+    return output
+
+
 def run(arguments: argparse.Namespace) -> int:
     """Runs the benchmark with the parsed ``arguments`` (the options of
     :func:`~oip_drake.bench_options.add_bench_arguments`); prints the tables, returns 0."""
+    output = writable_output(arguments.json) if arguments.json else None
     machine = machine_description()
     print(f"machine: {machine}")
     wall, cpu = time.perf_counter(), time.process_time()
@@ -337,10 +352,10 @@ def run(arguments: argparse.Namespace) -> int:
             )
     if arguments.memory_soak > 0:
         _soak_report(arguments.memory_soak)
-    if arguments.json:
-        with open(arguments.json, "w") as out:
+    if output is not None:
+        with open(output, "w") as out:
             json.dump(figures, out, indent=2)
-        print(f"\nwrote {arguments.json}")
+        print(f"\nwrote {output}")
     return 0
 
 

@@ -266,6 +266,25 @@ def test_bench_json_reports_the_update_figures_and_how_busy_the_machine_was(tmp_
     assert bench.cpu_share_report(figures["cpu_share"], load) in out
 
 
+def test_bench_checks_its_json_destination_before_it_runs(tmp_path, monkeypatch, capsys):
+    """A --json path that cannot be written fails at once (exit status 2), not after the
+    minutes the bench takes; a missing folder is created."""
+    from oip_drake import bench, cli
+
+    def never(*args, **kwargs):
+        raise AssertionError("the bench ran before its --json destination was checked")
+
+    monkeypatch.setattr(bench, "run_estimator", never)
+    a_file = tmp_path / "a_file"
+    a_file.write_text("")
+    for destination in (tmp_path, a_file / "bench.json"):
+        assert cli.main(["bench", "--no-snopt", "--no-cold", "--json", str(destination)]) == 2
+        assert "oip-drake bench: error:" in capsys.readouterr().err
+    nested = tmp_path / "new" / "folder" / "bench.json"
+    assert bench.writable_output(str(nested)) == nested
+    assert nested.parent.is_dir() and not nested.exists()
+
+
 def test_bench_says_when_other_processes_took_its_cpu():
     from oip_drake.bench import BUSY_CPU_SHARE, cpu_share_report
 
