@@ -296,7 +296,7 @@ def run_to_end(handles: SimulationDiagram, steps: int, context=None):
 
 
 #: Loggers of estimator outputs: their value after the update at k is published at (k + 1) dt.
-_AFTER_UPDATE = {"goal_estimate", "parameter_estimate", "parameter_covariance", "status"}
+_AFTER_UPDATE = frozenset(ESTIMATOR_LOGS)
 
 
 def logged(handles: SimulationDiagram, context, name: str, steps: int) -> np.ndarray:

@@ -32,8 +32,15 @@ def test_diagram_equals_estimator_driven_by_hand(convention):
         initial_theta=scenario.initial_theta(model), filter_settings=scenario.filter_settings(model),
         residual_convention=convention,
     )  # fmt: skip
-    by_hand = np.array([estimator.update(y).theta for y in results.observation])
-    np.testing.assert_allclose(results.theta, by_hand, rtol=0, atol=1e-9)
+    reports = [estimator.update(y) for y in results.observation]
+    np.testing.assert_allclose(results.theta, [report.theta for report in reports], rtol=0, atol=1e-9)
+    # Every estimator output is logged at the step of its update, the state estimate too.
+    assert reports[0].state_estimate is None and not results.state_estimate[0].any()
+    for k, report in enumerate(reports[1:], start=1):
+        np.testing.assert_allclose(results.state_estimate[k], report.state_estimate, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(
+            results.state_variance[k], np.diag(report.state_covariance), rtol=0, atol=1e-12
+        )
     # The plant and agent reproduce the framework-free agent.
     states, _ = simulate_agent(
         model, scenario.dt, 100, model.default_theta(), scenario.goal_schedule_full(model)
