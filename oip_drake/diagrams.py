@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -435,12 +435,14 @@ def simulate(
     ``scenario``; ``solver_options`` are then the diagram's); without it one is built, used and
     released.
     """
+    if seed is not None:  # the results record the seed in use
+        scenario = scenario.with_overrides(noise=replace(scenario.noise, seed=int(seed)))
     own = handles is None
     if own:
         handles = build_intention_prediction_diagram(scenario, solver_options=solver_options)
     try:
         steps = scenario.horizon
-        context = handles.create_context(seed, scenario)
+        context = handles.create_context(None, scenario)
         handles.estimator.profile.clear()
         simulator = Simulator(handles.diagram, context)
         simulator.Initialize()

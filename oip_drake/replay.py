@@ -236,6 +236,7 @@ class ReplayResults:
                 "P0": settings.P0,
                 "P0_goal_position": settings.P0_goal_position,
                 "R": settings.R,
+                "Q_start": settings.Q_start,
                 "relative_floor": resolved_relative_floor(
                     settings.relative_floor, settings.residual_convention
                 ),

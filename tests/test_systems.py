@@ -123,6 +123,8 @@ def test_contexts_and_clones_evolve_independently_and_identically():
 def test_same_seed_same_results_different_seed_different_noise():
     noisy = SHORT.with_overrides(noise={"kind": "normal", "sigma": 0.01, "seed": 7})
     a, b, c = simulate(noisy), simulate(noisy), simulate(noisy, seed=8)
+    assert c.to_json_dict()["scenario"]["noise"]["seed"] == 8  # the seed in use is recorded
+    assert a.to_json_dict()["scenario"]["noise"]["seed"] == 7
     np.testing.assert_array_equal(a.observation, b.observation)
     np.testing.assert_array_equal(a.theta, b.theta)
     np.testing.assert_array_equal(a.status, b.status)
