@@ -293,14 +293,21 @@ def main(argv: list[str] | None = None) -> int:
 
 def writable_output(path: str) -> Path:
     """``path`` as a file this process can write, its folder created if missing; raises OSError
-    otherwise. Checked before the bench runs, so a bad ``--json`` costs no benchmark minutes."""
+    (naming ``--json``) otherwise. Checked before the bench runs, by opening the file for
+    appending (a file made by the check is removed again), so a bad ``--json`` costs no
+    benchmark minutes."""
     output = Path(path)
     if output.is_dir():
-        raise IsADirectoryError(f"{path}: is a folder, expected a file name")
-    output.parent.mkdir(parents=True, exist_ok=True)
-    target = output if output.exists() else output.parent
-    if not os.access(target, os.W_OK):
-        raise PermissionError(f"{path}: cannot write there")
+        raise IsADirectoryError(f"--json: {path} is a folder, expected a file name")
+    try:
+        output.parent.mkdir(parents=True, exist_ok=True)
+        existed = output.exists()
+        with open(output, "a"):
+            pass
+        if not existed:
+            output.unlink()
+    except OSError as error:
+        raise OSError(f"--json: cannot write {path}: {error.strerror or error}") from error
     return output
 
 

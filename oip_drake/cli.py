@@ -16,7 +16,7 @@ from oip_drake.bench_options import add_bench_arguments
 
 def _memory(value: str):
     """--memory: an integer >= 1, 'none' (OCIL) or 'adaptive' (the default adaptive settings)."""
-    expected = f"--memory: expected an integer >= 1, 'none' or 'adaptive', got {value!r}"
+    expected = f"expected an integer >= 1, 'none' or 'adaptive', got {value!r}"  # argparse names the option
     if value.lower() in ("none", "null", "ocil"):
         return None
     if value.lower() == "adaptive":
@@ -303,7 +303,7 @@ def _add_replay_parser(commands) -> None:
     replay.add_argument(
         "--start-hypothesis-steps", type=int, default=10, metavar="N",
         help="steps over which half-turned start attitudes run beside the observed one when the "
-        "attitude is measured and very noisy (R >= 0.176); 0: off (default: 10)",
+        "attitude is measured and very noisy (R >= 2/11.34 = 0.1764); 0: off (default: 10)",
     )  # fmt: skip
 
 

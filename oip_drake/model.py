@@ -119,6 +119,15 @@ class ControlModel(abc.ABC):
     #: after it (snake_case noun, e.g. ``"thrusts"``).
     input_port_name: str = "input"
 
+    def checked_dt(self, dt: float) -> float:
+        """``dt`` (s) as a float when it lies in :attr:`dt_range`; else ValueError naming it."""
+        low, high = self.dt_range
+        if not low <= dt <= high:
+            raise ValueError(
+                f"dt: expected a number in [{low:g}, {high:g}] s for model {self.name!r}, got {dt:g}"
+            )
+        return float(dt)
+
     @property
     def state_size(self) -> int:
         """n, the size of the state."""

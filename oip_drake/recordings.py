@@ -263,7 +263,8 @@ class Recording:
         if not (math.isfinite(start) and math.isfinite(end)) or start >= end:
             raise ValueError(f"window: expected start < end, got [{start:g}, {end:g}] s")
         if start < -TIME_TOLERANCE or end > duration + TIME_TOLERANCE:
-            raise ValueError(f"window: [{start:g}, {end:g}] s is outside the data: {span}")
+            where = "starts before" if start < -TIME_TOLERANCE else "ends after"
+            raise ValueError(f"window: [{start:g}, {end:g}] s is outside the data (it {where} them): {span}")
         relative = self.relative_times
         keep = (relative >= start - TIME_TOLERANCE) & (relative <= end + TIME_TOLERANCE)
         if keep.sum() < 2:

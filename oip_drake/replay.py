@@ -332,9 +332,10 @@ def replay(
     theta = model.theta_with_goal(model.default_theta(), _full_goal(model, goal, "initial_goal"))
     if settings.true_goal is not None:
         _goal_position(model, settings.true_goal, "true_goal")
+    dt = settings.dt if settings.dt is not None else getattr(model, "default_dt", DEFAULT_DT)
+    dt = model.checked_dt(dt)  # before the file is read
     if isinstance(recording, (str, os.PathLike)):
         recording = read_recording(recording)
-    dt = settings.dt if settings.dt is not None else getattr(model, "default_dt", DEFAULT_DT)
     if isinstance(recording, SampledRecording):
         if settings.window is not None:
             raise ValueError("window: crop the raw recording, not a resampled one")

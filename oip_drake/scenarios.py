@@ -735,11 +735,10 @@ def _measurement(value: Any, model: ControlModel) -> str | tuple[int, ...]:
 
 def _dt(value: Any, model: ControlModel) -> float:
     """The sample period, within the model's ``dt_range``."""
-    low, high = model.dt_range
-    dt = _number(value, "dt", positive=True)
-    if not low <= dt <= high:
-        raise _fail("dt", f"expected a number in [{low:g}, {high:g}] s for model {model.name!r}, got {dt:g}")
-    return dt
+    try:
+        return model.checked_dt(_number(value, "dt", positive=True))
+    except ValueError as error:
+        raise ScenarioError(str(error)) from None
 
 
 def estimated_run_bytes(model: ControlModel, horizon: int) -> int:

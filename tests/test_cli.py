@@ -277,9 +277,12 @@ def test_bench_checks_its_json_destination_before_it_runs(tmp_path, monkeypatch,
     monkeypatch.setattr(bench, "run_estimator", never)
     a_file = tmp_path / "a_file"
     a_file.write_text("")
-    for destination in (tmp_path, a_file / "bench.json"):
+    destinations = [tmp_path, a_file / "bench.json"]
+    if Path("/proc/self").is_dir():  # a folder no one can create files in, not even root
+        destinations.append(Path("/proc/bench.json"))
+    for destination in destinations:
         assert cli.main(["bench", "--no-snopt", "--no-cold", "--json", str(destination)]) == 2
-        assert "oip-drake bench: error:" in capsys.readouterr().err
+        assert "oip-drake bench: error: --json:" in capsys.readouterr().err
     nested = tmp_path / "new" / "folder" / "bench.json"
     assert bench.writable_output(str(nested)) == nested
     assert nested.parent.is_dir() and not nested.exists()

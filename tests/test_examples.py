@@ -25,8 +25,11 @@ def _run(script: str, *arguments: str, cwd: Path) -> list[str]:
 def test_own_diagram_prints_the_final_goal_error_last(tmp_path):
     lines = _run("own_diagram.py", cwd=tmp_path)
     assert lines[-1].startswith("final goal error ")
-    assert float(lines[-1].split()[-1]) < 1.0  # err13 over the 13 goal entries (0.50 measured)
+    assert float(lines[-1].split()[-1]) < 0.05  # err13 over the 13 goal entries (0.0085 measured)
     assert lines[-2] == "59 of 59 updates made, 0 skipped"
+    # The README quotes the example's output: it must be what the example prints.
+    readme = (ROOT / "README.md").read_text()
+    assert "\n".join(lines[-2:]) in readme
 
 
 def test_the_readme_example_runs_and_prints_the_final_goal_error(tmp_path):
@@ -40,13 +43,14 @@ def test_the_readme_example_runs_and_prints_the_final_goal_error(tmp_path):
     )  # fmt: skip
     assert completed.returncode == 0, completed.stderr
     last = completed.stdout.strip().splitlines()[-1]
-    assert last.startswith("final goal error ") and float(last.split()[-1]) < 1.0
+    assert last.startswith("final goal error ") and float(last.split()[-1]) < 0.05
+    assert f"# {last.split()[-1]}" in code  # the value the snippet's comment quotes
 
 
 def test_replay_csv_writes_a_recording_and_finds_its_goal(tmp_path):
     lines = _run("replay_csv.py", cwd=tmp_path)
     assert lines[-1].startswith("final distance to the true goal ")
-    assert float(lines[-1].split()[-2]) < 0.1  # m (0.045 measured; 0.036 with the observed start state)
+    assert float(lines[-1].split()[-2]) < 0.1  # m (0.0041 measured; 0.036 with the observed start state)
     assert (tmp_path / "out" / "replay-example" / "flight.csv").exists()
     assert (tmp_path / "out" / "replay-example" / "results.json").exists()
 
@@ -55,3 +59,11 @@ def test_replay_csv_writes_a_recording_and_finds_its_goal(tmp_path):
 def test_dask_example_without_dask_says_how_to_install_it(tmp_path):
     lines = _run("monte_carlo_dask.py", cwd=tmp_path)
     assert lines == ['monte_carlo_dask: dask is not installed; install it with: pip install -e ".[dask]"']
+
+
+def test_own_multibody_plant_prints_what_the_docs_quote(tmp_path):
+    lines = _run("own_multibody_plant.py", cwd=tmp_path)
+    assert lines[-1].startswith("goal error: ") and float(lines[-1].split()[-2]) < 0.05  # rad
+    docs = (ROOT / "docs" / "drake-systems.md").read_text()
+    assert "\n".join(f"    {line}" for line in lines[-3:]) in docs
+    assert f"goal error {lines[-1].split()[-2]} rad" in (ROOT / "README.md").read_text()

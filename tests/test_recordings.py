@@ -129,10 +129,11 @@ def test_crop_window_relative_to_the_first_sample_and_outside_the_data():
     assert cropped.times[0] == pytest.approx(6.0) and cropped.times[-1] == pytest.approx(7.0)
     assert cropped.lines[0] == 101
     with pytest.raises(
-        ValueError, match=r"window: \[2, 4\] s is outside the data.*0 \.\. 3 s.*lines 1 \.\. 301"
+        ValueError,
+        match=r"window: \[2, 4\] s is outside the data \(it ends after them\).*0 \.\. 3 s.*lines 1 \.\. 301",
     ):
         recording.crop(2.0, 4.0)
-    with pytest.raises(ValueError, match="outside the data"):
+    with pytest.raises(ValueError, match=r"outside the data \(it starts before them\)"):
         recording.crop(-1.0, 1.0)
     with pytest.raises(ValueError, match="start < end"):
         recording.crop(2.0, 1.0)

@@ -298,6 +298,11 @@ def test_bad_true_goal_fails_before_the_replay(tmp_path):
     for goal, message in [*cases, (("a", "b"), "expected numbers")]:
         with pytest.raises(ValueError, match=f"^true_goal: {message}"):
             replay(missing, "ground-robot", ReplaySettings(true_goal=goal))
+    # dt within the model's range, as in a scenario file
+    with pytest.raises(
+        ValueError, match=r"^dt: expected a number in \[0.001, 1\] s for model 'ground-robot', got 3"
+    ):
+        replay(missing, "ground-robot", ReplaySettings(dt=3.0))
 
 
 def test_cli_columns_duplicates_and_the_memory_default(tmp_path, capsys):
