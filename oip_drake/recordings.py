@@ -464,7 +464,9 @@ class SampledRecording:
         for i in indices:
             name = model.state_names[i]
             if name not in values:
-                hint = " (estimate velocities by finite differences)" if name[0] in "vw" else ""
+                hint = ""
+                if name[0] in "vw":
+                    hint = " (estimate them by finite differences: --velocities, resample(velocities=True))"
                 raise ValueError(
                     f"measurement: state entry {i} ({name!r}) of model {model.name!r} is not in the "
                     f"recording{hint}; measure fewer entries"

@@ -142,11 +142,11 @@ def test_cache_key_is_by_value():
 class PythonPendulum(LeafSystem):
     """A Python system without scalar conversion."""
 
-    def __init__(self):
+    def __init__(self, output_name="state"):
         LeafSystem.__init__(self)
         self.DeclareContinuousState(2)
         self.DeclareVectorInputPort("torque", 1)
-        self.DeclareVectorOutputPort("state", 2, self._output)
+        self.DeclareVectorOutputPort(output_name, 2, self._output)
 
     def _output(self, context, output):
         output.SetFromVector(context.get_continuous_state_vector().CopyToVector())
@@ -162,6 +162,11 @@ def test_a_system_without_symbolic_conversion_is_refused_with_its_name_and_the_r
     system.set_name("my_pendulum")
     with pytest.raises(DrakeSystemError, match=r"'my_pendulum' \(PythonPendulum\).*ToSymbolic"):
         from_drake_system(system, name="pendulum", goal_state_indices=(0,), final_blocks={"w": ((0,), 1.0)})
+    # The conversion is checked first: a port name the adapter cannot guess is not the problem.
+    with pytest.raises(DrakeSystemError, match="ToSymbolic"):
+        from_drake_system(
+            PythonPendulum("y"), name="p", goal_state_indices=(0,), final_blocks={"w": ((0,), 1.0)}
+        )
 
 
 def test_bad_parameter_entries_are_refused():
@@ -182,6 +187,8 @@ def test_a_discrete_system_uses_its_own_update():
         system, name="double-integrator", goal_state_indices=(0,), final_blocks={"w_p": ((0,), 10.0)},
         state_output_port="y0",
     )  # fmt: skip
+    with pytest.raises(DrakeSystemError, match=r"has output ports \['y0'\].*state_output_port="):
+        from_drake_system(system, name="d", goal_state_indices=(0,), final_blocks={"w_p": ((0,), 10.0)})
     step = derivatives_for(model, 0.1).step(np.array([1.0, 2.0]), np.array([3.0]), model.default_theta())
     np.testing.assert_allclose(step, [1.2, 2.3])
     with pytest.raises(ValueError, match=r"every 0\.1 s"):

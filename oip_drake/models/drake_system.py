@@ -165,6 +165,14 @@ class DrakeSystemModel(ControlModel):
         self._system = system
         self._description = _describe(system)
         self._multibody = _is_multibody_plant(system)
+        # Conversion first: without it nothing else can be derived, whatever the ports are.
+        try:
+            symbolic = system.ToSymbolic()
+        except Exception as error:
+            raise DrakeSystemError(
+                f"from_drake_system: system {self._description} cannot be converted to symbolic "
+                f"(ToSymbolic): {error}"
+            ) from None
         context = system.CreateDefaultContext()
         self._input_port = self._find_input(system, input_port)
         self.input_port_name = self._input_port.get_name()
@@ -215,15 +223,7 @@ class DrakeSystemModel(ControlModel):
         self._initial_state = np.array(x0, dtype=float)
         self._nominal_input = np.zeros(m) if nominal_input is None else np.array(nominal_input, float)
         self._goal_guess = None if goal_guess is None else np.array(goal_guess, float)
-        self._by_kind = {float: system}
-        try:
-            self._by_kind[Expression] = system.ToSymbolic()
-        except Exception as error:
-            raise DrakeSystemError(
-                f"from_drake_system: system {self._description} cannot be converted to symbolic "
-                f"(ToSymbolic): {error}"
-            ) from None
-        self._by_kind[AutoDiffXd] = system.ToAutoDiffXd()
+        self._by_kind = {float: system, Expression: symbolic, AutoDiffXd: system.ToAutoDiffXd()}
         self._symbolic_key = self._derive_key()
 
     # --- construction helpers ---------------------------------------------------------------
@@ -258,9 +258,10 @@ class DrakeSystemModel(ControlModel):
             if system.get_output_port(i).get_name().endswith("state")
         ]
         if len(candidates) != 1:
+            names = [system.get_output_port(i).get_name() for i in range(system.num_output_ports())]
             raise DrakeSystemError(
-                f"from_drake_system: system {self._description}: name its state output port with "
-                "state_output_port="
+                f"from_drake_system: system {self._description} has output ports {names}, none or "
+                "several of them named '...state'; name its state output port with state_output_port="
             )
         return candidates[0]
 
