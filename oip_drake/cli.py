@@ -239,8 +239,11 @@ def _experiment(arguments) -> Path:
         print(f"\noip-drake experiment: interrupted; the finished trials are in {out_dir / 'trials'}, "
               "continue with --resume", file=sys.stderr)  # fmt: skip
         raise SystemExit(130) from None
-    print(f"experiment {arguments.name}: {result.computed} trials computed, {result.resumed} resumed, "
-          f"wall time {result.wall_seconds:.0f} s", file=sys.stderr)  # fmt: skip
+    wall = f"wall time {result.wall_seconds:.0f} s"
+    if result.resumed:
+        wall = f"study wall time {result.wall_seconds:.0f} s (this run's and the resumed runs')"
+    print(f"experiment {arguments.name}: {result.computed} trials computed, {result.resumed} resumed, {wall}",
+          file=sys.stderr)  # fmt: skip
     for path in [out_dir / "summary.md", out_dir / "summary.json", *result.summary.figures]:
         print(path)
     return out_dir
