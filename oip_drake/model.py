@@ -11,6 +11,7 @@ The parameter vector ``theta`` is laid out in four named blocks, always in this 
 from __future__ import annotations
 
 import abc
+import numbers
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -122,10 +123,11 @@ class ControlModel(abc.ABC):
     def checked_dt(self, dt: float) -> float:
         """``dt`` (s) as a float when it lies in :attr:`dt_range`; else ValueError naming it."""
         low, high = self.dt_range
+        expected = f"dt: expected a number in [{low:g}, {high:g}] s for model {self.name!r}, got"
+        if isinstance(dt, bool) or not isinstance(dt, numbers.Real):
+            raise ValueError(f"{expected} {dt!r}")
         if not low <= dt <= high:
-            raise ValueError(
-                f"dt: expected a number in [{low:g}, {high:g}] s for model {self.name!r}, got {dt:g}"
-            )
+            raise ValueError(f"{expected} {dt:g}")
         return float(dt)
 
     @property

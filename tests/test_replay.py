@@ -303,6 +303,9 @@ def test_bad_true_goal_fails_before_the_replay(tmp_path):
         ValueError, match=r"^dt: expected a number in \[0.001, 1\] s for model 'ground-robot', got 3"
     ):
         replay(missing, "ground-robot", ReplaySettings(dt=3.0))
+    for dt in ("0.1", float("nan")):
+        with pytest.raises(ValueError, match=r"^dt: expected a number in"):
+            replay(missing, "ground-robot", ReplaySettings(dt=dt))
 
 
 def test_cli_columns_duplicates_and_the_memory_default(tmp_path, capsys):
