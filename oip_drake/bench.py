@@ -301,11 +301,12 @@ def writable_output(path: str) -> Path:
         raise IsADirectoryError(f"--json: {path} is a folder, expected a file name")
     try:
         output.parent.mkdir(parents=True, exist_ok=True)
-        existed = output.exists()
-        with open(output, "a"):
+        target = output.resolve()  # through a symbolic link, which is kept
+        existed = target.exists()
+        with open(target, "a"):
             pass
         if not existed:
-            output.unlink()
+            target.unlink()
     except OSError as error:
         raise OSError(f"--json: cannot write {path}: {error.strerror or error}") from error
     return output

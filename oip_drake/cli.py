@@ -240,8 +240,8 @@ def _experiment(arguments) -> Path:
               "continue with --resume", file=sys.stderr)  # fmt: skip
         raise SystemExit(130) from None
     wall = f"wall time {result.wall_seconds:.0f} s"
-    if result.resumed:
-        wall = f"study wall time {result.wall_seconds:.0f} s (this run's and the resumed runs')"
+    if result.earlier_seconds:
+        wall = f"study wall time {result.wall_seconds:.0f} s (this run's and the earlier runs')"
     print(f"experiment {arguments.name}: {result.computed} trials computed, {result.resumed} resumed, {wall}",
           file=sys.stderr)  # fmt: skip
     for path in [out_dir / "summary.md", out_dir / "summary.json", *result.summary.figures]:

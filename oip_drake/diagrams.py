@@ -436,7 +436,7 @@ def simulate(
     released.
     """
     if seed is not None:  # the results record the seed in use
-        scenario = scenario.with_overrides(noise=replace(scenario.noise, seed=int(seed)))
+        scenario = scenario.with_overrides(noise=replace(scenario.noise, seed=seed))
     own = handles is None
     if own:
         handles = build_intention_prediction_diagram(scenario, solver_options=solver_options)

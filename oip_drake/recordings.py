@@ -465,7 +465,7 @@ class SampledRecording:
             name = model.state_names[i]
             if name not in values:
                 hint = ""
-                if name[0] in "vw":
+                if name[0] in "vw" and not self.velocities:
                     hint = " (estimate them by finite differences: --velocities, resample(velocities=True))"
                 raise ValueError(
                     f"measurement: state entry {i} ({name!r}) of model {model.name!r} is not in the "

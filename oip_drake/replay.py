@@ -62,8 +62,8 @@ class ReplaySettings:
         R: the measurement variance (R I).
         Q_start: the start state's random-walk variance per window shift (Q_xi = Q_start I),
             or None for the estimator's default (R on the measured entries). The default 0 suits
-            a recording with one goal: measured on a simulated 100 Hz flight measured in x, y,
-            the goal estimate ends 0.045 m from the goal with 0, 0.13 m with R.
+            a recording with one goal: on the simulated 100 Hz flight of examples/replay_csv.py,
+            measured in x, y, the goal estimate ends 0.0041 m from the goal with 0, 0.046 m with R.
         initial_goal: the initial goal guess (position entries or the full goal), or None for the
             model's default.
         true_goal: the known goal (position entries or the full goal), or None.

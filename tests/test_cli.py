@@ -283,6 +283,9 @@ def test_bench_checks_its_json_destination_before_it_runs(tmp_path, monkeypatch,
     for destination in destinations:
         assert cli.main(["bench", "--no-snopt", "--no-cold", "--json", str(destination)]) == 2
         assert "oip-drake bench: error: --json:" in capsys.readouterr().err
+    target, link = tmp_path / "target.json", tmp_path / "link.json"
+    link.symlink_to(target)  # dangling: the check leaves the link as it was
+    assert bench.writable_output(str(link)) == link and link.is_symlink() and not target.exists()
     nested = tmp_path / "new" / "folder" / "bench.json"
     assert bench.writable_output(str(nested)) == nested
     assert nested.parent.is_dir() and not nested.exists()

@@ -169,6 +169,15 @@ def test_a_system_without_symbolic_conversion_is_refused_with_its_name_and_the_r
         )
 
 
+def test_an_unfinalized_multibody_plant_is_refused_with_the_reason():
+    from pydrake.multibody.plant import MultibodyPlant
+
+    with pytest.raises(DrakeSystemError, match=r"\(MultibodyPlant\) is not finalized; call Finalize\(\)"):
+        from_drake_system(
+            MultibodyPlant(0.0), name="m", goal_state_indices=(0,), final_blocks={"w": ((0,), 1.0)}
+        )
+
+
 def test_bad_parameter_entries_are_refused():
     with pytest.raises(DrakeSystemError, match="no such numeric parameter"):
         from_drake_system(

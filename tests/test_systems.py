@@ -125,6 +125,9 @@ def test_same_seed_same_results_different_seed_different_noise():
     a, b, c = simulate(noisy), simulate(noisy), simulate(noisy, seed=8)
     assert c.to_json_dict()["scenario"]["noise"]["seed"] == 8  # the seed in use is recorded
     assert a.to_json_dict()["scenario"]["noise"]["seed"] == 7
+    for bad in (2.7, "3", True):  # checked as a scenario's seed, not rounded
+        with pytest.raises(ValueError, match=r"noise\.seed: expected an integer"):
+            simulate(noisy, seed=bad)
     np.testing.assert_array_equal(a.observation, b.observation)
     np.testing.assert_array_equal(a.theta, b.theta)
     np.testing.assert_array_equal(a.status, b.status)

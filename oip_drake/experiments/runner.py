@@ -306,6 +306,8 @@ class StudyResult:
         wall_seconds: the study's wall time (s): this run's plus the earlier runs' it resumed;
             a run that computes no trial adds nothing.
         summary: the tables, notes and figures written.
+        earlier_seconds: the part of ``wall_seconds`` that earlier runs of the folder took
+            (0 without ``resume`` or a stored study).
     """
 
     out_dir: Path
@@ -314,6 +316,7 @@ class StudyResult:
     resumed: int
     wall_seconds: float
     summary: Summary
+    earlier_seconds: float = 0.0
 
 
 def _positive_int(value: Any, name: str) -> int:
@@ -431,7 +434,7 @@ def run_study(
     wall = previous_seconds + _elapsed(start, pending)
     write_summary(experiment, summary, out, trials=trials, base_seed=base_seed, quick=quick, wall=wall)
     write_json_atomic(study_path, {**meta, "trials": trials, "wall_seconds": wall})
-    return StudyResult(out, by_setting, len(pending), resumed, wall, summary)
+    return StudyResult(out, by_setting, len(pending), resumed, wall, summary, previous_seconds)
 
 
 def _elapsed(start: float, pending: list) -> float:

@@ -165,6 +165,10 @@ class DrakeSystemModel(ControlModel):
         self._system = system
         self._description = _describe(system)
         self._multibody = _is_multibody_plant(system)
+        if self._multibody and not system.is_finalized():
+            raise DrakeSystemError(
+                f"from_drake_system: system {self._description} is not finalized; call Finalize() first"
+            )
         # Conversion first: without it nothing else can be derived, whatever the ports are.
         try:
             symbolic = system.ToSymbolic()
