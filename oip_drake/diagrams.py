@@ -35,7 +35,7 @@ from oip_drake.estimator import resolved_relative_floor
 from oip_drake.measurement import selection_matrix
 from oip_drake.model import ControlModel
 from oip_drake.ocp import NewtonOptions
-from oip_drake.plain_json import plain
+from oip_drake.plain_json import plain, plain_counts
 from oip_drake.scenarios import Scenario
 from oip_drake.systems.agent import GoalSwitchingAgent
 from oip_drake.systems.estimator import STATUS_FIELDS, STATUS_NAMES, IntentionEstimator, memory_and_detections
@@ -386,10 +386,8 @@ class SimulationResults:
             "goal_error": plain(self.goal_error),
             "goal_position_error": plain(self.goal_position_error),
             "update_seconds": plain(self.update_seconds),
-            "solver_iterations": [int(i) for i in self.solver_iterations],
-            "start_hypotheses": None
-            if self.start_hypotheses is None
-            else [int(i) for i in self.start_hypotheses],
+            "solver_iterations": plain_counts(self.solver_iterations),
+            "start_hypotheses": plain_counts(self.start_hypotheses),
             "theta": plain(self.theta),
             "parameter_variance": plain(self.parameter_variance),
             "status": list(self.status),

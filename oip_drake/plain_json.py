@@ -16,3 +16,9 @@ def plain(array: Any) -> Any:
     if array.ndim == 1:
         return [float(v) if np.isfinite(v) else None for v in array]
     return [plain(row) for row in array]
+
+
+def plain_counts(values: Any) -> list[int] | None:
+    """``values`` (a 1-D array-like of whole numbers, e.g. iterations per step) as a list of ints,
+    None as None: counts stay integers in the JSON, where :func:`plain` would write floats."""
+    return None if values is None else [int(value) for value in values]

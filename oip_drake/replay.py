@@ -27,7 +27,7 @@ from oip_drake.estimator import FilterSettings, resolved_relative_floor
 from oip_drake.measurement import measurement_indices
 from oip_drake.model import ControlModel
 from oip_drake.models import get_model
-from oip_drake.plain_json import plain
+from oip_drake.plain_json import plain, plain_counts
 from oip_drake.recordings import Recording, SampledRecording, read_recording
 from oip_drake.systems.estimator import STATUS_FIELDS, STATUS_NAMES, IntentionEstimator, memory_and_detections
 from oip_drake.systems.lifetime import release
@@ -255,10 +255,8 @@ class ReplayResults:
             "status": list(self.status),
             "skipped_steps": skipped,
             "update_seconds": plain(self.update_seconds),
-            "solver_iterations": [int(i) for i in self.solver_iterations],
-            "start_hypotheses": None
-            if self.start_hypotheses is None
-            else [int(i) for i in self.start_hypotheses],
+            "solver_iterations": plain_counts(self.solver_iterations),
+            "start_hypotheses": plain_counts(self.start_hypotheses),
             "memory_in_use": None if self.memory is None else plain(self.memory),
             "detections": list(self.detections),
             "observation": plain(self.observation),
