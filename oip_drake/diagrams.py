@@ -38,7 +38,7 @@ from oip_drake.ocp import NewtonOptions
 from oip_drake.plain_json import plain, plain_counts
 from oip_drake.scenarios import Scenario
 from oip_drake.systems.agent import GoalSwitchingAgent
-from oip_drake.systems.estimator import STATUS_FIELDS, STATUS_NAMES, IntentionEstimator, memory_and_detections
+from oip_drake.systems.estimator import IntentionEstimator, read_status_log
 from oip_drake.systems.lifetime import release
 from oip_drake.systems.noise import ObservationNoise
 from oip_drake.systems.plant import make_plant, plant_state_port_name, set_plant_parameters, set_plant_state
@@ -475,14 +475,12 @@ def results_from_logs(handles: SimulationDiagram, context, steps: int, predicted
     true_goal = logged(handles, context, "true_goal", steps)
     theta = logged(handles, context, "parameter_estimate", steps)
     covariance = logged(handles, context, "parameter_covariance", steps)
-    status = logged(handles, context, "status", steps)
+    status = read_status_log(logged(handles, context, "status", steps))
     s = model.parameter_size
     variance = covariance.reshape(steps, s, s).diagonal(axis1=1, axis2=2)
     difference = goal_estimate - true_goal
     positions = list(model.goal_position_indices)
-    code = STATUS_FIELDS.index("code")
     timings = handles.estimator.profile.series(steps)
-    memory, detections = memory_and_detections(status)
     return SimulationResults(
         scenario=handles.scenario,
         steps=np.arange(steps),
@@ -491,11 +489,11 @@ def results_from_logs(handles: SimulationDiagram, context, steps: int, predicted
         goal_error=np.sum(difference**2, axis=1),
         goal_position_error=np.sum(difference[:, positions] ** 2, axis=1),
         update_seconds=timings["update_seconds"],
-        solver_iterations=status[:, STATUS_FIELDS.index("solver_iterations")].astype(int),
-        start_hypotheses=status[:, STATUS_FIELDS.index("start_hypotheses")].astype(int),
+        solver_iterations=status.solver_iterations,
+        start_hypotheses=status.start_hypotheses,
         theta=theta,
         parameter_variance=variance,
-        status=[STATUS_NAMES.get(int(c), "unknown") for c in status[:, code]],
+        status=status.names,
         true_state=logged(handles, context, "true_state", steps),
         observation=_full_size(logged(handles, context, "observation", steps), handles),
         predicted_trajectories=predicted or {},
@@ -505,6 +503,6 @@ def results_from_logs(handles: SimulationDiagram, context, steps: int, predicted
         state_variance=logged(handles, context, "state_covariance", steps)
         .reshape(steps, model.state_size, model.state_size)
         .diagonal(axis1=1, axis2=2),
-        memory=memory,
-        detections=detections,
+        memory=status.memory,
+        detections=status.detections,
     )

@@ -29,7 +29,7 @@ from oip_drake.model import ControlModel
 from oip_drake.models import get_model
 from oip_drake.plain_json import plain, plain_counts
 from oip_drake.recordings import Recording, SampledRecording, read_recording
-from oip_drake.systems.estimator import STATUS_FIELDS, STATUS_NAMES, IntentionEstimator, memory_and_detections
+from oip_drake.systems.estimator import IntentionEstimator, read_status_log
 from oip_drake.systems.lifetime import release
 
 #: Defaults of a replay (the filter's are those the replay tests use for a 5 mm noisy recording).
@@ -381,8 +381,7 @@ def replay(
         predicted[k] = np.array(estimator.get_memory(estimator_context).predicted_trajectory)
     simulator.AdvanceTo(steps * dt)
 
-    status = logged(handles, context, "status", steps)
-    memory, detections = memory_and_detections(status)
+    status = read_status_log(logged(handles, context, "status", steps))
     s = model.parameter_size
     results = ReplayResults(
         model=model,
@@ -393,16 +392,16 @@ def replay(
         goal_estimate=logged(handles, context, "goal_estimate", steps),
         theta=logged(handles, context, "parameter_estimate", steps),
         covariance=logged(handles, context, "parameter_covariance", steps).reshape(steps, s, s),
-        status=[STATUS_NAMES.get(int(c), "unknown") for c in status[:, STATUS_FIELDS.index("code")]],
+        status=status.names,
         update_seconds=estimator.profile.series(steps)["update_seconds"],
-        solver_iterations=status[:, STATUS_FIELDS.index("solver_iterations")].astype(int),
-        start_hypotheses=status[:, STATUS_FIELDS.index("start_hypotheses")].astype(int),
+        solver_iterations=status.solver_iterations,
+        start_hypotheses=status.start_hypotheses,
         observation=logged(handles, context, "observation", steps),
         recorded_state=sampled.states(model),
         predicted_trajectories=predicted,
         available_steps=available,
-        memory=memory,
-        detections=detections,
+        memory=status.memory,
+        detections=status.detections,
     )
     release(handles.diagram)  # nothing of the diagram escapes; see oip_drake.systems.lifetime
     return results

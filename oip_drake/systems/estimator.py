@@ -86,20 +86,47 @@ def status_vector(report: UpdateReport | None) -> np.ndarray:
     )
 
 
-def memory_and_detections(status: np.ndarray) -> tuple[np.ndarray, list[dict]]:
-    """From logged ``status`` rows (T, :data:`STATUS_FIELDS`), one per step k: the memory in use
-    at each update (k - window start; NaN where the step made no update) and the detections of
-    adaptive memory as ``[{"step": k, "statistic": g, "inflation": v}, ...]``."""
+@dataclass(frozen=True)
+class StatusLog:
+    """The per-step columns read from logged ``status`` rows (T, :data:`STATUS_FIELDS`).
+
+    Args:
+        names: each step's outcome by name (``initial``, ``updated``, ``skipped-...``).
+        solver_iterations: (T,) the Newton iterations of each update's OCP solve.
+        start_hypotheses: (T,) the start-state hypotheses run at each update.
+        memory: (T,) the memory in use at each update (k - window start; NaN where the step
+            made no update).
+        detections: the detections of adaptive memory, ``[{"step": k, "statistic": g,
+            "inflation": v}, ...]``.
+    """
+
+    names: list[str]
+    solver_iterations: np.ndarray
+    start_hypotheses: np.ndarray
+    memory: np.ndarray
+    detections: list[dict]
+
+
+def read_status_log(status: np.ndarray) -> StatusLog:
+    """The :class:`StatusLog` of logged ``status`` rows (T, :data:`STATUS_FIELDS`), one per step."""
+
+    def column(name: str) -> np.ndarray:
+        return status[:, STATUS_FIELDS.index(name)]
+
     steps = np.arange(status.shape[0])
-    updated = status[:, STATUS_FIELDS.index("code")] == STATUS_CODES[core.STATUS_UPDATED]
-    memory = np.where(updated, steps - status[:, STATUS_FIELDS.index("window_start")], np.nan)
-    detected = status[:, STATUS_FIELDS.index("detection")] > 0.5
-    statistic = status[:, STATUS_FIELDS.index("detector_statistic")]
-    inflation = status[:, STATUS_FIELDS.index("goal_inflation")]
-    return memory, [
-        {"step": int(k), "statistic": float(statistic[k]), "inflation": float(inflation[k])}
-        for k in np.flatnonzero(detected)
-    ]
+    codes = column("code")
+    updated = codes == STATUS_CODES[core.STATUS_UPDATED]
+    statistic, inflation = column("detector_statistic"), column("goal_inflation")
+    return StatusLog(
+        names=[STATUS_NAMES.get(int(code), "unknown") for code in codes],
+        solver_iterations=column("solver_iterations").astype(int),
+        start_hypotheses=column("start_hypotheses").astype(int),
+        memory=np.where(updated, steps - column("window_start"), np.nan),
+        detections=[
+            {"step": int(k), "statistic": float(statistic[k]), "inflation": float(inflation[k])}
+            for k in np.flatnonzero(column("detection") > 0.5)
+        ],
+    )
 
 
 #: The parts of an update :class:`UpdateProfile` times, as ``<part>_seconds``.
