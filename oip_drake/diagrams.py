@@ -231,8 +231,9 @@ def build_replay_diagram(
 ) -> SimulationDiagram:
     """A ``TrajectorySource`` of recorded observations (one column per sample) feeding ``estimator``.
 
-    Called as ``build_replay_diagram(times, observations, estimator)`` with ``times`` (K,)
-    increasing and ``observations`` (K, size of the estimator's input), or as
+    Called as ``build_replay_diagram(times, observations, estimator)`` with ``times`` (K,) the
+    estimator's sample times 0, dt, ..., (K - 1) dt (it updates at these; other times raise a
+    ValueError) and ``observations`` (K, size of the estimator's input), or as
     ``build_replay_diagram(recording, estimator)`` with a
     :class:`~oip_drake.recordings.SampledRecording` at the estimator's period, whose measured
     entries it plays. The source holds each sample (zero-order hold) from half a period before its
@@ -262,6 +263,16 @@ def build_replay_diagram(
         raise ValueError(f"observations: expected shape (K, {size}), got {observations.shape}")
     if times.shape != (observations.shape[0],) or times.shape[0] < 2 or np.any(np.diff(times) <= 0):
         raise ValueError("times: expected at least 2 strictly increasing sample times, one per observation")
+    # The estimator updates at 0, dt, 2 dt, ...: sample k must be the observation at k dt.
+    grid = estimator.dt * np.arange(times.shape[0])
+    off_grid = np.flatnonzero(np.abs(times - grid) > 1e-6 * estimator.dt)
+    if off_grid.size:
+        k = int(off_grid[0])
+        raise ValueError(
+            f"times: expected the estimator's sample times 0, dt, 2 dt, ... (dt = {estimator.dt:g} s), "
+            f"one per observation; sample {k} is at {times[k]:g} s, not {grid[k]:g} s (shift the "
+            "recording to start at 0 and resample it at dt, e.g. with oip_drake.recordings)"
+        )
     builder = DiagramBuilder()
     half_period = 0.5 * estimator.dt
     # A zero-order hold holds its last segment past the end: repeat the last sample once.

@@ -202,3 +202,111 @@ def test_a_discrete_system_uses_its_own_update():
     np.testing.assert_allclose(step, [1.2, 2.3])
     with pytest.raises(ValueError, match=r"every 0\.1 s"):
         model.discrete_dynamics(np.zeros(2), np.zeros(1), model.default_theta(), 0.2)
+
+
+def test_a_python_template_system_adapts_and_simulates_with_its_own_port_names():
+    from pydrake.systems.framework import LeafSystem_
+    from pydrake.systems.scalar_conversion import TemplateSystem
+
+    from oip_drake.models import register_model
+    from oip_drake.scenarios import Scenario
+
+    @TemplateSystem.define("TemplatePendulum_")
+    def TemplatePendulum_(T):
+        class Impl(LeafSystem_[T]):
+            def _construct(self, converter=None):
+                LeafSystem_[T].__init__(self, converter)
+                self.DeclareVectorInputPort("torque", 1)
+                self.DeclareStateOutputPort("state", self.DeclareContinuousState(2))
+
+            def _construct_copy(self, other, converter=None):
+                Impl._construct(self, converter=converter)
+
+            def DoCalcTimeDerivatives(self, context, derivatives):
+                x = context.get_continuous_state_vector().CopyToVector()
+                u = self.get_input_port(0).Eval(context)
+                derivatives.get_mutable_vector().SetFromVector([x[1], -9.81 * np.sin(x[0]) + u[0]])
+
+        return Impl
+
+    model = from_drake_system(
+        TemplatePendulum_[None](), name="template-pendulum", goal_state_indices=(0,),
+        final_blocks={"w_q": ((0,), 10.0), "w_v": ((1,), 1.0)}, velocity_state_indices=(1,),
+    )  # fmt: skip
+    plant = model.make_plant(0.05)
+    assert plant.get_input_port(0).get_name() == "torque"
+    assert plant.get_output_port(0).get_name() == "state"
+    register_model("template-pendulum", lambda: model)
+    scenario = Scenario(
+        name="p", model="template-pendulum", dt=0.05, horizon=20, memory=8, goal_schedule=[(0, (0.5,))],
+        filter={"P0": 1e-7, "P0_goal_position": 1e-2, "R": 1e-7},
+    )  # fmt: skip
+    results = simulate(scenario)
+    assert set(results.status[1:]) == {"updated"}
+    assert results.goal_error[-1] < 1e-6 < results.goal_error[0]
+
+
+def _arm_plant(time_step=0.0, urdf=None):
+    from pydrake.multibody.parsing import Parser
+    from pydrake.multibody.plant import MultibodyPlant
+
+    plant = MultibodyPlant(time_step=time_step)
+    Parser(plant).AddModelsFromString(urdf or ARM["ARM_URDF"], "urdf")
+    plant.Finalize()
+    return plant
+
+
+def test_what_the_manipulator_equations_leave_out_is_refused():
+    arm = dict(name="a", goal_state_indices=(0, 1), final_blocks={"w_q": ((0, 1), 10.0)})
+    damped = ARM["ARM_URDF"].replace(
+        '<axis xyz="0 1 0"/>\n  </joint>', '<axis xyz="0 1 0"/><dynamics damping="5.0"/>\n  </joint>'
+    )
+    assert damped != ARM["ARM_URDF"]
+    with pytest.raises(DrakeSystemError, match=r"joint damping on \['shoulder', 'elbow'\]"):
+        from_drake_system(_arm_plant(urdf=damped), **arm)
+    with pytest.raises(DrakeSystemError, match=r"discrete MultibodyPlant \(time_step 0\.05\).*time_step=0"):
+        from_drake_system(_arm_plant(0.05), **arm)
+    from_drake_system(_arm_plant(), **arm)
+
+
+def test_a_discrete_update_with_an_offset_is_refused():
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import ZeroOrderHold
+
+    builder = DiagramBuilder()
+    hold = builder.AddSystem(ZeroOrderHold(period_sec=0.1, vector_size=2, offset_sec=0.05))
+    builder.ExportInput(hold.get_input_port(), "u")
+    builder.ExportOutput(hold.get_output_port(), "state")
+    with pytest.raises(DrakeSystemError, match=r"offset of 0\.05 s.*offset 0"):
+        from_drake_system(builder.Build(), name="d", goal_state_indices=(0,), final_blocks={"w": ((0,), 1.0)})
+
+
+@pytest.mark.parametrize(
+    ("arguments", "message"),
+    [
+        (dict(initial_state=[0.1, 0.2]), r"initial_state: expected 4 finite numbers"),
+        (dict(nominal_input=[0.0, 1.0]), r"nominal_input: expected 1 finite numbers"),
+        (dict(goal_guess=[1.0]), r"goal_guess: expected 2 finite numbers"),
+        (dict(final_reference=[1.0] * 6), r"final_reference: expected 4 finite numbers"),
+        (dict(velocity_state_indices=(7, 9)), r"velocity_state_indices: expected distinct state indices"),
+        (dict(velocity_state_indices=(2,)), r"velocity_state_indices: expected one per position entry"),
+        (dict(input_port="nope"), r"has no input port 'nope' \(input ports: \['elbow_torque'\]\)"),
+        (dict(state_output_port="nope"), r"has no output port 'nope' \(output ports: \['acrobot_state'\]\)"),
+        (dict(parameters={"m1": (0,)}), r"parameter 'm1' = \(0,\): expected a pair"),
+    ],
+)
+def test_bad_adapter_arguments_are_refused_with_their_name(arguments, message):
+    with pytest.raises(ValueError, match=message):
+        acrobot(**arguments)
+
+
+def test_an_output_port_that_is_not_the_state_is_refused():
+    from pydrake.systems.primitives import LinearSystem
+
+    system = LinearSystem(
+        A=[[1.0, 0.1], [0.0, 1.0]], B=[[0.0], [0.1]], C=[[1.0, 0.0]], D=[[0.0]], time_period=0.1
+    )
+    with pytest.raises(DrakeSystemError, match=r"output port 'y0' .* is not the state: the system has 2"):
+        from_drake_system(
+            system, name="d", goal_state_indices=(0,), final_blocks={"w": ((0,), 1.0)}, state_output_port="y0"
+        )

@@ -203,6 +203,49 @@ def test_estimator_fed_by_a_trajectory_source(quadrotor, r2_states):
     assert set(codes[2:]) == {1.0}
 
 
+def test_predicted_trajectory_output_is_a_copy(quadrotor, r2_states):
+    """Editing the evaluated output in place (e.g. to shift it for a plot) changes nothing later."""
+    from oip_drake.diagrams import build_replay_diagram
+
+    scenario = reference_scenario("r2")
+    settings = dict(
+        dt=scenario.dt, horizon=100, memory=10, initial_theta=scenario.initial_theta(quadrotor),
+        filter_settings=scenario.filter_settings(quadrotor),
+    )  # fmt: skip
+    steps = 8
+    thetas = []
+    for edit in (False, True):
+        estimator = IntentionEstimator(quadrotor, **settings)
+        handles = build_replay_diagram(scenario.dt * np.arange(steps), r2_states[:steps], estimator)
+        simulator = Simulator(handles.diagram)
+        simulator.Initialize()
+        context = estimator.GetMyContextFromRoot(simulator.get_context())
+        for k in range(steps):
+            simulator.AdvanceTo((k + 0.25) * scenario.dt)
+            if edit:
+                estimator.GetOutputPort("predicted_trajectory").Eval(context)[:] += 1.0
+        thetas.append(estimator.get_memory(context).state.theta)
+    np.testing.assert_array_equal(thetas[0], thetas[1])
+
+
+def test_replay_diagram_refuses_times_off_the_estimators_sample_grid(quadrotor, r2_states):
+    from oip_drake.diagrams import build_replay_diagram
+
+    scenario = reference_scenario("r2")
+    settings = dict(
+        dt=scenario.dt, horizon=100, memory=10, initial_theta=scenario.initial_theta(quadrotor),
+        filter_settings=scenario.filter_settings(quadrotor),
+    )  # fmt: skip
+    times = scenario.dt * np.arange(10)
+    build_replay_diagram(times, r2_states[:10], IntentionEstimator(quadrotor, **settings))
+    for wrong, message in (
+        (times + 5.0, r"sample 0 is at 5 s, not 0 s"),
+        (0.1 * np.arange(10), r"sample 1 is at 0\.1 s"),
+    ):
+        with pytest.raises(ValueError, match=message):
+            build_replay_diagram(wrong, r2_states[:10], IntentionEstimator(quadrotor, **settings))
+
+
 def test_port_names_and_size_mismatch_caught_at_build_time(quadrotor):
     scenario = reference_scenario("r2")
     estimator = IntentionEstimator(

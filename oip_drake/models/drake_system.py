@@ -13,7 +13,7 @@ A ``MultibodyPlant`` is handled through its manipulator equations, since a symbo
 MultibodyPlant cannot evaluate its time derivatives (drake 1.51) while its mass matrix, bias
 term and gravity forces are symbolic: q' = N(q) v, v' = M(q)^-1 (B u + tau_g(q) - C(q, v) v).
 (No joint damping or other applied forces enter these equations; the adapter refuses a plant
-with joint damping.)
+with joint damping or with force elements other than gravity, and a discrete plant.)
 
 In a simulation diagram the plant is the Drake system itself, discretised by Drake's
 ``DiscreteTimeApproximation`` with one explicit-Euler step per sample period, so its steps
@@ -27,6 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from pydrake.autodiffutils import AutoDiffXd
+from pydrake.multibody.tree import ForceElementIndex
 from pydrake.symbolic import Expression, MakeVectorVariable, Variable
 from pydrake.systems.analysis import DiscreteTimeApproximation, SimulatorConfig
 from pydrake.systems.framework import System
@@ -71,6 +72,17 @@ def _as(kind: type, array) -> np.ndarray:
     if kind is float:
         return np.array([float(entry) for entry in array])
     return np.array([entry if isinstance(entry, kind) else kind(entry) for entry in array], dtype=object)
+
+
+def _sized(values, size: int, name: str) -> np.ndarray:
+    """``values`` as ``size`` finite floats, else a ValueError naming ``name``."""
+    try:
+        array = np.array(values, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}: expected {size} numbers, got {values!r}") from None
+    if array.shape != (size,) or not np.all(np.isfinite(array)):
+        raise ValueError(f"{name}: expected {size} finite numbers, got {values!r}")
+    return array
 
 
 def _determinant(matrix: np.ndarray):
@@ -177,6 +189,8 @@ class DrakeSystemModel(ControlModel):
                 f"from_drake_system: system {self._description} cannot be converted to symbolic "
                 f"(ToSymbolic): {error}"
             ) from None
+        if self._multibody:
+            self._check_multibody(system)
         context = system.CreateDefaultContext()
         self._input_port = self._find_input(system, input_port)
         self.input_port_name = self._input_port.get_name()
@@ -194,9 +208,22 @@ class DrakeSystemModel(ControlModel):
                     f"from_drake_system: system {self._description} has discrete state but no unique "
                     "periodic discrete update"
                 )
+            if attribute.offset_sec() != 0.0:
+                raise DrakeSystemError(
+                    f"from_drake_system: system {self._description} updates at an offset of "
+                    f"{attribute.offset_sec():g} s; the estimator samples at 0, dt, 2 dt, ..., so the "
+                    "update must have offset 0"
+                )
             self.period = attribute.period_sec()
         n = self._state_vector(context).size()
         m = self._input_port.size()
+        state_port = system.GetOutputPort(self.state_port_name)
+        if state_port.get_data_type().name != "kVectorValued" or state_port.size() != n:
+            raise DrakeSystemError(
+                f"from_drake_system: output port {self.state_port_name!r} of system {self._description} "
+                f"is not the state: the system has {n} state entries; name its state output port with "
+                "state_output_port="
+            )
         self.state_names = tuple(f"x{i}" for i in range(n))
         self.input_names = tuple(f"u{i}" for i in range(m))
         self._parameter_entries = tuple(
@@ -210,10 +237,19 @@ class DrakeSystemModel(ControlModel):
             raise ValueError("position_state_indices: expected state entries the goal covers")
         self.goal_position_indices = tuple(goal_state.index(i) for i in self.position_state_indices)
         self.velocity_state_indices = tuple(int(i) for i in velocity_state_indices)
+        if self.velocity_state_indices:
+            self._check_indices(self.velocity_state_indices, n, "velocity_state_indices")
+            if len(self.velocity_state_indices) != len(self.position_state_indices):
+                raise ValueError(
+                    f"velocity_state_indices: expected one per position entry "
+                    f"({len(self.position_state_indices)}), got {self.velocity_state_indices}"
+                )
         self._final_blocks = dict(final_blocks)
         for label, block in self._final_blocks.items():
             self._check_indices(block.indices, n, f"final_blocks[{label!r}]")
-        self.final_reference = np.zeros(n) if final_reference is None else np.array(final_reference, float)
+        self.final_reference = (
+            np.zeros(n) if final_reference is None else _sized(final_reference, n, "final_reference")
+        )
         self.parameter_layout = ParameterLayout(
             [
                 ParameterBlock("dynamics", tuple(parameters)),
@@ -223,18 +259,68 @@ class DrakeSystemModel(ControlModel):
             ]
         )
         self._input_weight = float(input_weight)
-        x0 = self._state_vector(context).CopyToVector() if initial_state is None else initial_state
-        self._initial_state = np.array(x0, dtype=float)
-        self._nominal_input = np.zeros(m) if nominal_input is None else np.array(nominal_input, float)
-        self._goal_guess = None if goal_guess is None else np.array(goal_guess, float)
+        self._initial_state = (
+            self._state_vector(context).CopyToVector()
+            if initial_state is None
+            else _sized(initial_state, n, "initial_state")
+        )
+        self._nominal_input = (
+            np.zeros(m) if nominal_input is None else _sized(nominal_input, m, "nominal_input")
+        )
+        self._goal_guess = None if goal_guess is None else _sized(goal_guess, len(goal_state), "goal_guess")
         self._by_kind = {float: system, Expression: symbolic, AutoDiffXd: system.ToAutoDiffXd()}
         self._symbolic_key = self._derive_key()
 
     # --- construction helpers ---------------------------------------------------------------
 
+    def _check_multibody(self, plant) -> None:
+        """Refuses what the manipulator equations leave out: a discrete plant, joint damping and
+        force elements other than gravity."""
+        if plant.time_step() > 0:
+            raise DrakeSystemError(
+                f"from_drake_system: system {self._description} is a discrete MultibodyPlant (time_step "
+                f"{plant.time_step():g}); build it with time_step=0 (the adapter uses its continuous "
+                "manipulator equations)"
+            )
+        damped = [
+            plant.get_joint(index).name()
+            for index in plant.GetJointIndices()
+            if np.any(np.asarray(plant.get_joint(index).default_damping_vector()) != 0.0)
+        ]
+        if damped:
+            raise DrakeSystemError(
+                f"from_drake_system: system {self._description} has joint damping on {damped}, which its "
+                "manipulator equations leave out; set the damping to 0"
+            )
+        forces = [
+            type(plant.get_force_element(ForceElementIndex(i))).__name__
+            for i in range(plant.num_force_elements())
+        ]
+        others = [force for force in forces if force != "UniformGravityFieldElement"]
+        if others:
+            raise DrakeSystemError(
+                f"from_drake_system: system {self._description} has force elements {others}, which its "
+                "manipulator equations leave out (only gravity is supported)"
+            )
+
+    def _port(self, system: System, name: str, kind: str):
+        """The input or output port ``name`` (``kind``: "input" or "output") of ``system``."""
+        has, get, count, at = (
+            (system.HasInputPort, system.GetInputPort, system.num_input_ports, system.get_input_port)
+            if kind == "input"
+            else (system.HasOutputPort, system.GetOutputPort, system.num_output_ports, system.get_output_port)
+        )
+        if not has(name):
+            names = [at(i).get_name() for i in range(count())]
+            raise DrakeSystemError(
+                f"from_drake_system: system {self._description} has no {kind} port {name!r} "
+                f"({kind} ports: {names})"
+            )
+        return get(name)
+
     def _find_input(self, system: System, name: str | None):
         if name is not None:
-            return system.GetInputPort(name)
+            return self._port(system, name, "input")
         vector_ports = [
             system.get_input_port(i)
             for i in range(system.num_input_ports())
@@ -253,7 +339,7 @@ class DrakeSystemModel(ControlModel):
 
     def _find_state_output(self, system: System, name: str | None, context) -> str:
         if name is not None:
-            return system.GetOutputPort(name).get_name()
+            return self._port(system, name, "output").get_name()
         if system.HasOutputPort("state"):
             return "state"
         candidates = [
@@ -270,7 +356,13 @@ class DrakeSystemModel(ControlModel):
         return candidates[0]
 
     def _checked_entry(self, label: str, entry, context) -> tuple[int, int]:
-        group, index = (int(v) for v in entry)
+        try:
+            group, index = (int(v) for v in entry)
+        except (TypeError, ValueError):
+            raise DrakeSystemError(
+                f"from_drake_system: parameter {label!r} = {entry!r}: expected a pair (numeric parameter "
+                "group, index in it)"
+            ) from None
         if not 0 <= group < context.num_numeric_parameter_groups() or not (
             0 <= index < context.get_numeric_parameter(group).size()
         ):
@@ -419,7 +511,9 @@ class DrakeSystemModel(ControlModel):
         (:meth:`oip_drake.diagrams.SimulationDiagram.create_context` does), so
         ``initial_state`` and ``dynamics_parameters`` are not used here.
         """
-        system = self._system.Clone()
+        # A copy through scalar conversion keeps the port names (Clone() of a Python system
+        # returns a wrapper whose ports are renamed "wrapped_...").
+        system = self._system.ToAutoDiffXd().ToScalarType[float]()
         if not self._continuous:
             return system
         config = SimulatorConfig(

@@ -361,7 +361,8 @@ class IntentionEstimator(LeafSystem):
         output.SetFromVector(self.current_state(context).covariance[:s, :s].reshape(-1))
 
     def _calc_predicted_trajectory(self, context, output) -> None:
-        output.set_value(self.get_memory(context).predicted_trajectory)
+        # A copy: the stored array is also the next update's warm start.
+        output.set_value(np.array(self.get_memory(context).predicted_trajectory))
 
     def _calc_state_estimate(self, context, output) -> None:
         output.SetFromVector(self.get_memory(context).state_estimate)
