@@ -135,6 +135,10 @@ def test_resume_after_an_interruption_computes_only_the_missing_trials(tmp_path)
         ("estimator_settings", lambda record: record["estimator_settings"].pop("relative_floor")),
         # A record made before the retries from the other state guess and by continuation.
         ("estimator_settings", lambda record: record["estimator_settings"].pop("failed_solve_retries")),
+        # A record made with another default of the start-state hypotheses, or by other code.
+        ("estimator_settings", lambda record: record["estimator_settings"]["start_state"].update(
+            hypothesis_steps=0)),
+        ("estimator_settings", lambda record: record["estimator_settings"].update(code="0" * 16)),
     ],
 )  # fmt: skip
 def test_resume_runs_again_a_trial_made_with_other_settings(tmp_path, capsys, field, change):
@@ -255,3 +259,50 @@ def test_noise_study_methods_share_their_trial_and_the_shifting_one_drifts_its_s
         assert shifting["filter"].pop("Q_start") == pytest.approx(0.1 * shifting["filter"]["R"], rel=1e-12)
         ocil.pop("name"), shifting.pop("name")
         assert ocil == shifting
+
+
+def test_the_code_fingerprint_follows_the_modules_that_make_the_records(tmp_path, monkeypatch):
+    import shutil
+
+    from oip_drake.experiments import runner
+
+    package = Path(runner.__file__).resolve().parents[1]
+    copy = tmp_path / "oip_drake"
+    shutil.copytree(package, copy, ignore=shutil.ignore_patterns("__pycache__"))
+
+    def fingerprint():
+        runner.code_fingerprint.cache_clear()
+        monkeypatch.setattr(runner, "__file__", str(copy / "experiments" / "runner.py"))
+        return runner.code_fingerprint()
+
+    original = fingerprint()
+    (copy / "plotting.py").write_text((copy / "plotting.py").read_text() + "\n# a presentation change\n")
+    assert fingerprint() == original
+    estimator = copy / "estimator.py"
+    estimator.write_bytes(estimator.read_bytes().replace(b"\n", b"\r\n"))
+    assert fingerprint() == original  # line endings do not count
+    estimator.write_text(estimator.read_text() + "\n# a change\n")
+    assert fingerprint() != original
+    runner.code_fingerprint.cache_clear()
+
+
+def test_adaptive_detections_count_from_the_step_after_a_switch_and_report_their_chance_level():
+    from oip_drake.experiments.adaptive import DETECTION_WINDOW, trial_statistics
+
+    T = 60
+
+    def record(detections):
+        status = ["initial"] + ["updated"] * (T - 1)
+        return {
+            "goal_error": [1.0] * T, "switch_steps": [20, 40], "detections": detections, "status": status,
+            "timing": {"update_seconds": [5.0] + [0.01] * (T - 1)},
+        }  # fmt: skip
+
+    # At k = 20 no observation has seen the switch: a false alarm. 43 is switch 40's, 57 too late.
+    stats = trial_statistics([record([20, 23]), record([43, 57])], length=5)
+    assert stats["detected_fraction"] == 2 / 4
+    assert stats["detection_delay_mean"] == (3 + 3) / 2
+    alarm_rate = 2 / (2 * (T - 1))
+    assert stats["false_alarms_per_100_steps"] == 100 * alarm_rate
+    assert stats["chance_detected_fraction"] == pytest.approx(1 - (1 - alarm_rate) ** DETECTION_WINDOW)
+    assert stats["update_ms_median"] == pytest.approx(10.0)  # step 0 makes no update

@@ -45,8 +45,9 @@ ADAPTIVE_METHODS = {"adaptive": "adaptive", "tm5": 5, "tm10": 10, "tm20": 20, "o
 #: Updates after each switch (k = s + 1 .. s + 10) over which err13 is averaged; at k = s no
 #: observation has seen the switch, so that step's error is the same for every method.
 AFTER_SWITCH_STEPS = 10
-#: A detection within this many steps after a switch (and the first since it) is that switch's
-#: detection; any other detection is a false alarm.
+#: A detection within this many steps after a switch s (k = s + 1 .. s + 15, the first since it)
+#: is that switch's detection; any other detection is a false alarm. At k = s no observation has
+#: seen the switch, so a detection there is a false alarm.
 DETECTION_WINDOW = 15
 _R3_SCHEDULE = ((0, (2.0, 10.0, 1.0)), (50, (10.0, 8.0, 1.0)), (80, (0.0, 5.0, 1.0)))
 
@@ -137,7 +138,8 @@ class AdaptiveExperiment(Experiment):
                 f"{noise}: err13 before the first switch (mean over the 10 steps before it), after each "
                 f"switch (mean over k = s + 1 .. s + {length}), final; detections and cost",
                 ["case", "method", "trials", "before 1st switch", "after each switch", "final mean",
-                 "final median", "detection delay (steps, detected)", "false alarms / 100 steps", "skipped",
+                 "final median", "detection delay (steps; detected; by chance)", "false alarms / 100 updates",
+                 "skipped",
                  "update ms (median)"],
                 rows,
             ))  # fmt: skip
@@ -156,9 +158,11 @@ class AdaptiveExperiment(Experiment):
             )
         )  # fmt: skip
         summary.notes.append(
-            "Detection delay: per switch, the steps from the switch to the first detection within "
-            f"{DETECTION_WINDOW} steps after it (mean over the switches detected, and the share detected); "
-            "every other detection is a false alarm, counted per 100 updates. Noise: normal on every entry, "
+            "Detection delay: per switch s, the steps from the switch to the first detection at "
+            f"k = s + 1 .. s + {DETECTION_WINDOW} (mean over the switches detected, and the share detected); "
+            "every other detection is a false alarm, counted per 100 updates. By chance: the share a "
+            f"detector would reach with false alarms alone, 1 - (1 - a)^{DETECTION_WINDOW} with a the "
+            "setting's false alarms per update (taken as independent). Noise: normal on every entry, "
             "R the true variance, the noise study's P0 (1e-4, 10 on the goal position); at noise 0 each "
             "case keeps its study's filter. Update ms: the median wall time of an update (all trials, "
             "both workers busy)."
@@ -181,15 +185,19 @@ def trial_statistics(trials: list[dict], length: int) -> dict:
         detections = sorted(record.get("detections", []))
         claimed = set()
         for s in switches:
-            hits = [k for k in detections if s <= k <= s + DETECTION_WINDOW and k not in claimed]
+            hits = [k for k in detections if s < k <= s + DETECTION_WINDOW and k not in claimed]
             if hits:
                 claimed.add(hits[0])
                 delays.append(hits[0] - s)
                 detected += 1
         false_alarms += len([k for k in detections if k not in claimed])
         updates += sum(status == "updated" for status in record["status"])
-    seconds = np.concatenate([np.array(r["timing"]["update_seconds"], dtype=float) for r in trials])
+    # Step 0 makes no update (it stores the first observation), so its time is left out.
+    seconds = np.concatenate([np.array(r["timing"]["update_seconds"][1:], dtype=float) for r in trials])
     skipped, attempted = skipped_updates(trials)
+    # What false alarms alone would "detect": a window of DETECTION_WINDOW updates holding at
+    # least one, at the setting's own false-alarm rate per update (taken as independent).
+    alarm_rate = false_alarms / max(1, updates)
     return {
         "before_first_switch": before,
         "after_switch": after,
@@ -198,6 +206,9 @@ def trial_statistics(trials: list[dict], length: int) -> dict:
         "final_err13_median": float(np.nanmedian(errors[:, T - 1])),
         "detection_delay_mean": float(np.mean(delays)) if delays else float("nan"),
         "detected_fraction": detected / max(1, len(switches) * len(trials)) if switches else float("nan"),
+        "chance_detected_fraction": 1.0 - (1.0 - alarm_rate) ** DETECTION_WINDOW
+        if switches
+        else float("nan"),
         "false_alarms_per_100_steps": 100 * false_alarms / max(1, updates),
         "skipped_fraction": skipped / max(attempted, 1),
         "update_ms_median": 1000 * float(np.nanmedian(seconds)),
@@ -206,7 +217,8 @@ def trial_statistics(trials: list[dict], length: int) -> dict:
 
 def _row(title: str, method: str, trials: int, stats: dict) -> list:
     delay = (
-        f"{fmt(stats['detection_delay_mean'])} ({100 * stats['detected_fraction']:.0f} %)"
+        f"{fmt(stats['detection_delay_mean'])} ({100 * stats['detected_fraction']:.0f} %; chance "
+        f"{100 * stats['chance_detected_fraction']:.0f} %)"
         if np.isfinite(stats["detected_fraction"]) and method == "adaptive"
         else "n/a"
     )

@@ -18,6 +18,8 @@ their ``timing`` entries (wall-clock measurements).
 from __future__ import annotations
 
 import concurrent.futures as cf
+import functools
+import hashlib
 import json
 import math
 import multiprocessing
@@ -54,20 +56,61 @@ def _as_stored(data: Any) -> Any:
     return json.loads(json.dumps(data, allow_nan=False))
 
 
+#: Modules that only present results (tables, figures, the command line, the benchmark): a change
+#: in them keeps the stored trials (:func:`code_fingerprint`).
+PRESENTATION_MODULES = frozenset({
+    "bench.py", "bench_options.py", "cli.py", "diagram_files.py", "meshcat_recording.py", "plotting.py",
+    "experiments/summaries.py",
+})  # fmt: skip
+
+
+@functools.cache
+def code_fingerprint() -> str:
+    """A digest of the source of every module of the package that can change a trial's record
+    (all but :data:`PRESENTATION_MODULES`; line endings normalised). Stored in each record, so
+    that resume runs again what another version of the code made, e.g. after an upgrade."""
+    root = Path(__file__).resolve().parents[1]
+    digest = hashlib.sha256()
+    for path in sorted(root.rglob("*.py")):
+        relative = path.relative_to(root).as_posix()
+        if relative in PRESENTATION_MODULES:
+            continue
+        digest.update(relative.encode() + b"\0" + path.read_bytes().replace(b"\r\n", b"\n") + b"\0")
+    return digest.hexdigest()[:16]
+
+
 def estimator_settings(scenario: Scenario) -> dict:
     """What a trial's results depend on besides its scenario dict: adaptive memory's full
     settings (a scenario says only "adaptive" for the defaults, which may change), the
-    estimator's solver options, the retries of a failed solve and the relative floor in use (a
-    scenario may leave it to the default). Stored in each record and compared on resume."""
-    from oip_drake.estimator import ESTIMATOR_SOLVER_OPTIONS, FAILED_SOLVE_RETRIES, resolved_relative_floor
+    estimator's solver options, the retries of a failed solve, the relative floor in use (a
+    scenario may leave it to the default), the start-state settings a scenario may leave to
+    their defaults (the start-state hypotheses' steps, margin and variance threshold, the
+    re-anchoring inflation, the unmeasured entries' prior) and the code's
+    :func:`code_fingerprint`. Stored in each record and compared on resume."""
+    from oip_drake.estimator import (
+        ESTIMATOR_SOLVER_OPTIONS,
+        FAILED_SOLVE_RETRIES,
+        HYPOTHESIS_LOG_LIKELIHOOD_MARGIN,
+        resolved_relative_floor,
+    )
 
     memory = scenario.memory
     relative_floor = resolved_relative_floor(scenario.filter.relative_floor, scenario.residual_convention)
+    model = scenario.model_instance()
+    settings = scenario.filter_settings(model)
     return _as_stored({
         "memory": memory.to_dict() if isinstance(memory, AdaptiveMemory) else memory,
         "solver_options": asdict(ESTIMATOR_SOLVER_OPTIONS),
         "failed_solve_retries": FAILED_SOLVE_RETRIES,
         "relative_floor": relative_floor,
+        "start_state": {
+            "hypothesis_steps": settings.start_hypothesis_steps,
+            "hypothesis_margin": HYPOTHESIS_LOG_LIKELIHOOD_MARGIN,
+            "half_turn_variance": getattr(model, "HALF_TURN_VARIANCE", None),
+            "reanchor_inflation": settings.reanchor_inflation,
+            "unmeasured_start_variance": settings.unmeasured_start_variance,
+        },
+        "code": code_fingerprint(),
     })  # fmt: skip
 
 

@@ -9,6 +9,8 @@ from typing import Any
 
 import numpy as np
 
+from oip_drake.estimator import STATUS_HORIZON_ENDED
+
 # --- statistics helpers ---------------------------------------------------------------------------
 
 
@@ -25,11 +27,12 @@ def segment_means(errors: np.ndarray, starts: Sequence[int], length: int) -> np.
 
 
 def skipped_updates(records: Iterable[dict]) -> tuple[int, int]:
-    """(skipped updates, updates attempted) over records; step 0 makes no update."""
+    """(skipped updates, updates attempted) over records; step 0 makes no update, nor does a step
+    past the horizon."""
     skipped = attempted = 0
     for record in records:
         for status in record["status"][1:]:
-            if status == "horizon-ended":
+            if status == STATUS_HORIZON_ENDED:
                 continue
             attempted += 1
             skipped += status.startswith("skipped")
