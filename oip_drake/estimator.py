@@ -352,7 +352,9 @@ class UpdateReport:
         state_estimate: the filtered estimate of the agent's state now (x_hat_t corrected by
             this update).
         state_covariance: its covariance.
-        start_state: the state at the window start that the OCP started from.
+        start_state: the state at the window start: with the observed start state, the one the
+            OCP started from; with the estimated one, xi after this update's correction (the
+            OCP started from xi before it, ``predicted_states[0]``).
         detection: with adaptive memory, whether this update detected a goal switch: the window
             restarts at the estimated switch time, by default already for this update (made
             again there; its other fields are then the second pass's).
@@ -660,7 +662,11 @@ class ShiftingHorizonEstimator:
 
         def finish(status: str, **details) -> tuple[EstimatorState, UpdateReport]:
             """Reports ``new_state`` (theta and P held unless updated); ``details`` are report fields."""
-            if status == STATUS_SKIPPED_SOLVER:
+            if status == STATUS_SKIPPED_SOLVER and missing:
+                # The solve that was to move xi past a missing observation failed: it is
+                # re-anchored next time, as after any window shift without an update.
+                status = STATUS_SKIPPED_OBSERVATION
+            elif status == STATUS_SKIPPED_SOLVER:
                 new_state.failed_solves = state.failed_solves + 1
                 # Rule: a failed solve re-anchors the start state next time (at the observations, or at
                 # a start-state hypothesis kept for the window); else (a fixed window, as OCIL's) the
@@ -672,7 +678,8 @@ class ShiftingHorizonEstimator:
             report.timings = {**timings, "total": time.perf_counter() - started}
             return new_state, report
 
-        if not np.all(np.isfinite(observation)):
+        missing = not np.all(np.isfinite(observation))
+        if missing and (step == 0 or step >= self.horizon):
             return finish(STATUS_SKIPPED_OBSERVATION)
         if step == 0:
             return finish(STATUS_INITIAL)
@@ -680,6 +687,16 @@ class ShiftingHorizonEstimator:
             return finish(STATUS_HORIZON_ENDED)
         window_start, index = self.window(step, state)
         estimated = self.estimates_start_state
+        if missing and not (
+            estimated
+            and state.start_estimate is not None
+            and state.start_window == window_start
+            and step + 1 < self.horizon
+            and self.window(step + 1, state)[0] != window_start
+        ):
+            return finish(STATUS_SKIPPED_OBSERVATION, window_start=window_start, prediction_index=index)
+        # From here on a missing observation (its window moves at the next step) only solves
+        # the OCP, to move xi along the solution (see _held_start).
         if estimated and (state.start_estimate is None or state.start_window != window_start):
             # The first window, or a window the last update could not move the estimate to (a
             # failed solve): (re-)anchor the start state at the observations, or at the start
@@ -760,6 +777,22 @@ class ShiftingHorizonEstimator:
             return finish(STATUS_SKIPPED_SOLVER, **solved)
         timings["pdp"] = time.perf_counter() - tic
 
+        def held(
+            status: str, detector=state.detector, added_variance=None
+        ) -> tuple[EstimatorState, UpdateReport]:
+            """A skipped update: theta held, xi moved to the next window start (_held_start);
+            ``added_variance``: a detection's goal inflation, applied after the move (as after
+            an update)."""
+            if self._held_start(
+                new_state, solution, sensitivity, window_start, step, detector, state.covariance
+            ):
+                if added_variance is not None:
+                    new_state.covariance = self._inflated_goal(new_state.covariance, state, added_variance)
+            return finish(status, **solved)
+
+        if missing:
+            return held(STATUS_SKIPPED_OBSERVATION)
+
         tic = time.perf_counter()
         measured = list(self.measurement)
         innovation = observation - solution.states[index][measured]
@@ -780,7 +813,7 @@ class ShiftingHorizonEstimator:
                 process,
             )  # fmt: skip
         except np.linalg.LinAlgError:
-            return finish(STATUS_SKIPPED_UPDATE, **solved)
+            return held(STATUS_SKIPPED_UPDATE)
         solved["normalised_innovation"] = update.normalised_innovation
         timings["filter"] = time.perf_counter() - tic
         detector, detected = state.detector, False
@@ -824,11 +857,11 @@ class ShiftingHorizonEstimator:
         if self.innovation_gate is not None and not update.normalised_innovation <= self.innovation_gate:
             # A rejected observation is also no start state for later windows.
             new_state.observations[step] = np.nan
-            return finish(STATUS_SKIPPED_GATE, **solved)
+            return held(STATUS_SKIPPED_GATE, detector, added_variance if detected else None)
         initial_theta = self.initial_theta if state.initial_theta is None else state.initial_theta
         new_theta = self.floored(update.theta[:s], initial_theta)
         if not (_is_finite(new_theta) and _is_finite(update.covariance) and _is_psd(update.covariance)):
-            return finish(STATUS_SKIPPED_UPDATE, **solved)
+            return held(STATUS_SKIPPED_UPDATE, detector, added_variance if detected else None)
 
         covariance = update.covariance
         next_start = window_start
@@ -843,21 +876,9 @@ class ShiftingHorizonEstimator:
             change = np.concatenate([new_theta - theta, new_start - start_state])
             state_estimate = solution.states[index] + derivative @ change
             if shift:
-                # Move xi to the next window start along the solution, corrected to first order
-                # by this update; its observation was this update's target at that step, so it
-                # is not fused again. P' = J P J' + N Q_xi N', J = [[I, 0], [N X_o, N Phi_o]],
-                # N the derivative of the projection onto the state manifold.
-                jump = np.concatenate([sensitivity.state[shift], sensitivity.initial_state[shift]], axis=1)
-                moved = solution.states[shift] + jump @ change
-                new_start = self.model.normalised_state(moved)
-                J = np.eye(s + self.model.state_size)
-                J[s:] = self.model.normalised_state_jacobian(moved) @ jump
-                covariance = J @ covariance @ J.T
-                tangent = self.model.normalised_state_jacobian(new_start)
-                covariance[s:, s:] += tangent @ settings.start_process_covariance @ tangent.T
-                anchor = observations[next_start]
-                if settings.reanchor_inflation is not None and np.isfinite(anchor).all():
-                    new_start, covariance = self._reanchor(new_start, new_theta, covariance, anchor)
+                new_start, covariance = self._shifted_start(
+                    solution, sensitivity, shift, change, covariance, new_theta, observations[next_start]
+                )
             new_state.start_estimate = new_start
             new_state.start_window = next_start
         else:
@@ -898,6 +919,61 @@ class ShiftingHorizonEstimator:
         """Feeds one observation to the estimator's own state (see :meth:`advance`)."""
         self.state, report = self.advance(self.state, observation)
         return report
+
+    def _shifted_start(
+        self, solution: OCPSolution, sensitivity, shift: int, change: np.ndarray, covariance: np.ndarray,
+        theta: np.ndarray, anchor: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+        """xi and the filter's covariance moved ``shift`` steps along ``solution``, corrected to
+        first order by ``change`` (of [theta; xi], this update's; zero after a skipped one).
+
+        The observation at the new window start was the update's target at that step, so it is
+        not fused again, except by the re-anchoring at ``anchor`` (when finite and re-anchoring
+        is on). P' = J P J' + N Q_xi N', J = [[I, 0], [N X_o, N Phi_o]], N the derivative of the
+        projection onto the state manifold.
+        """
+        settings = self.filter_settings
+        s = self.model.parameter_size
+        jump = np.concatenate([sensitivity.state[shift], sensitivity.initial_state[shift]], axis=1)
+        moved = solution.states[shift] + jump @ change
+        new_start = self.model.normalised_state(moved)
+        J = np.eye(s + self.model.state_size)
+        J[s:] = self.model.normalised_state_jacobian(moved) @ jump
+        covariance = J @ covariance @ J.T
+        tangent = self.model.normalised_state_jacobian(new_start)
+        covariance[s:, s:] += tangent @ settings.start_process_covariance @ tangent.T
+        if settings.reanchor_inflation is not None and np.isfinite(anchor).all():
+            new_start, covariance = self._reanchor(new_start, theta, covariance, anchor)
+        return new_start, covariance
+
+    def _held_start(
+        self, new_state: EstimatorState, solution: OCPSolution, sensitivity, window_start: int, step: int,
+        detector, covariance: np.ndarray,
+    ) -> bool:  # fmt: skip
+        """After a skipped update (a missing or gated observation, an invalid filter update) whose
+        solve converged: when the window moves at the next step, xi and ``covariance`` (the
+        window's, before any detection's inflation) move along the solution into ``new_state``
+        with no correction (theta held), so that what the filter knows of xi, and its
+        correlation with theta, is kept rather than re-anchored at one observation. Returns
+        whether xi moved."""
+        if not self.estimates_start_state or step + 1 >= self.horizon:
+            return False
+        next_start = self.window(step + 1, replace(new_state, detector=detector))[0]
+        shift = next_start - window_start
+        if not shift:
+            return False
+        change = np.zeros(self.model.parameter_size + self.model.state_size)
+        new_state.start_estimate, new_state.covariance = self._shifted_start(
+            solution,
+            sensitivity,
+            shift,
+            change,
+            covariance,
+            new_state.theta,
+            new_state.observations[next_start],
+        )
+        new_state.start_window = next_start
+        return True
 
     def observed_start_state(
         self, state: EstimatorState, observations: np.ndarray, window_start: int, step: int

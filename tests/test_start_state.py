@@ -203,3 +203,80 @@ def test_the_start_state_covariance_carries_no_variance_off_the_unit_quaternion(
         assert np.linalg.norm(covariance @ radial) <= 1e-12 * np.abs(covariance).max(), (k, report.status)
         checked += 1
     assert checked >= 29
+
+
+def _batch_posterior_check(memory, skipped, gate=False):
+    """The linear-Gaussian point mass with only the goal and xi unknown, Q_xi = 0 and no
+    re-anchoring: the estimator's goal, its variance and its state estimate equal the batch
+    Kalman posterior over the observations it used (finite-difference Jacobians of the exact OCP
+    solution map, which is affine here). ``skipped`` observations are NaN, or outliers the
+    innovation gate rejects (``gate``)."""
+    from oip_drake.models import get_model
+    from oip_drake.ocp import NewtonOCPSolver, NewtonOptions
+
+    model = get_model("point-mass")
+    dt, T = 0.15, 20
+    s, n = model.parameter_size, model.state_size
+    goal = model.parameter_layout.goal_slice
+    true = model.default_theta()
+    guess = true.copy()
+    guess[goal] = [0.5, 0.5, 0.2, -0.1]
+    solver = NewtonOCPSolver(model, dt, NewtonOptions(max_iterations=300))
+
+    def trajectory(z):
+        theta = true.copy()
+        theta[goal] = z[:4]
+        return solver.solve(theta, z[4:], T).states
+
+    sigma = 0.05
+    observations = trajectory(np.concatenate([true[goal], [0.0, 0.0, 0.3, -0.2]]))
+    observations = observations + np.random.default_rng(1).normal(0, sigma, (T + 1, n))
+    R = sigma**2 * np.eye(n)
+    P0 = np.zeros((s, s))
+    P0[goal, goal] = np.diag([4.0, 4.0, 1.0, 1.0])
+    settings = FilterSettings(
+        initial_covariance=P0, measurement_covariance=R, start_process_covariance=np.zeros((n, n)),
+        reanchor_inflation=None, relative_floor=0.0, start_hypothesis_steps=0,
+    )  # fmt: skip
+    estimator = ShiftingHorizonEstimator(
+        model, dt=dt, horizon=T, memory=memory, initial_theta=guess, filter_settings=settings,
+        innovation_gate=50.0 if gate else None,
+    )  # fmt: skip
+    fed = observations.copy()
+    fed[skipped] = 100.0 if gate else np.nan
+    reports = [estimator.update(fed[k]) for k in range(T)]
+    expected = "skipped-innovation-gate" if gate else "skipped-non-finite-observation"
+    assert [reports[k].status for k in skipped] == [expected] * len(skipped)
+
+    prior = np.concatenate([guess[goal], observations[0]])
+    prior_covariance = np.zeros((8, 8))
+    prior_covariance[:4, :4] = P0[goal, goal]
+    prior_covariance[4:, 4:] = R
+    base = trajectory(prior)
+    jacobian = np.stack([(trajectory(prior + 1e-3 * e) - base) / 1e-3 for e in np.eye(8)], axis=2)
+    used = [t for t in range(1, T) if t not in skipped]
+    H = np.concatenate([jacobian[t] for t in used])
+    residual = np.concatenate([observations[t] - base[t] for t in used])
+    S = H @ prior_covariance @ H.T + np.kron(np.eye(len(used)), R)
+    gain = prior_covariance @ H.T @ np.linalg.inv(S)
+    posterior = prior + gain @ residual
+    posterior_covariance = prior_covariance - gain @ H @ prior_covariance
+    last = reports[-1]
+    np.testing.assert_allclose(last.theta[goal], posterior[:4], atol=1e-8)
+    np.testing.assert_allclose(
+        np.diag(last.covariance[goal, goal]), np.diag(posterior_covariance[:4, :4]), rtol=1e-6
+    )
+    state = base[T - 1] + jacobian[T - 1] @ (posterior - prior)
+    np.testing.assert_allclose(last.state_estimate, state, atol=1e-8)
+
+
+@pytest.mark.parametrize("memory", [None, 4])
+def test_the_joint_filter_is_the_batch_posterior_on_a_linear_gaussian_agent(memory):
+    _batch_posterior_check(memory, [])
+
+
+@pytest.mark.parametrize(("skipped", "gate"), [([8], False), ([6, 10, 14], False), ([8], True)])
+def test_a_skipped_observation_keeps_the_start_state_estimate_when_the_window_moves(skipped, gate):
+    # Before the fix, a skip re-anchored xi at the next window start's raw observation, with its
+    # prior covariance and no correlation with theta: 3-12x the exact posterior's goal error.
+    _batch_posterior_check(4, skipped, gate)
