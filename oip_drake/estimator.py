@@ -616,15 +616,26 @@ class ShiftingHorizonEstimator:
         the most likely one is reported and carries the others as rivals for
         ``start_hypothesis_steps`` steps. A hypothesis whose update was skipped while another's
         was made is dropped, and so is one :data:`HYPOTHESIS_LOG_LIKELIHOOD_MARGIN` below the
-        best; when no update was made all are kept (a non-finite observation, the gate), except
-        when every solve failed: then the comparison ends with the first member."""
+        best; when no update was made (a non-finite observation, the gate) all are kept but
+        those whose solve failed, and when every solve failed the comparison ends with the first
+        member."""
         results = [self._advance(member, observation, detecting=True, comparing=True) for member in members]
+
+        def failed(report: UpdateReport) -> bool:
+            """Whether the member's solve failed (also one that was to move xi past a missing
+            observation)."""
+            return report.status == STATUS_SKIPPED_SOLVER
+
         considered = results
-        if all(result[1].status == STATUS_SKIPPED_SOLVER for result in results):
+        if all(failed(result[1]) for result in results):
             # Every solve failed: the comparison ends with the hypothesis reported so far (each
             # would be re-anchored, in a window that moved at the observation: copies of one).
             considered = results[:1]
-        kept = [result for result in considered if result[1].status == STATUS_UPDATED] or considered
+        kept = (
+            [result for result in considered if result[1].status == STATUS_UPDATED]
+            or [result for result in considered if not failed(result[1])]
+            or considered
+        )
         # max keeps the first of equals: the hypothesis reported so far, when no update was made.
         best_state, report = max(kept, key=lambda result: result[0].log_likelihood)
         least = best_state.log_likelihood - HYPOTHESIS_LOG_LIKELIHOOD_MARGIN
@@ -662,11 +673,7 @@ class ShiftingHorizonEstimator:
 
         def finish(status: str, **details) -> tuple[EstimatorState, UpdateReport]:
             """Reports ``new_state`` (theta and P held unless updated); ``details`` are report fields."""
-            if status == STATUS_SKIPPED_SOLVER and missing:
-                # The solve that was to move xi past a missing observation failed: it is
-                # re-anchored next time, as after any window shift without an update.
-                status = STATUS_SKIPPED_OBSERVATION
-            elif status == STATUS_SKIPPED_SOLVER:
+            if status == STATUS_SKIPPED_SOLVER:
                 new_state.failed_solves = state.failed_solves + 1
                 # Rule: a failed solve re-anchors the start state next time (at the observations, or at
                 # a start-state hypothesis kept for the window); else (a fixed window, as OCIL's) the
@@ -696,7 +703,8 @@ class ShiftingHorizonEstimator:
         ):
             return finish(STATUS_SKIPPED_OBSERVATION, window_start=window_start, prediction_index=index)
         # From here on a missing observation (its window moves at the next step) only solves
-        # the OCP, to move xi along the solution (see _held_start).
+        # the OCP, to move xi along the solution (see _held_start); if that solve fails, the
+        # step is a failed solve (skipped-solver-failure), and xi is re-anchored next time.
         if estimated and (state.start_estimate is None or state.start_window != window_start):
             # The first window, or a window the last update could not move the estimate to (a
             # failed solve): (re-)anchor the start state at the observations, or at the start

@@ -329,8 +329,9 @@ def test_the_matched_rule_sizes_each_detection_and_reports_it(quadrotor, r3_stat
 
 
 def test_a_rejected_update_holds_the_covariance_with_the_matched_inflation(quadrotor, r3_states):
-    """A gate that rejects every update: theta and P are held, and at a detection P's goal
-    block gets exactly the reported variance times P0's shape, its correlations removed. (The
+    """A gate that rejects every update: theta and its covariance are held (the start state's
+    block moves with the window), and at a detection P's goal block gets exactly the reported
+    variance times P0's shape, its correlations removed. (The
     held estimate falls ever further behind, so the matched variance is large: a high bound
     keeps it inside.)"""
     settings = FilterSettings.from_scalars(quadrotor)

@@ -285,6 +285,12 @@ def test_a_discrete_update_with_an_offset_is_refused():
     ("arguments", "message"),
     [
         (dict(initial_state=[0.1, 0.2]), r"initial_state: expected 4 finite numbers"),
+        (dict(initial_state=[[0.1, 0.2], [0.3, 0.4]]), r"initial_state: expected 4 finite numbers"),
+        (dict(initial_state=[0.1, 0.2, np.nan, 0.0]), r"initial_state: expected 4 finite numbers"),
+        (
+            dict(velocity_state_indices=(0, 1)),
+            r"velocity_state_indices: expected entries other than the positions",
+        ),
         (dict(nominal_input=[0.0, 1.0]), r"nominal_input: expected 1 finite numbers"),
         (dict(goal_guess=[1.0]), r"goal_guess: expected 2 finite numbers"),
         (dict(final_reference=[1.0] * 6), r"final_reference: expected 4 finite numbers"),
@@ -309,4 +315,17 @@ def test_an_output_port_that_is_not_the_state_is_refused():
     with pytest.raises(DrakeSystemError, match=r"output port 'y0' .* is not the state: the system has 2"):
         from_drake_system(
             system, name="d", goal_state_indices=(0,), final_blocks={"w": ((0,), 1.0)}, state_output_port="y0"
+        )
+    # The right size, but not the state: the entries swapped.
+    swapped = LinearSystem(
+        A=[[1.0, 0.1], [0.0, 1.0]], B=[[0.0], [0.1]], C=[[0.0, 1.0], [1.0, 0.0]], D=[[0.0], [0.0]],
+        time_period=0.1,
+    )  # fmt: skip
+    with pytest.raises(DrakeSystemError, match=r"output port 'y0' .* is not the state"):
+        from_drake_system(
+            swapped,
+            name="d",
+            goal_state_indices=(0,),
+            final_blocks={"w": ((0,), 1.0)},
+            state_output_port="y0",
         )

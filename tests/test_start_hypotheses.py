@@ -290,3 +290,48 @@ def test_a_failed_solve_after_the_comparison_re_anchors_at_the_kept_hypothesis(
     np.testing.assert_allclose(
         failing.starts[0], estimator.model.normalised_state(state.start_anchor), atol=0
     )
+
+
+def test_a_hypothesis_whose_solve_fails_at_a_missing_observation_is_dropped(
+    quadrotor, r2_states, monkeypatch
+):
+    """At a missing observation each hypothesis solves its window only to move its xi; one whose
+    solve (here its PDP) fails is a failed solve and is dropped, and the others move with the
+    window."""
+    import oip_drake.estimator as estimator_module
+    from oip_drake.pdp import PDPError
+
+    T = 12
+    observations = r2_states[:T] + np.random.default_rng(11).normal(0.0, 0.5, (T, 13))
+    observations[3] = np.nan
+    settings = replace(FilterSettings.from_noise(quadrotor, 0.5), start_hypothesis_steps=6)
+    estimator = ShiftingHorizonEstimator(
+        quadrotor,
+        dt=0.15,
+        horizon=T,
+        memory=3,
+        initial_theta=default_guess(quadrotor),
+        filter_settings=settings,
+    )
+    original = estimator_module.solution_sensitivity
+    failing = {}
+
+    def sensitivity(derivatives, solution, theta, **options):
+        if "start" in failing and np.array_equal(solution.states[0], failing["start"]):
+            raise PDPError("scripted failure")
+        return original(derivatives, solution, theta, **options)
+
+    monkeypatch.setattr(estimator_module, "solution_sensitivity", sensitivity)
+    state = estimator.initial_state()
+    for k in range(3):
+        state, report = estimator.advance(state, observations[k])
+    running = 1 + len(state.rivals)
+    assert running >= 3 and {member.start_window for member in (state, *state.rivals)} == {0}
+    doomed = state.rivals[0]
+    failing["start"] = doomed.start_estimate
+    state, report = estimator.advance(state, observations[3])
+    assert report.status == "skipped-non-finite-observation" and report.start_hypotheses == running
+    members = (state, *state.rivals)
+    assert len(members) == running - 1
+    assert all(not np.array_equal(member.start_estimate, doomed.start_estimate) for member in members)
+    assert {member.start_window for member in members} == {1}  # each xi moved with the window

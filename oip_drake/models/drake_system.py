@@ -77,7 +77,7 @@ def _as(kind: type, array) -> np.ndarray:
 def _sized(values, size: int, name: str) -> np.ndarray:
     """``values`` as ``size`` finite floats, else a ValueError naming ``name``."""
     try:
-        array = np.array(values, dtype=float).reshape(-1)
+        array = np.array(values, dtype=float)
     except (TypeError, ValueError):
         raise ValueError(f"{name}: expected {size} numbers, got {values!r}") from None
     if array.shape != (size,) or not np.all(np.isfinite(array)):
@@ -218,7 +218,7 @@ class DrakeSystemModel(ControlModel):
         n = self._state_vector(context).size()
         m = self._input_port.size()
         state_port = system.GetOutputPort(self.state_port_name)
-        if state_port.get_data_type().name != "kVectorValued" or state_port.size() != n:
+        if not self._outputs_the_state(system, state_port, n):
             raise DrakeSystemError(
                 f"from_drake_system: output port {self.state_port_name!r} of system {self._description} "
                 f"is not the state: the system has {n} state entries; name its state output port with "
@@ -239,6 +239,11 @@ class DrakeSystemModel(ControlModel):
         self.velocity_state_indices = tuple(int(i) for i in velocity_state_indices)
         if self.velocity_state_indices:
             self._check_indices(self.velocity_state_indices, n, "velocity_state_indices")
+            if set(self.velocity_state_indices) & set(self.position_state_indices):
+                raise ValueError(
+                    f"velocity_state_indices: expected entries other than the positions "
+                    f"{self.position_state_indices}, got {self.velocity_state_indices}"
+                )
             if len(self.velocity_state_indices) != len(self.position_state_indices):
                 raise ValueError(
                     f"velocity_state_indices: expected one per position entry "
@@ -272,6 +277,26 @@ class DrakeSystemModel(ControlModel):
         self._symbolic_key = self._derive_key()
 
     # --- construction helpers ---------------------------------------------------------------
+
+    def _outputs_the_state(self, system: System, port, n: int) -> bool:
+        """Whether ``port`` is a vector port that outputs the state (checked on a context with a
+        random state and the input fixed at zero)."""
+        if port.get_data_type().name != "kVectorValued" or port.size() != n:
+            return False
+        context = system.CreateDefaultContext()
+        state = np.random.default_rng(0).uniform(1.0, 2.0, n)
+        if context.num_continuous_states():
+            context.SetContinuousState(state)
+        else:
+            context.SetDiscreteState(state)
+        for i in range(system.num_input_ports()):
+            if system.get_input_port(i).get_data_type().name == "kVectorValued":
+                system.get_input_port(i).FixValue(context, np.zeros(system.get_input_port(i).size()))
+        try:
+            value = np.asarray(port.Eval(context), dtype=float)
+        except Exception:  # a port that needs more than the state and a zero input
+            return True
+        return bool(np.allclose(value, state, rtol=1e-12, atol=0.0))
 
     def _check_multibody(self, plant) -> None:
         """Refuses what the manipulator equations leave out: a discrete plant, joint damping and
