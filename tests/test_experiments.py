@@ -306,3 +306,11 @@ def test_adaptive_detections_count_from_the_step_after_a_switch_and_report_their
     assert stats["false_alarms_per_100_steps"] == 100 * alarm_rate
     assert stats["chance_detected_fraction"] == pytest.approx(1 - (1 - alarm_rate) ** DETECTION_WINDOW)
     assert stats["update_ms_median"] == pytest.approx(10.0)  # step 0 makes no update
+
+
+def test_skipped_updates_leave_out_step_0_and_steps_past_the_horizon():
+    from oip_drake.estimator import STATUS_HORIZON_ENDED
+    from oip_drake.experiments.summaries import skipped_updates
+
+    record = {"status": ["initial", "updated", "skipped-solver-failure", "updated", STATUS_HORIZON_ENDED]}
+    assert skipped_updates([record, record]) == (2, 6)

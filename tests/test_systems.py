@@ -332,3 +332,23 @@ def test_updates_floor_against_the_guess_set_in_the_context(quadrotor, r2_states
         state, report = system.estimator.advance(state, r2_states[k])
         masses.append(report.theta[mass])
     assert min(masses) == 1.5
+
+
+def test_read_status_log_reads_each_column_of_the_status_rows():
+    from oip_drake.systems.estimator import STATUS_CODES, STATUS_FIELDS, read_status_log
+
+    rows = np.zeros((4, len(STATUS_FIELDS)))
+    column = {name: STATUS_FIELDS.index(name) for name in STATUS_FIELDS}
+    rows[:, column["code"]] = [STATUS_CODES["initial"], STATUS_CODES["updated"], 4.0, STATUS_CODES["updated"]]
+    rows[:, column["solver_iterations"]] = [0, 2, 40, 1]
+    rows[:, column["start_hypotheses"]] = [1, 4, 4, 1]
+    rows[:, column["window_start"]] = [0, 0, 0, 1]
+    rows[3, column["detection"]] = 1.0
+    rows[3, column["detector_statistic"]] = 12.5
+    rows[3, column["goal_inflation"]] = 0.25
+    log = read_status_log(rows)
+    assert log.names == ["initial", "updated", "skipped-solver-failure", "updated"]
+    np.testing.assert_array_equal(log.solver_iterations, [0, 2, 40, 1])
+    np.testing.assert_array_equal(log.start_hypotheses, [1, 4, 4, 1])
+    np.testing.assert_array_equal(log.memory, [np.nan, 1, np.nan, 2])
+    assert log.detections == [{"step": 3, "statistic": 12.5, "inflation": 0.25}]
