@@ -620,20 +620,14 @@ class ShiftingHorizonEstimator:
         those whose solve failed, and when every solve failed the comparison ends with the first
         member."""
         results = [self._advance(member, observation, detecting=True, comparing=True) for member in members]
-
-        def failed(report: UpdateReport) -> bool:
-            """Whether the member's solve failed (also one that was to move xi past a missing
-            observation)."""
-            return report.status == STATUS_SKIPPED_SOLVER
-
         considered = results
-        if all(failed(result[1]) for result in results):
+        if all(result[1].status == STATUS_SKIPPED_SOLVER for result in results):
             # Every solve failed: the comparison ends with the hypothesis reported so far (each
             # would be re-anchored, in a window that moved at the observation: copies of one).
             considered = results[:1]
         kept = (
             [result for result in considered if result[1].status == STATUS_UPDATED]
-            or [result for result in considered if not failed(result[1])]
+            or [result for result in considered if result[1].status != STATUS_SKIPPED_SOLVER]
             or considered
         )
         # max keeps the first of equals: the hypothesis reported so far, when no update was made.

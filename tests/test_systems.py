@@ -165,6 +165,15 @@ def test_estimator_in_a_user_built_point_mass_diagram():
     assert np.linalg.norm(goal[:2] - (3.0, -2.0)) < 0.05 * np.hypot(3.0, 2.0)
 
 
+def _r2_estimator_settings(quadrotor) -> dict:
+    """The estimator arguments of the reference scenario R2 (T = 100, T_m = 10)."""
+    scenario = reference_scenario("r2")
+    return dict(
+        dt=scenario.dt, horizon=100, memory=10, initial_theta=scenario.initial_theta(quadrotor),
+        filter_settings=scenario.filter_settings(quadrotor),
+    )  # fmt: skip
+
+
 def test_estimator_fed_by_a_trajectory_source(quadrotor, r2_states):
     scenario = reference_scenario("r2")
     steps = 30
@@ -179,13 +188,7 @@ def test_estimator_fed_by_a_trajectory_source(quadrotor, r2_states):
             )
         )
     )
-    settings = dict(
-        dt=scenario.dt,
-        horizon=100,
-        memory=10,
-        initial_theta=scenario.initial_theta(quadrotor),
-        filter_settings=scenario.filter_settings(quadrotor),
-    )
+    settings = _r2_estimator_settings(quadrotor)
     estimator = builder.AddSystem(IntentionEstimator(quadrotor, **settings))
     builder.Connect(source.get_output_port(0), estimator.get_input_port(0))
     status_logger = LogVectorOutput(estimator.GetOutputPort("status"), builder, scenario.dt)
@@ -208,10 +211,7 @@ def test_predicted_trajectory_output_is_a_copy(quadrotor, r2_states):
     from oip_drake.diagrams import build_replay_diagram
 
     scenario = reference_scenario("r2")
-    settings = dict(
-        dt=scenario.dt, horizon=100, memory=10, initial_theta=scenario.initial_theta(quadrotor),
-        filter_settings=scenario.filter_settings(quadrotor),
-    )  # fmt: skip
+    settings = _r2_estimator_settings(quadrotor)
     steps = 8
     thetas = []
     for edit in (False, True):
@@ -232,10 +232,7 @@ def test_replay_diagram_refuses_times_off_the_estimators_sample_grid(quadrotor, 
     from oip_drake.diagrams import build_replay_diagram
 
     scenario = reference_scenario("r2")
-    settings = dict(
-        dt=scenario.dt, horizon=100, memory=10, initial_theta=scenario.initial_theta(quadrotor),
-        filter_settings=scenario.filter_settings(quadrotor),
-    )  # fmt: skip
+    settings = _r2_estimator_settings(quadrotor)
     times = scenario.dt * np.arange(10)
     build_replay_diagram(times, r2_states[:10], IntentionEstimator(quadrotor, **settings))
     for wrong, message in (
@@ -247,15 +244,7 @@ def test_replay_diagram_refuses_times_off_the_estimators_sample_grid(quadrotor, 
 
 
 def test_port_names_and_size_mismatch_caught_at_build_time(quadrotor):
-    scenario = reference_scenario("r2")
-    estimator = IntentionEstimator(
-        quadrotor,
-        dt=0.15,
-        horizon=100,
-        memory=10,
-        initial_theta=scenario.initial_theta(quadrotor),
-        filter_settings=scenario.filter_settings(quadrotor),
-    )
+    estimator = IntentionEstimator(quadrotor, **_r2_estimator_settings(quadrotor))
     names = [estimator.get_output_port(i).get_name() for i in range(estimator.num_output_ports())]
     assert names == [
         "goal_estimate",

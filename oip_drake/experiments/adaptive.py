@@ -209,7 +209,7 @@ def trial_statistics(trials: list[dict], length: int) -> dict:
         "chance_detected_fraction": 1.0 - (1.0 - alarm_rate) ** DETECTION_WINDOW
         if switches
         else float("nan"),
-        "false_alarms_per_100_steps": 100 * false_alarms / max(1, updates),
+        "false_alarms_per_100_steps": 100 * alarm_rate,
         "skipped_fraction": skipped / max(attempted, 1),
         "update_ms_median": 1000 * float(np.nanmedian(seconds)),
     }

@@ -285,10 +285,7 @@ class DrakeSystemModel(ControlModel):
             return False
         context = system.CreateDefaultContext()
         state = np.random.default_rng(0).uniform(1.0, 2.0, n)
-        if context.num_continuous_states():
-            context.SetContinuousState(state)
-        else:
-            context.SetDiscreteState(state)
+        self._state_vector(context).SetFromVector(state)
         for i in range(system.num_input_ports()):
             if system.get_input_port(i).get_data_type().name == "kVectorValued":
                 system.get_input_port(i).FixValue(context, np.zeros(system.get_input_port(i).size()))
