@@ -33,7 +33,12 @@ def normalise_goal_schedule(model: ControlModel, schedule: Sequence) -> list[tup
     """
     entries = []
     for position, entry in enumerate(schedule):
-        step, goal = entry
+        try:
+            step, goal = entry
+        except (TypeError, ValueError):
+            raise ValueError(
+                f"goal_schedule[{position}]: expected a (step, goal) pair, got {entry!r}"
+            ) from None
         if not (isinstance(step, (int, np.integer)) and not isinstance(step, bool) and step >= 0):
             raise ValueError(f"goal_schedule[{position}].step: expected an integer >= 0, got {step!r}")
         goal = np.array(goal, dtype=float).reshape(-1)

@@ -25,7 +25,6 @@ import platform  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
 from dataclasses import dataclass  # noqa: E402
-from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
@@ -34,6 +33,7 @@ from oip_drake.bench_options import add_bench_arguments  # noqa: E402
 from oip_drake.estimator import FilterSettings, ShiftingHorizonEstimator  # noqa: E402
 from oip_drake.models import get_model  # noqa: E402
 from oip_drake.ocp import NewtonOCPSolver, NewtonOptions  # noqa: E402
+from oip_drake.outputs import writable_file  # noqa: E402
 
 R2_SCHEDULE = [(0, (2, 10, 1)), (20, (10, 5, 1)), (60, (10, 10, 1))]
 R3_SCHEDULE = [(0, (2, 10, 1)), (50, (10, 8, 1)), (80, (0, 5, 1))]
@@ -291,31 +291,10 @@ def main(argv: list[str] | None = None) -> int:
     return run(parser.parse_args(argv))
 
 
-def writable_output(path: str) -> Path:
-    """``path`` as a file this process can write, its folder created if missing; raises OSError
-    (naming ``--json``) otherwise. Checked before the bench runs, by opening the file for
-    appending (a file made by the check is removed again), so a bad ``--json`` costs no
-    benchmark minutes."""
-    output = Path(path)
-    if output.is_dir():
-        raise IsADirectoryError(f"--json: {path} is a folder, expected a file name")
-    try:
-        output.parent.mkdir(parents=True, exist_ok=True)
-        target = output.resolve()  # through a symbolic link, which is kept
-        existed = target.exists()
-        with open(target, "a"):
-            pass
-        if not existed:
-            target.unlink()
-    except OSError as error:
-        raise OSError(f"--json: cannot write {path}: {error.strerror or error}") from error
-    return output
-
-
 def run(arguments: argparse.Namespace) -> int:
     """Runs the benchmark with the parsed ``arguments`` (the options of
     :func:`~oip_drake.bench_options.add_bench_arguments`); prints the tables, returns 0."""
-    output = writable_output(arguments.json) if arguments.json else None
+    output = writable_file(arguments.json, "--json") if arguments.json else None
     machine = machine_description()
     print(f"machine: {machine}")
     wall, cpu = time.perf_counter(), time.process_time()

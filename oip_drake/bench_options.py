@@ -9,6 +9,17 @@ from __future__ import annotations
 import argparse
 
 
+def _scenario_count(text: str) -> int:
+    """An integer >= 0 (argparse type of ``--memory-soak``)."""
+    try:
+        count = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}") from None
+    if count < 0:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {count}")
+    return count
+
+
 def add_bench_arguments(parser: argparse.ArgumentParser) -> None:
     """Adds the benchmark's options to ``parser``."""
     parser.add_argument(
@@ -17,7 +28,7 @@ def add_bench_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-cold", action="store_true", help="skip the cold OCP solves (default: off)")
     parser.add_argument(
         "--memory-soak",
-        type=int,
+        type=_scenario_count,
         default=0,
         metavar="N",
         help="also run N scenarios in a row and report memory (default: 0, off)",

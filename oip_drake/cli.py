@@ -12,6 +12,7 @@ from importlib import metadata
 from pathlib import Path
 
 from oip_drake.bench_options import add_bench_arguments
+from oip_drake.outputs import writable_file, writable_folder
 
 
 def _memory(value: str):
@@ -128,8 +129,12 @@ def _simulate(
     scenario = load_scenario(scenario_name)
     if overrides:
         scenario = scenario.with_overrides(**overrides)
-    out_dir = Path(out) if out else Path("out") / scenario.name
-    print(f"simulating {scenario.name!r}: T = {scenario.horizon}, memory = {memory_json(scenario.memory)}, "
+    out_dir = writable_folder(Path(out) if out else Path("out") / scenario.name, "--out")
+    if meshcat_html:
+        writable_file(meshcat_html, "--meshcat-html")
+    memory = memory_json(scenario.memory)
+    print(f"simulating {scenario.name!r}: T = {scenario.horizon}, "
+          f"memory = {'none (full horizon)' if memory is None else memory}, "
           f"convention = {scenario.residual_convention}", file=sys.stderr)  # fmt: skip
     kept = _snapshot_steps(scenario)
     every = tuple(range(scenario.horizon)) if meshcat_html else kept
@@ -145,8 +150,11 @@ def _simulate(
         written += save_figures(results.to_json_dict(), out_dir)
     final = results.goal_error[-1]
     seconds = results.update_seconds[1:]
-    print(f"final goal error (err13) {final:.4g}, err3 {results.goal_position_error[-1]:.4g}; "
-          f"median update {1e3 * float(_median(seconds)):.1f} ms", file=sys.stderr)  # fmt: skip
+    skipped = sum(status.startswith("skipped") for status in results.status)
+    print(f"final goal error {final:.4g} (all {results.goal_estimate.shape[1]} goal entries), "
+          f"{results.goal_position_error[-1]:.4g} (its position entries); median update "
+          f"{1e3 * float(_median(seconds)):.1f} ms; {skipped} of {len(results.status) - 1} updates skipped",
+          file=sys.stderr)  # fmt: skip
     if isinstance(scenario.memory, AdaptiveMemory):
         steps = ", ".join(str(detection["step"]) for detection in results.detections) or "none"
         print(f"goal switches detected at k = {steps}", file=sys.stderr)
@@ -318,10 +326,16 @@ def _column_map(text: str | None) -> dict | None:
         channel, _, column = item.partition("=")
         if not column:
             raise ValueError(f"--columns: expected channel=column items, got {item!r}")
-        channel = channel.strip()
+        channel = channel.strip().lower()
         if channel in columns:
             raise ValueError(f"--columns: channel {channel!r} is given more than once")
-        columns[channel] = int(column) if column.strip().isdigit() else column.strip()
+        column = column.strip()
+        if column.lstrip("+-").isdigit():
+            if int(column) < 0:
+                raise ValueError(f"--columns: {channel}: expected a column number >= 0, got {column}")
+            columns[channel] = int(column)
+        else:
+            columns[channel] = column
     return columns
 
 
@@ -334,6 +348,10 @@ def _replay(arguments) -> Path:
     from oip_drake import replay
     from oip_drake.recordings import read_recording
 
+    out_dir = Path(arguments.out) if arguments.out else Path("out") / f"replay-{Path(arguments.csv).stem}"
+    writable_folder(out_dir, "--out")
+    if arguments.meshcat_html:
+        writable_file(arguments.meshcat_html, "--meshcat-html")
     recording = read_recording(arguments.csv, _column_map(arguments.columns))
     filter_values = {
         key: value
@@ -364,7 +382,6 @@ def _replay(arguments) -> Path:
         dt, horizon, data = results.sampled.dt, results.horizon, results.recorded_steps - 1
         print(f"replayed {results.steps} of {data} steps: the horizon T = {horizon} ({horizon * dt:g} s) "
               f"ends before the data ({data * dt:g} s)", file=sys.stderr)  # fmt: skip
-    out_dir = Path(arguments.out) if arguments.out else Path("out") / f"replay-{Path(arguments.csv).stem}"
     recorded = []
     if arguments.meshcat_html:
         recorded.append(_write_meshcat(results, arguments.meshcat_html, simulated=False))
@@ -412,6 +429,10 @@ def main(argv: list[str] | None = None) -> int:
             return bench.run(arguments)
         os.environ.setdefault("MPLBACKEND", "Agg")
         if arguments.command == "simulate":
+            from oip_drake.validation import SEED_LIMIT
+
+            if arguments.seed is not None and not 0 <= arguments.seed < SEED_LIMIT:
+                raise ValueError(f"--seed: expected an integer in [0, 2**52), got {arguments.seed}")
             overrides = {}
             if hasattr(arguments, "memory"):
                 overrides["memory"] = arguments.memory

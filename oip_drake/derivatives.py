@@ -25,7 +25,7 @@ import pydrake.math as drake_math
 from pydrake.autodiffutils import AutoDiffXd, ExtractGradient, ExtractValue, InitializeAutoDiff
 from pydrake.symbolic import Expression, ExpressionKind, Jacobian, MakeVectorVariable
 
-from oip_drake.model import ControlModel
+from oip_drake.model import ControlModel, check_model
 from oip_drake.validation import parses_as_float
 
 _UNARY_FUNCTIONS = {
@@ -299,6 +299,7 @@ class ModelDerivatives:
     """
 
     def __init__(self, model: ControlModel, dt: float):
+        check_model(model, dt)
         self.model = model
         self.dt = float(dt)
         n, m, s = model.state_size, model.input_size, model.parameter_size

@@ -41,7 +41,13 @@ from oip_drake.systems.agent import GoalSwitchingAgent
 from oip_drake.systems.estimator import IntentionEstimator, read_status_log
 from oip_drake.systems.lifetime import release
 from oip_drake.systems.noise import ObservationNoise
-from oip_drake.systems.plant import make_plant, plant_state_port_name, set_plant_parameters, set_plant_state
+from oip_drake.systems.plant import (
+    make_plant,
+    plant_state_port_name,
+    plant_takes_defaults,
+    set_plant_parameters,
+    set_plant_state,
+)
 
 DIAGRAM_NAMES = ("simulation", "replay")
 
@@ -150,9 +156,11 @@ def build_intention_prediction_diagram(
     dt = scenario.dt
     true_theta = scenario.true_theta_array(model)
     own_plant = plant is None
-    if own_plant:
+    if own_plant and plant_takes_defaults(model):
         dynamics = true_theta[model.parameter_layout.slices["dynamics"]]
         plant = make_plant(model, dt, scenario.initial_state_array(model), dynamics)
+    elif own_plant:
+        plant = make_plant(model, dt)
     state_port = plant_state_port_name(model) if own_plant else "state"
     builder = DiagramBuilder()
     plant = builder.AddNamedSystem("plant", plant)
@@ -407,6 +415,8 @@ class SimulationResults:
             "switch_steps": switch_steps,
             "dt": self.scenario.dt,
             "position_state_indices": list(model.position_state_indices),
+            "position_names": [model.state_names[i] for i in model.position_state_indices],
+            "position_unit": model.position_unit,
             "goal_position_indices": list(model.goal_position_indices),
             "parameter_labels": list(model.parameter_layout.labels),
             "predicted_trajectories": {str(k): plain(v) for k, v in self.predicted_trajectories.items()},

@@ -29,10 +29,10 @@ import numpy as np
 from oip_drake.adaptive_memory import AdaptiveMemory, DetectorState, detect, matched_inflation, window_start
 from oip_drake.ekf import FilterUpdate, apply_floor, kalman_update
 from oip_drake.measurement import measurement_indices, on_measured_entries
-from oip_drake.model import ControlModel
+from oip_drake.model import ControlModel, check_model
 from oip_drake.ocp import NewtonOCPSolver, NewtonOptions, OCPSolution
 from oip_drake.pdp import PDPError, SolutionPass, predicted_solution, solution_sensitivity
-from oip_drake.validation import finite_vector, is_count, positive_number
+from oip_drake.validation import finite_vector, is_count, is_real, positive_number
 
 RESIDUAL_CONVENTIONS = ("paper", "reference-code")
 #: Where each OCP starts: "estimated", the filter's estimate of the agent's state at the window
@@ -184,18 +184,29 @@ class FilterSettings:
         = 0 leaves the start state on the old plan after a switch (final err13 0.51 and 7.1 at
         noise 0), Q_xi = R ends at 0.0032 and 0.011.
         """
+        check_model(model)
+        P0 = positive_number(P0, "P0", allow_zero=True)
+        if P0_goal_position is not None:
+            P0_goal_position = positive_number(P0_goal_position, "P0_goal_position", allow_zero=True)
+        R = positive_number(R, "R")
+        Q = positive_number(Q, "Q", allow_zero=True)
+        floor = positive_number(floor, "floor", allow_zero=True)
+        if Q_start is not None:
+            Q_start = positive_number(Q_start, "Q_start", allow_zero=True)
+        if measurement_size is not None and not is_count(measurement_size):
+            raise ValueError(f"measurement_size: expected an integer >= 1, got {measurement_size!r}")
         s = model.parameter_size
         n = model.state_size if measurement_size is None else int(measurement_size)
-        diagonal = np.full(s, float(P0))
+        diagonal = np.full(s, P0)
         if P0_goal_position is not None:
             goal_start = model.parameter_layout.goal_slice.start
-            diagonal[[goal_start + i for i in model.goal_position_indices]] = float(P0_goal_position)
+            diagonal[[goal_start + i for i in model.goal_position_indices]] = P0_goal_position
         return cls(
             initial_covariance=np.diag(diagonal),
-            measurement_covariance=float(R) * np.eye(n),
-            process_covariance=None if Q == 0.0 else float(Q) * np.eye(s),
-            floor=float(floor),
-            start_process_covariance=None if Q_start is None else float(Q_start) * np.eye(model.state_size),
+            measurement_covariance=R * np.eye(n),
+            process_covariance=None if Q == 0.0 else Q * np.eye(s),
+            floor=floor,
+            start_process_covariance=None if Q_start is None else Q_start * np.eye(model.state_size),
             relative_floor=relative_floor,
         )
 
@@ -229,11 +240,10 @@ class FilterSettings:
         ending above 1 m^2 (a few more swung far off on the way); 0.01 moved the goal sooner but
         let many more trials swing far off at strong noise.
         """
+        check_model(model)
         indices = measurement_indices(model, measurement)
         size = len(indices)
-        sigmas = np.broadcast_to(np.asarray(sigma, dtype=float), (size,))
-        if not (np.all(np.isfinite(sigmas)) and np.all(sigmas > 0)):
-            raise ValueError(f"sigma: expected positive numbers, got {sigma!r}")
+        sigmas = _noise_levels(sigma, size)
         start_process_scale = positive_number(start_process_scale, "start_process_scale", allow_zero=True)
         settings = cls.from_scalars(
             model, P0, P0_goal_position, 1.0, Q, floor, measurement_size=size, relative_floor=relative_floor
@@ -245,6 +255,26 @@ class FilterSettings:
             )
             settings = replace(settings, start_process_covariance=start_process)
         return settings
+
+
+def _noise_levels(sigma, size: int) -> np.ndarray:
+    """``sigma`` (one positive number, or one per measured entry) as ``size`` numbers; else
+    ValueError naming it."""
+    expected = f"sigma: expected a positive number or {size} positive numbers (one per measured entry)"
+    if is_real(sigma):
+        sigmas = np.full(size, float(sigma))
+    else:
+        try:
+            sigmas = np.array(sigma, dtype=float)
+        except (TypeError, ValueError):
+            raise ValueError(f"{expected}, got {sigma!r}") from None
+        if sigmas.ndim == 0 and not isinstance(sigma, str):
+            sigmas = np.full(size, float(sigmas))
+        if isinstance(sigma, str) or sigmas.shape != (size,):
+            raise ValueError(f"{expected}, got {sigma!r}")
+    if not (np.all(np.isfinite(sigmas)) and np.all(sigmas > 0)):
+        raise ValueError(f"{expected}, got {sigma!r}")
+    return sigmas
 
 
 @dataclass
@@ -405,7 +435,8 @@ class ShiftingHorizonEstimator:
         model: the agent's control model.
         dt: the sample period (s).
         horizon: T, the agent's final time in steps.
-        memory: T_m, None for the full-horizon OCIL baseline, or "adaptive" (or an
+        memory: T_m, None for the full-horizon OCIL baseline (T_m >= horizon - 1 is the same:
+            the window never moves), or "adaptive" (or an
             :class:`~oip_drake.adaptive_memory.AdaptiveMemory` with its settings): the window
             grows while the goal holds and restarts at a switch that a change detector finds
             in the innovations (paper convention only).
@@ -446,9 +477,10 @@ class ShiftingHorizonEstimator:
         innovation_gate: float | None = None,
         start_state: str = "estimated",
     ):
-        if not isinstance(model, ControlModel):
-            raise TypeError(f"model: expected a ControlModel, got {type(model).__name__}")
         dt = positive_number(dt, "dt")
+        check_model(model, dt)
+        if solver_options is not None and not isinstance(solver_options, NewtonOptions):
+            raise TypeError(f"solver_options: expected NewtonOptions, got {type(solver_options).__name__}")
         if not (isinstance(horizon, (int, np.integer)) and not isinstance(horizon, bool) and horizon >= 2):
             raise ValueError(f"horizon: expected an integer >= 2, got {horizon!r}")
         memory = _validated_memory(memory)
@@ -570,6 +602,7 @@ class ShiftingHorizonEstimator:
 
     def advance(self, state: EstimatorState, observation: np.ndarray) -> tuple[EstimatorState, UpdateReport]:
         """Takes the observation of the next step; returns the new state and a report."""
+        observation = self._checked_observation(observation)
         members = (
             (replace(state, rivals=()), *state.rivals)
             if state.rivals
@@ -578,6 +611,18 @@ class ShiftingHorizonEstimator:
         if not members:
             return self._advance(state, observation, detecting=True)
         return self._compared(members, observation)
+
+    def _checked_observation(self, observation) -> np.ndarray:
+        """``observation`` as a 1-D float array of the measurement's size (NaN and inf allowed:
+        a missing entry), else ValueError naming it."""
+        size = self.measurement_size
+        try:
+            array = np.array(observation, dtype=float)
+        except (TypeError, ValueError):
+            raise ValueError(f"observation: expected {size} numbers, got {observation!r}") from None
+        if array.shape != (size,):
+            raise ValueError(f"observation: expected {size} numbers (a 1-D array), got shape {array.shape}")
+        return array
 
     def _start_hypotheses(self, state: EstimatorState, observation: np.ndarray) -> tuple[EstimatorState, ...]:
         """At the first anchoring of xi in a run (the first update with an estimated start
@@ -653,10 +698,7 @@ class ShiftingHorizonEstimator:
         (the second pass of an update that detected a switch); with ``comparing`` the update's
         log-likelihood is added to the state's (start-state hypotheses)."""
         started = time.perf_counter()
-        observation = np.array(observation, dtype=float).reshape(-1)
-        size = self.measurement_size
-        if observation.shape != (size,):
-            raise ValueError(f"observation: expected {size} numbers, got {observation.shape[0]}")
+        observation = self._checked_observation(observation)
         step = state.step + 1
         observations = state.observations.copy() if step <= self.horizon else state.observations
         if step <= self.horizon:
@@ -1327,10 +1369,13 @@ def _is_psd(matrix: np.ndarray) -> bool:
     return bool(np.linalg.eigvalsh(matrix).min() >= -1e-12 * scale)
 
 
-def _psd_matrix(value, size: int, name: str, positive_definite: bool) -> np.ndarray:
+def _psd_matrix(value, size: int, name: str, positive_definite: bool, rows: str | None = None) -> np.ndarray:
+    """``value`` as a symmetric positive (semi-)definite ``size`` x ``size`` matrix, else ValueError
+    naming it (``rows`` explains the size)."""
     matrix = np.array(value, dtype=float)
     if matrix.shape != (size, size):
-        raise ValueError(f"{name}: expected a {size}x{size} matrix, got shape {matrix.shape}")
+        why = f" ({rows})" if rows else ""
+        raise ValueError(f"{name}: expected a {size}x{size} matrix{why}, got shape {matrix.shape}")
     if not np.all(np.isfinite(matrix)):
         raise ValueError(f"{name}: expected finite numbers")
     if not np.allclose(matrix, matrix.T, rtol=1e-10, atol=1e-14):
@@ -1356,7 +1401,7 @@ def _validated_filter(
     if not isinstance(settings, FilterSettings):
         raise TypeError(f"filter_settings: expected FilterSettings, got {type(settings).__name__}")
     floor = settings.floor
-    if not (isinstance(floor, (int, float)) and np.isfinite(floor) and floor >= 0):
+    if not (is_real(floor) and np.isfinite(floor) and floor >= 0):
         raise ValueError(f"floor: expected a non-negative number, got {floor!r}")
     relative_floor = settings.relative_floor
     if relative_floor is not None and not (
@@ -1368,7 +1413,13 @@ def _validated_filter(
     Q = settings.process_covariance
     n = measurement_size if start_size is None else start_size
     Q_xi = settings.start_process_covariance
-    R = _psd_matrix(settings.measurement_covariance, measurement_size, "R", positive_definite=True)
+    R = _psd_matrix(
+        settings.measurement_covariance,
+        measurement_size,
+        "measurement_covariance (R)",
+        positive_definite=True,
+        rows="one row per measured entry: the settings and the estimator need the same measurement",
+    )
     start_noise = settings.start_noise_covariance
     start_noise = (
         R
@@ -1393,9 +1444,13 @@ def _validated_filter(
     ):
         raise ValueError(f"start_hypothesis_steps: expected an integer >= 0, got {hypothesis_steps!r}")
     return FilterSettings(
-        initial_covariance=_psd_matrix(settings.initial_covariance, s, "P0", positive_definite=False),
+        initial_covariance=_psd_matrix(
+            settings.initial_covariance, s, "initial_covariance (P0)", positive_definite=False
+        ),
         measurement_covariance=R,
-        process_covariance=None if Q is None else _psd_matrix(Q, s, "Q", positive_definite=False),
+        process_covariance=None
+        if Q is None
+        else _psd_matrix(Q, s, "process_covariance (Q)", positive_definite=False),
         floor=float(floor),
         unmeasured_start_variance=float(variance),
         reanchor_inflation=None if inflation is None else float(inflation),

@@ -24,10 +24,16 @@ def measurement_indices(model: ControlModel, spec: str | Sequence[int] | None) -
     if spec is None or (isinstance(spec, str) and spec == "full"):
         return tuple(range(n))
     if isinstance(spec, str):
-        if spec == "position":
-            return tuple(int(i) for i in model.position_state_indices)
-        if spec == "xy":
-            return tuple(int(i) for i in model.position_state_indices[:2])
+        positions = tuple(int(i) for i in model.position_state_indices)
+        if spec == "position" and positions:
+            return positions
+        if spec == "xy" and len(positions) >= 2:
+            return positions[:2]
+        if spec in ("position", "xy"):
+            raise ValueError(
+                f"measurement: {spec!r} needs {'2' if spec == 'xy' else 'some'} position entries, and model "
+                f"{model.name!r} has {len(positions)}; give the measured state indices instead"
+            )
         try:
             spec = [int(item) for item in spec.split(",")]
         except ValueError:

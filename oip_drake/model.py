@@ -116,6 +116,8 @@ class ControlModel(abc.ABC):
     #: length needs an absurd number of steps, above ``high`` the forward-Euler step no longer
     #: approximates the continuous dynamics. Models override it.
     dt_range: tuple[float, float] = (1e-3, 1.0)
+    #: The unit of the position entries (figure labels; e.g. "rad" for joint angles).
+    position_unit: str = "m"
     #: The name of the input vector: the plant's input port and the agent's output port are named
     #: after it (snake_case noun, e.g. ``"thrusts"``).
     input_port_name: str = "input"
@@ -245,6 +247,8 @@ class ControlModel(abc.ABC):
     def goal_from_position(self, position: Sequence[float]) -> np.ndarray:
         """The full goal vector for a goal given by its ``position`` entries only (the other
         entries from :meth:`default_theta`)."""
+        size = len(self.goal_position_indices)
+        position = _finite_numbers(position, size, "position")
         goal = self.default_theta()[self.parameter_layout.goal_slice].copy()
         goal[list(self.goal_position_indices)] = position
         return goal
@@ -252,8 +256,8 @@ class ControlModel(abc.ABC):
     def theta_with_goal(self, theta: np.ndarray, goal: Sequence[float]) -> np.ndarray:
         """A copy of ``theta`` (as floats) with its goal block replaced by the full goal vector ``goal``:
         the theta an agent plans with when it heads for ``goal``."""
-        out = np.array(theta, dtype=float)
-        out[self.parameter_layout.goal_slice] = goal
+        out = _finite_numbers(theta, self.parameter_size, "theta")
+        out[self.parameter_layout.goal_slice] = _finite_numbers(goal, self.goal_size, "goal")
         return out
 
     def __repr__(self) -> str:
@@ -262,7 +266,124 @@ class ControlModel(abc.ABC):
 
 
 def _dot(weights, features):
-    total = weights[0] * features[0]
-    for w, c in zip(weights[1:], features[1:], strict=True):
-        total = total + w * c
+    """sum_i w_i c_i (0 for an empty block), in the scalar type of the arguments."""
+    if len(weights) != len(features):
+        raise ValueError(f"expected one feature per weight: {len(weights)} weights, {len(features)} features")
+    total = 0.0
+    for position, (w, c) in enumerate(zip(weights, features, strict=True)):
+        total = w * c if position == 0 else total + w * c
     return total
+
+
+def _finite_numbers(value, size: int, name: str) -> np.ndarray:
+    """``value`` as a new 1-D float array of ``size`` finite numbers, else ValueError naming ``name``."""
+    try:
+        array = np.array(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}: expected {size} numbers, got {value!r}") from None
+    if array.ndim > 1 or array.size != size:
+        raise ValueError(f"{name}: expected {size} numbers, got shape {array.shape}")
+    array = array.reshape(size)
+    if not np.all(np.isfinite(array)):
+        raise ValueError(f"{name}: expected finite numbers, got {array.tolist()}")
+    return array
+
+
+def _indices(model: ControlModel, attribute: str, bound: int, what: str) -> tuple[int, ...]:
+    """The model's ``attribute`` as distinct integer indices in [0, ``bound``), else ValueError."""
+    value = getattr(model, attribute, None)
+    try:
+        indices = tuple(value)
+    except TypeError:
+        indices = None
+    valid = indices is not None and all(
+        isinstance(i, (int, np.integer)) and not isinstance(i, bool) and 0 <= i < bound for i in indices
+    )
+    if not valid or len(set(indices)) != len(indices):
+        raise ValueError(
+            f"model {model.name!r}: {attribute}: expected distinct indices into the {what} "
+            f"(0 .. {bound - 1}), got {value!r}"
+        )
+    return indices
+
+
+def check_model(model: ControlModel, dt: float | None = None) -> None:
+    """Checks that ``model``'s attributes and equations fit together; ValueError naming the part
+    that does not.
+
+    Checked: the sizes of the names, the parameter layout and the index attributes; the sizes and
+    finiteness of the defaults; with the default weighted-sum costs, one feature per weight;
+    and, with ``dt``, that ``discrete_dynamics`` returns n finite numbers at the defaults. The
+    solvers, the estimator, the agent and the plant call it, so a mistake in a user's model is
+    reported by name before anything is derived from it.
+    """
+    if not isinstance(model, ControlModel):
+        raise TypeError(f"model: expected a ControlModel, got {type(model).__name__}")
+    name = getattr(model, "name", None)
+    if not (isinstance(name, str) and name):
+        raise ValueError(f"model {type(model).__name__}: name: expected a non-empty string, got {name!r}")
+    for attribute in ("state_names", "input_names"):
+        names = getattr(model, attribute, None)
+        if not (isinstance(names, (tuple, list)) and names and all(isinstance(n, str) for n in names)):
+            raise ValueError(
+                f"model {name!r}: {attribute}: expected a non-empty tuple of strings, got {names!r}"
+            )
+    if not isinstance(getattr(model, "parameter_layout", None), ParameterLayout):
+        raise ValueError(f"model {name!r}: parameter_layout: expected a ParameterLayout")
+    n, m, s = model.state_size, model.input_size, model.parameter_size
+    if model.goal_size == 0:
+        raise ValueError(f"model {name!r}: parameter_layout: the goal block is empty")
+    goal_positions = _indices(model, "goal_position_indices", model.goal_size, "goal block")
+    positions = _indices(model, "position_state_indices", n, "state")
+    if len(positions) != len(goal_positions):
+        raise ValueError(
+            f"model {name!r}: position_state_indices: expected one state entry per goal position entry "
+            f"({len(goal_positions)}), got {len(positions)}"
+        )
+    velocities = _indices(model, "velocity_state_indices", n, "state")
+    if velocities and (len(velocities) != len(positions) or set(velocities) & set(positions)):
+        raise ValueError(
+            f"model {name!r}: velocity_state_indices: expected () or one entry per position entry "
+            f"({len(positions)}), none of them a position entry, got {velocities!r}"
+        )
+    unit = getattr(model, "position_unit", None)
+    if not (isinstance(unit, str) and unit):
+        raise ValueError(f"model {name!r}: position_unit: expected a non-empty string, got {unit!r}")
+    port = getattr(model, "input_port_name", None)
+    if not (isinstance(port, str) and port):
+        raise ValueError(f"model {name!r}: input_port_name: expected a non-empty string, got {port!r}")
+    theta = _finite_numbers(model.default_theta(), s, f"model {name!r}: default_theta()")
+    x = _finite_numbers(model.default_initial_state(), n, f"model {name!r}: default_initial_state()")
+    u = _finite_numbers(model.nominal_input(theta), m, f"model {name!r}: nominal_input()")
+    _finite_numbers(model.default_goal_guess(), model.goal_size, f"model {name!r}: default_goal_guess()")
+    _, w_r, w_f, goal = model.parameter_layout.split(theta)
+    checks = (
+        ("running_cost", "running_features", lambda: model.running_features(x, u, goal), w_r),
+        ("final_cost", "final_features", lambda: model.final_features(x, goal), w_f),
+    )
+    for cost, features, evaluate, weights in checks:
+        if getattr(type(model), cost) is getattr(ControlModel, cost):
+            count = np.size(evaluate())
+            if count != weights.size:
+                block = "running_weights" if cost == "running_cost" else "final_weights"
+                raise ValueError(
+                    f"model {name!r}: {features} returned {count} entries, expected one per entry of "
+                    f"the {block} block ({weights.size})"
+                )
+    if dt is None:
+        return
+    at_defaults = "at the default state, nominal input and default theta"
+    if type(model).discrete_dynamics is ControlModel.discrete_dynamics:
+        p = theta[model.parameter_layout.slices["dynamics"]]
+        rate = np.asarray(model.continuous_dynamics(x, u, p), dtype=float)
+        if rate.shape != (n,):
+            raise ValueError(
+                f"model {name!r}: continuous_dynamics {at_defaults}: expected {n} numbers (one per "
+                f"state entry), got shape {rate.shape}"
+            )
+    step = np.asarray(model.discrete_dynamics(x, u, theta, dt), dtype=float)
+    if step.shape != (n,) or not np.all(np.isfinite(step)):
+        raise ValueError(
+            f"model {name!r}: discrete_dynamics {at_defaults}: expected {n} finite numbers, got "
+            f"{step.tolist()}"
+        )

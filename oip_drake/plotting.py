@@ -105,12 +105,27 @@ def _png_figure(path: str | Path, size: tuple[float, float]) -> Iterator[tuple[p
         plt.close(fig)
 
 
-def _top_view_axes(ax, title: str, **title_style) -> None:
+def _position_unit(results: Mapping[str, Any]) -> str:
+    """The unit of the model's position entries (metres unless the results say otherwise)."""
+    return str(results.get("position_unit") or "m")
+
+
+def _view_name(results: Mapping[str, Any]) -> str:
+    """ "top view" for positions in metres, else the plane of the first two position entries."""
+    return "top view" if _position_unit(results) == "m" else "plane of the goal's position entries"
+
+
+def _top_view_axes(ax, title: str, results: Mapping[str, Any] | None = None, **title_style) -> None:
     """Sets ``ax`` up as a top view titled ``title`` (``title_style``: e.g. its font size): equal
-    scales, x and y in metres, a light grid."""
+    scales, a light grid, axes x and y in metres, or for ``results`` of a model whose positions
+    are not in metres (e.g. joint angles), the first two position entries' names and unit."""
     ax.set_aspect("equal", adjustable="datalim")
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)")
+    unit = "m" if results is None else _position_unit(results)
+    names = (results or {}).get("position_names") or []
+    if unit == "m" or len(names) < 2:
+        names = ["x", "y"]
+    ax.set_xlabel(f"{names[0]} ({unit})")
+    ax.set_ylabel(f"{names[1]} ({unit})")
     ax.set_title(title, **title_style)
     ax.grid(True, alpha=0.3)
 
@@ -160,12 +175,16 @@ def plot_goal_error(results: Mapping[str, Any], path: str | Path) -> Path:
     count = max(err_full.size, err_position.size)
     steps = _steps(results, count)
 
+    curves = [
+        (err_full, f"goal error, all entries ({GOAL_ERROR_UNITS})", "-"),
+        (err_position, f"goal position error ({_position_unit(results)}²)", "-."),
+    ]
+    estimate = _float_array(results.get("goal_estimate"), 2)
+    if estimate.size and len(results.get("goal_position_indices") or ()) == estimate.shape[1]:
+        curves = curves[1:]  # a goal of position entries only: the two errors are one
     with _png_figure(path, GOAL_ERROR_SIZE) as (_, ax):
         finite = []
-        for values, label, style in (
-            (err_full, f"goal error, all entries ({GOAL_ERROR_UNITS})", "-"),
-            (err_position, f"goal position error ({POSITION_ERROR_UNITS})", "-."),
-        ):
+        for values, label, style in curves:
             if values.size:
                 clipped = np.clip(values, LOG_FLOOR, None)
                 ax.plot(steps[: values.size], clipped, style, label=label, linewidth=1.5)
@@ -240,7 +259,7 @@ def plot_top_view(results: Mapping[str, Any], path: str | Path) -> Path:
                     fontsize=SMALL_FONT,
                 )
 
-        _top_view_axes(ax, f"{_title(results)}: top view")
+        _top_view_axes(ax, f"{_title(results)}: {_view_name(results)}", results)
     return Path(path)
 
 
@@ -315,7 +334,8 @@ def plot_replay_top_view(results: Mapping[str, Any], path: str | Path, ellipses:
                             ax, points, "-", color="tab:red", linewidth=0.9, label=label if i == 0 else None
                         )
         _draw_goals(ax, results, sx, sy)
-        _top_view_axes(ax, f"replay of {Path(str(results.get('source', 'recording'))).name}: top view")
+        source = Path(str(results.get("source", "recording"))).name
+        _top_view_axes(ax, f"replay of {source}: {_view_name(results)}", results)
     return Path(path)
 
 
@@ -348,7 +368,7 @@ def plot_replay_predictions(results: Mapping[str, Any], path: str | Path) -> Pat
                     _plot_xy(ax, points, "-", color="tab:red", linewidth=0.9, label="2-sigma")
             _draw_goals(ax, results, sx, sy)
             dt = _dt(results)
-            _top_view_axes(ax, f"k = {k}" + ("" if dt is None else f" (t = {k * dt:.1f} s)"))
+            _top_view_axes(ax, f"k = {k}" + ("" if dt is None else f" (t = {k * dt:.1f} s)"), results)
         axes[0][0].legend(loc="best", fontsize=SMALL_FONT)
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)

@@ -622,7 +622,8 @@ def _column_map(
             f"{message} (the default layout is {','.join(CHANNELS)}; give a column map for other layouts)"
         )
     result = {}
-    for channel, column in columns.items():
+    for given, column in columns.items():
+        channel = given.strip().lower() if isinstance(given, str) else given
         if channel not in CHANNELS:
             raise ValueError(f"columns: unknown channel {channel!r} (known: {', '.join(CHANNELS)})")
         if isinstance(column, str):
@@ -635,6 +636,11 @@ def _column_map(
             raise ValueError(
                 f"columns: {channel}: expected a column number >= 0 or a header name, got {column!r}"
             )
+        if channel in result:
+            raise ValueError(f"columns: channel {channel!r} is given more than once")
+        shared = [other for other, index in result.items() if index == int(column)]
+        if shared:
+            raise ValueError(f"columns: {channel} and {shared[0]} both read column {int(column)}")
         result[channel] = int(column)
     missing = [channel for channel in REQUIRED_CHANNELS if channel not in result]
     if missing:

@@ -29,8 +29,10 @@ from oip_drake.model import ControlModel
 from oip_drake.models import get_model
 from oip_drake.plain_json import plain, plain_counts
 from oip_drake.recordings import Recording, SampledRecording, read_recording
+from oip_drake.scenarios import MAX_MAGNITUDE, check_run_memory
 from oip_drake.systems.estimator import IntentionEstimator, read_status_log
 from oip_drake.systems.lifetime import release
+from oip_drake.validation import is_real
 
 #: Defaults of a replay (the filter's are those the replay tests use for a 5 mm noisy recording).
 DEFAULT_DT = 0.1
@@ -264,6 +266,8 @@ class ReplayResults:
             "recorded_path": plain(sampled.recorded_positions),
             "state_names": list(names),
             "position_state_indices": list(model.position_state_indices),
+            "position_names": [names[i] for i in model.position_state_indices],
+            "position_unit": model.position_unit,
             "goal_position_indices": list(model.goal_position_indices),
             "last_recorded_position": plain(self.last_position),
             "distance_to_last_position": plain(self.distance_to_last_position()),
@@ -326,6 +330,12 @@ def replay(
         isinstance(horizon, bool) or not isinstance(horizon, numbers.Integral) or horizon < 2
     ):
         raise ValueError(f"horizon: expected an integer >= 2 (steps), got {horizon!r}")
+    if horizon is not None:
+        check_run_memory(model, horizon)
+    for name in ("P0", "P0_goal_position", "R"):
+        value = getattr(settings, name)
+        if is_real(value) and abs(value) > MAX_MAGNITUDE:
+            raise ValueError(f"{name}: expected a magnitude <= {MAX_MAGNITUDE:g}, got {value:g}")
     goal = model.default_goal_guess() if settings.initial_goal is None else settings.initial_goal
     theta = model.theta_with_goal(model.default_theta(), _full_goal(model, goal, "initial_goal"))
     if settings.true_goal is not None:
@@ -433,4 +443,6 @@ def _full_goal(model: ControlModel, goal: Sequence[float], name: str) -> np.ndar
         raise ValueError(f"{name}: expected {' or '.join(map(str, sizes))} numbers, got {goal.shape[0]}")
     if not np.all(np.isfinite(full)):
         raise ValueError(f"{name}: expected finite numbers")
+    if np.max(np.abs(full)) > MAX_MAGNITUDE:
+        raise ValueError(f"{name}: expected magnitudes <= {MAX_MAGNITUDE:g}, got {goal.tolist()}")
     return full

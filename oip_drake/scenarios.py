@@ -36,6 +36,7 @@ from oip_drake.estimator import RESIDUAL_CONVENTIONS, START_STATES, FilterSettin
 from oip_drake.measurement import MEASUREMENT_NAMES, measurement_indices, on_measured_entries
 from oip_drake.model import ControlModel
 from oip_drake.models import get_model
+from oip_drake.validation import SEED_LIMIT
 
 NOISE_KINDS = ("normal", "uniform")
 
@@ -119,7 +120,8 @@ def _number(
     except (OverflowError, ValueError, TypeError):
         raise _fail(path, f"expected {requirement}, got {_describe(value)}") from None
     if not math.isfinite(number):
-        raise _fail(path, f"expected {requirement} (finite), got {_describe(value)}")
+        finite = "" if requirement == "a finite number" else " (finite)"
+        raise _fail(path, f"expected {requirement}{finite}, got {_describe(value)}")
     if (
         (positive and not number > 0)
         or (minimum is not None and number < minimum)
@@ -131,9 +133,12 @@ def _number(
     return number
 
 
-def _integer(value: Any, path: str, minimum: int) -> int:
+def _integer(value: Any, path: str, minimum: int, below: int | None = None) -> int:
+    """``value`` as an int >= ``minimum`` (and < ``below`` if given), else ScenarioError."""
     if not _is_integer(value) or value < minimum:
         raise _fail(path, f"expected an integer >= {minimum}, got {_describe(value)}")
+    if below is not None and value >= below:
+        raise _fail(path, f"expected an integer below {below}, got {_describe(value)}")
     return int(value)
 
 
@@ -220,7 +225,7 @@ class NoiseSpec:
     def __post_init__(self) -> None:
         _set(self, "kind", _choice(self.kind, "noise.kind", NOISE_KINDS))
         _set(self, "sigma", _number(self.sigma, "noise.sigma", minimum=0.0, largest=MAX_MAGNITUDE))
-        _set(self, "seed", _integer(self.seed, "noise.seed", 0))
+        _set(self, "seed", _integer(self.seed, "noise.seed", 0, below=SEED_LIMIT))
         _set(self, "first_step", _integer(self.first_step, "noise.first_step", 0))
 
     @classmethod
@@ -278,7 +283,9 @@ class InitialGuessSpec:
     def from_dict(cls, data: Any) -> InitialGuessSpec:
         """The guess of a scenario file's ``"initial_guess"`` object ``data``; raises ScenarioError."""
         data = _mapping(data, "initial_guess", cls.KEYS)
-        if "theta" in data and data["theta"] is not None and len(data) > 1:
+        if "theta" in data and data["theta"] is None:
+            raise _fail("initial_guess.theta", "expected a list of numbers, got null (leave the key out)")
+        if "theta" in data and len(data) > 1:
             others = ", ".join(repr(key) for key in data if key != "theta")
             raise _fail("initial_guess", f"give either 'theta' or {others}, not both")
         return cls(**{key: data[key] for key in cls.KEYS if key in data})
@@ -348,7 +355,7 @@ class FilterSpec:
             )
         _set(self, "R", _scalar_or_vector(self.R, "filter.R", positive=True))
         _set(self, "Q", _number(self.Q, "filter.Q", minimum=0.0, largest=MAX_MAGNITUDE))
-        _set(self, "floor", _number(self.floor, "filter.floor", minimum=0.0))
+        _set(self, "floor", _number(self.floor, "filter.floor", minimum=0.0, largest=MAX_MAGNITUDE))
         if self.relative_floor is not None:
             value = _number(self.relative_floor, "filter.relative_floor", minimum=0.0, below=1.0)
             _set(self, "relative_floor", value)
@@ -471,6 +478,11 @@ class Scenario:
     def __post_init__(self) -> None:
         if not isinstance(self.name, str):
             raise _fail("name", f"expected a string, got {_describe(self.name)}")
+        if not self.name or self.name.startswith(".") or any(sep in self.name for sep in "/\\"):
+            # The name is the default output folder's: out/<name>.
+            raise _fail(
+                "name", f"expected a folder name (no '/' or '\\', not starting with '.'), got {self.name!r}"
+            )
         if not isinstance(self.model, str):
             raise _fail("model", f"expected a model name (string), got {_describe(self.model)}")
         model = self._get_model(self.model)
@@ -478,17 +490,20 @@ class Scenario:
         goal_sizes = _goal_sizes(model)
         _set(self, "dt", _dt(self.dt, model))
         _set(self, "horizon", _integer(self.horizon, "horizon", 2))
-        _check_memory(model, self.horizon)
+        check_run_memory(model, self.horizon)
         _set(self, "memory", _memory(self.memory))
         if self.initial_state is not None:
             _set(self, "initial_state", _vector(self.initial_state, "initial_state", (n,)))
         if self.true_theta is not None:
             _set(self, "true_theta", _vector(self.true_theta, "true_theta", (s,)))
+            _check_physical(model, self.true_theta, "true_theta")
         _set(self, "goal_schedule", self._validated_schedule(goal_sizes))
         _set(self, "noise", _part(self.noise, NoiseSpec, "noise"))
         guess = _part(self.initial_guess, InitialGuessSpec, "initial_guess")
         if guess.theta is not None and len(guess.theta) != s:
             raise _fail("initial_guess.theta", f"expected {s} numbers, got {len(guess.theta)}")
+        if guess.theta is not None:
+            _check_physical(model, guess.theta, "initial_guess.theta")
         if guess.goal is not None and len(guess.goal) not in goal_sizes:
             raise _fail(
                 "initial_guess.goal",
@@ -516,6 +531,12 @@ class Scenario:
         _set(self, "start_state", _choice(self.start_state, "start_state", START_STATES))
         if isinstance(self.memory, AdaptiveMemory) and self.residual_convention != "paper":
             raise _fail("memory", 'adaptive memory needs residual_convention "paper"')
+        if self.noise.sigma > 0 and self.noise.first_step >= self.horizon:
+            raise _fail(
+                "noise.first_step",
+                f"expected a step < horizon ({self.horizon}): from it on the observations are noisy, "
+                f"got {self.noise.first_step}",
+            )
 
     @staticmethod
     def _get_model(name: str) -> ControlModel:
@@ -767,8 +788,23 @@ def available_memory_bytes() -> int | None:
         return None
 
 
-def _check_memory(model: ControlModel, horizon: int) -> None:
-    """Fails on a horizon whose run would need more than MEMORY_FRACTION of the free memory."""
+def _check_physical(model: ControlModel, theta: Sequence[float], path: str) -> None:
+    """Fails unless theta's non-goal entries (physical parameters and cost weights) are > 0, as
+    the estimator's floor assumes (a zero mass or inertia divides the dynamics by zero)."""
+    values = np.asarray(theta, dtype=float)
+    labels = model.parameter_layout.labels
+    for index in np.flatnonzero(model.parameter_layout.non_goal_mask):
+        if not values[index] > 0:
+            raise _fail(
+                f"{path}[{index}]",
+                f"expected a positive number ({labels[index]}: the physical parameters and weights "
+                f"are > 0), got {values[index]:g}",
+            )
+
+
+def check_run_memory(model: ControlModel, horizon: int) -> None:
+    """Fails (ScenarioError naming ``horizon``) on a horizon whose run of ``model`` would need
+    more than :data:`MEMORY_FRACTION` of the free memory."""
     available = available_memory_bytes()
     needed = estimated_run_bytes(model, horizon)
     if available is not None and needed > MEMORY_FRACTION * available:
@@ -883,7 +919,7 @@ def load_scenario(path_or_name: str | os.PathLike) -> Scenario:
         raise _fail("scenario", f"expected a reference name or a file path, got {_describe(path_or_name)}")
     path = Path(path_or_name)
     try:
-        text = path.read_text(encoding="utf-8")
+        text = path.read_text(encoding="utf-8-sig")  # a byte-order mark, as some editors write, is fine
     except FileNotFoundError:
         known = ", ".join(REFERENCE_SCENARIOS)
         raise ScenarioError(

@@ -4,15 +4,18 @@ from __future__ import annotations
 
 import numpy as np
 
+#: Noise seeds are a numeric parameter (a float) of the noise system's Context, exact below 2**52.
+SEED_LIMIT = 2**52
+
 
 def finite_vector(value, size: int, name: str) -> np.ndarray:
     """``value`` as a float vector of ``size`` finite numbers, else a ValueError naming ``name``."""
     try:
-        array = np.array(value, dtype=float).reshape(-1)
+        array = np.array(value, dtype=float)
     except (TypeError, ValueError):
         raise ValueError(f"{name}: expected {size} numbers, got {value!r}") from None
     if array.shape != (size,):
-        raise ValueError(f"{name}: expected {size} numbers, got {array.shape[0]}")
+        raise ValueError(f"{name}: expected {size} numbers (a 1-D array), got shape {array.shape}")
     if not np.all(np.isfinite(array)):
         raise ValueError(f"{name}: expected finite numbers, got {array.tolist()}")
     return array

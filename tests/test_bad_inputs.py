@@ -54,6 +54,21 @@ def settings(P0=None, R=None, Q_=None, floor=1e-8):
     )
 
 
+def _plant_and_context():
+    plant = ModelPlant(Q, 0.15)
+    return plant, plant.CreateDefaultContext()
+
+
+def _set_plant_parameters(p):
+    plant, context = _plant_and_context()
+    plant.set_dynamics_parameters(context, p)
+
+
+def _set_plant_state(x):
+    plant, context = _plant_and_context()
+    plant.set_state(context, x)
+
+
 def connect_full_state_to_position_estimator():
     builder = DiagramBuilder()
     source = builder.AddSystem(ConstantVectorSource(np.zeros(13)))
@@ -190,6 +205,69 @@ BAD_INPUTS = [
     ("quadrotor plant NaN", lambda: ModelPlant(Q, 0.15, np.full(13, np.nan)), ValueError, "initial_state"),
     ("plant parameters size", lambda: ModelPlant(Q, 0.15, None, np.ones(2)), ValueError, "dynamics block"),
     ("port size mismatch", connect_full_state_to_position_estimator, RuntimeError, "observation"),
+    # found by a review as a user: wrong shapes, sizes and types that were accepted or unnamed
+    ("goal position size", lambda: Q.goal_from_position([7.0]), ValueError, "position"),
+    ("goal size", lambda: Q.theta_with_goal(THETA, [5.0]), ValueError, "goal"),
+    ("goal NaN", lambda: Q.theta_with_goal(THETA, np.full(13, np.nan)), ValueError, "goal"),
+    ("theta shape", lambda: estimator(initial_theta=np.zeros((4, 6))), ValueError, "initial_theta"),
+    ("observation shape", lambda: estimator().update(np.zeros((13, 1))), ValueError, "observation"),
+    ("observation text", lambda: estimator().update("abc"), ValueError, "observation"),
+    (
+        "solver options of the estimator",
+        lambda: estimator(solver_options="fast"),
+        TypeError,
+        "solver_options",
+    ),
+    ("from_noise sigma size", lambda: FilterSettings.from_noise(Q, [0.1] * 3), ValueError, "sigma"),
+    ("from_noise sigma text", lambda: FilterSettings.from_noise(Q, "0.1"), ValueError, "sigma"),
+    ("from_scalars P0", lambda: FilterSettings.from_scalars(Q, P0=-1.0), ValueError, "P0"),
+    ("from_scalars R zero", lambda: FilterSettings.from_scalars(Q, R=0.0), ValueError, "R"),
+    ("from_scalars R text", lambda: FilterSettings.from_scalars(Q, R="a"), ValueError, "R"),
+    (
+        "from_scalars size",
+        lambda: FilterSettings.from_scalars(Q, measurement_size=2.5),
+        ValueError,
+        "measurement_size",
+    ),
+    ("from_scalars model", lambda: FilterSettings.from_scalars("quadrotor"), TypeError, "model"),
+    (
+        "R of another measurement",
+        lambda: estimator(filter_settings=FilterSettings.from_noise(Q, 0.1, measurement="position")),
+        ValueError,
+        "measured entry",
+    ),
+    (
+        "agent horizon bool",
+        lambda: GoalSwitchingAgent(Q, 0.15, True, THETA, [(0, GOAL)]),
+        ValueError,
+        "horizon",
+    ),
+    (
+        "agent switch after the horizon",
+        lambda: GoalSwitchingAgent(Q, 0.15, 20, THETA, [(0, GOAL), (50, GOAL)]),
+        ValueError,
+        "goal_schedule",
+    ),
+    (
+        "agent schedule entry",
+        lambda: GoalSwitchingAgent(Q, 0.15, 20, THETA, [(0,)]),
+        ValueError,
+        "goal_schedule[0]",
+    ),
+    (
+        "agent schedule number",
+        lambda: GoalSwitchingAgent(Q, 0.15, 20, THETA, [1, 2]),
+        ValueError,
+        "goal_schedule[0]",
+    ),
+    ("noise dt bool", lambda: ObservationNoise(13, True, "normal", 0.1, 0), ValueError, "dt"),
+    ("plant state NaN", lambda: _set_plant_state(np.full(13, np.nan)), ValueError, "x"),
+    (
+        "plant parameters NaN",
+        lambda: _set_plant_parameters(np.full(6, np.nan)),
+        ValueError,
+        "p",
+    ),
 ]
 
 
@@ -212,6 +290,10 @@ CLI_CASES = [
     (["simulate", "r2", "--memory", "ten"], "--memory"),
     (["simulate", "r2", "--residual-convention", "late"], "--residual-convention"),
     (["simulate", "r2", "--seed", "x"], "--seed"),
+    (["simulate", "r2", "--seed", str(2**60)], "--seed"),
+    (["simulate", "r2", "--out", "/proc/no-such-folder/out"], "--out"),
+    (["simulate", "r2", "--meshcat-html", "/proc/no-such-folder/run.html"], "--meshcat-html"),
+    (["bench", "--memory-soak", "-1"], "--memory-soak"),
     (["frobnicate"], "frobnicate"),
 ]
 
@@ -226,3 +308,35 @@ def test_cli_bad_input_is_one_line_and_a_nonzero_exit(argv, field, capsys):
     error = capsys.readouterr().err.strip().splitlines()
     assert "Traceback" not in "\n".join(error)
     assert field in error[-1], error
+
+
+def test_numpy_scalars_are_accepted_where_python_numbers_are():
+    """np.float32 / np.int64 arguments (e.g. read from an array) work like Python numbers."""
+    plant = ModelPlant(Q, np.float32(0.15))
+    assert plant.dt == pytest.approx(0.15)
+    noise = ObservationNoise(np.int64(13), 0.15, "normal", np.float64(0.1), 0)
+    assert noise.size == 13 and noise.get_input_port(0).size() == 13
+    floored = replace(settings(), floor=np.float32(1e-8))
+    estimator(filter_settings=floored)
+
+
+def test_replay_options_are_checked_before_the_run(tmp_path, capsys):
+    """A horizon too large for memory (it had exhausted the machine's memory) and magnitudes a
+    scenario file refuses are one error line naming the option's field, before anything runs."""
+    csv = tmp_path / "walk.csv"
+    rows = [f"{0.1 * k:.1f},{0.1 * k:.2f},0,0,0,0,0" for k in range(20)]
+    csv.write_text("time,x,y,z,roll,pitch,yaw\n" + "\n".join(rows) + "\n")
+    cases = [
+        (["--horizon", str(10**9)], "horizon: 1000000000 steps would need about"),
+        (["--initial-goal", "1e300,1"], "initial_goal: expected magnitudes <= 1e+06"),
+        (["--true-goal", "1e300,1"], "true_goal: expected magnitudes <= 1e+06"),
+        (["--P0", "1e300"], "P0: expected a magnitude <= 1e+06"),
+        (["--R", "1e300"], "R: expected a magnitude <= 1e+06"),
+        (["--P0-goal=-1"], "P0_goal_position: expected a number >= 0"),
+        (["--out", "/proc/no-such-folder/out"], "--out: cannot write into"),
+    ]
+    for options, message in cases:
+        argv = ["replay", str(csv), "--model", "ground-robot", "--no-plots", *options]
+        assert main(argv) == 2, options
+        error = capsys.readouterr().err.strip().splitlines()
+        assert error[-1].startswith(f"oip-drake replay: error: {message}"), error

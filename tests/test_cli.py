@@ -12,6 +12,7 @@ import pytest
 
 from oip_drake.cli import main
 from oip_drake.diagram_files import canonical_diagrams, diagram_structure
+from oip_drake.outputs import writable_file
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -285,9 +286,9 @@ def test_bench_checks_its_json_destination_before_it_runs(tmp_path, monkeypatch,
         assert "oip-drake bench: error: --json:" in capsys.readouterr().err
     target, link = tmp_path / "target.json", tmp_path / "link.json"
     link.symlink_to(target)  # dangling: the check leaves the link as it was
-    assert bench.writable_output(str(link)) == link and link.is_symlink() and not target.exists()
+    assert writable_file(str(link), "--json") == link and link.is_symlink() and not target.exists()
     nested = tmp_path / "new" / "folder" / "bench.json"
-    assert bench.writable_output(str(nested)) == nested
+    assert writable_file(str(nested), "--json") == nested
     assert nested.parent.is_dir() and not nested.exists()
 
 

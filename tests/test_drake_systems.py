@@ -299,6 +299,16 @@ def test_a_discrete_update_with_an_offset_is_refused():
         (dict(input_port="nope"), r"has no input port 'nope' \(input ports: \['elbow_torque'\]\)"),
         (dict(state_output_port="nope"), r"has no output port 'nope' \(output ports: \['acrobot_state'\]\)"),
         (dict(parameters={"m1": (0,)}), r"parameter 'm1' = \(0,\): expected a pair"),
+        (dict(name=""), r"name: expected a non-empty string"),
+        (dict(final_blocks={}), r"final_blocks: expected at least one block"),
+        (dict(final_blocks={"w_q": (0, 1)}), r"final_blocks\['w_q'\]: expected \(state indices, weight\)"),
+        (dict(final_blocks={"w_q": ((0, 1), -10.0)}), r"final_blocks\['w_q'\] weight: expected a positive"),
+        (dict(final_blocks={"w_q": ((0, 1), np.nan)}), r"final_blocks\['w_q'\] weight: expected a positive"),
+        (dict(input_weight=0.0), r"input_weight: expected a positive number"),
+        (dict(input_weight=float("nan")), r"input_weight: expected a positive number"),
+        (dict(parameters={"m1": (0, 0), "mass": (0, 0)}), r"two labels name the same numeric parameter"),
+        (dict(parameters={"w_q": (0, 0)}), r"expected distinct labels .* got \['w_q'\]"),
+        (dict(parameters={"w_u": (0, 0)}), r"expected distinct labels .* got \['w_u'\]"),
     ],
 )
 def test_bad_adapter_arguments_are_refused_with_their_name(arguments, message):
@@ -329,3 +339,36 @@ def test_an_output_port_that_is_not_the_state_is_refused():
             final_blocks={"w": ((0,), 1.0)},
             state_output_port="y0",
         )
+
+
+def test_make_plant_refuses_defaults_a_drake_system_cannot_take():
+    """A Drake system's copy keeps the system's own defaults: a start state or parameters given
+    to make_plant are refused (they were ignored), and set in the Context instead."""
+    from oip_drake.systems import make_plant, set_plant_parameters, set_plant_state
+
+    model = acrobot(initial_state=[0.3, 0.0, 0.0, 0.0])
+    for arguments in (dict(initial_state=[0.5, 0.0, 0.0, 0.0]), dict(dynamics_parameters=np.ones(5))):
+        with pytest.raises(ValueError, match=r"copy of its Drake system.*set_plant_state"):
+            make_plant(model, 0.05, **arguments)
+    plant = make_plant(model, 0.05)
+    context = plant.CreateDefaultContext()
+    set_plant_state(model, plant, context, [0.5, 0.1, 0.0, 0.0])
+    set_plant_parameters(model, plant, context, [1.1, 1.2, 1.3, 0.4, 0.6])
+    np.testing.assert_array_equal(context.get_discrete_state_vector().CopyToVector(), [0.5, 0.1, 0.0, 0.0])
+    np.testing.assert_array_equal(get_plant_parameters(model, plant, context), [1.1, 1.2, 1.3, 0.4, 0.6])
+
+
+def test_a_discrete_system_refuses_another_period_by_the_name_dt():
+    from pydrake.systems.primitives import LinearSystem
+
+    system = LinearSystem(
+        A=[[1.0, 0.1], [0.0, 1.0]], B=[[0.0], [0.1]], C=np.eye(2), D=np.zeros((2, 1)), time_period=0.1
+    )
+    model = from_drake_system(
+        system, name="d", goal_state_indices=(0,), final_blocks={"w_p": ((0,), 10.0)}, state_output_port="y0"
+    )
+    with pytest.raises(
+        ValueError, match=r"^dt: model 'd' is a discrete-time system that updates every 0\.1 s"
+    ):
+        model.make_plant(0.05)
+    model.make_plant(0.1)

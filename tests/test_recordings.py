@@ -120,6 +120,11 @@ def test_bad_column_maps():
         parse_recording(_rows([0, 0.01]), {"time": 0, "x": 1})
     with pytest.raises(ValueError, match="no header column named 'px'"):
         parse_recording(f"{HEADER}\n{_rows([0, 0.01])}", {"time": "time", "x": "px", "y": "y"})
+    with pytest.raises(ValueError, match="columns: x and time both read column 0"):
+        parse_recording(_rows([0, 0.01]), {"time": 0, "x": 0, "y": 0})
+    # Channel names match as header names do: case-insensitively, blanks ignored.
+    upper = parse_recording(_rows([0, 0.01]), {"Time": 0, " X": 1, "y": 2})
+    assert upper.channels == ("time", "x", "y")
 
 
 def test_crop_window_relative_to_the_first_sample_and_outside_the_data():

@@ -305,6 +305,15 @@ BAD_INPUTS = [
     ("filter.R", 1e300, "filter.R:"),
     ("filter.Q", 1e300, "filter.Q:"),
     ("noise.sigma", 1e300, "noise.sigma:"),
+    # found by a review as a user: each crashed at run time or wrote outside out/
+    ("name", "../escaped", "name: expected a folder name"),
+    ("name", "", "name: expected a folder name"),
+    ("name", ".hidden", "name: expected a folder name"),
+    ("filter.floor", 1e300, "filter.floor: expected a magnitude <= 1e+06"),
+    ("noise.seed", 2**70, "noise.seed: expected an integer below 4503599627370496"),
+    ("true_theta", [1.0] * 3 + [0.0] + [1.0] * 20, "true_theta[3]: expected a positive number (mass"),
+    ("true_theta", [-1.0] * 24, "true_theta[0]: expected a positive number (Jx"),
+    ("initial_guess", {"theta": None}, "initial_guess.theta: expected a list of numbers, got null"),
 ]
 
 
@@ -358,6 +367,11 @@ finite = st.floats(allow_nan=False, allow_infinity=False, min_value=-1e6, max_va
 non_negative = st.floats(min_value=0.0, max_value=1e3, allow_nan=False)
 positive = st.floats(min_value=1e-12, max_value=1e3, allow_nan=False)
 seeds = st.integers(min_value=0, max_value=2**63)
+noise_seeds = st.integers(min_value=0, max_value=2**52 - 1)
+#: theta's physical parameters and weights are > 0 (the goal entries may be any number).
+theta_entries = st.floats(min_value=1e-6, max_value=1e6, allow_nan=False)
+folder_names = st.text(alphabet=st.characters(blacklist_characters="/\\.", blacklist_categories=("Cs",)),
+                       min_size=1, max_size=20)  # fmt: skip
 
 
 @st.composite
@@ -373,7 +387,7 @@ def scenarios(draw):
     ]
     vector = lambda size: st.none() | st.lists(finite, min_size=size, max_size=size).map(tuple)  # noqa: E731
     if draw(st.booleans()):
-        guess = InitialGuessSpec(theta=draw(st.lists(finite, min_size=s, max_size=s).map(tuple)))
+        guess = InitialGuessSpec(theta=draw(st.lists(theta_entries, min_size=s, max_size=s).map(tuple)))
     else:
         guess_goal = draw(
             st.none() | st.sampled_from([gp, g]).flatmap(lambda k: st.lists(finite, min_size=k, max_size=k))
@@ -389,16 +403,18 @@ def scenarios(draw):
         p0, p0_goal = tuple(draw(st.lists(non_negative, min_size=s, max_size=s))), None
     r = draw(positive | st.lists(positive, min_size=n, max_size=n).map(tuple))
     return Scenario(
-        name=draw(st.text(max_size=20)),
+        name=draw(folder_names),
         model=model_name,
         dt=draw(st.floats(min_value=model.dt_range[0], max_value=model.dt_range[1])),
         horizon=horizon,
         memory=draw(st.none() | st.integers(min_value=1, max_value=400)),
         initial_state=draw(vector(n)),
-        true_theta=draw(vector(s)),
+        true_theta=draw(st.none() | st.lists(theta_entries, min_size=s, max_size=s).map(tuple)),
         goal_schedule=tuple(zip([0, *steps], goals)),
         noise=NoiseSpec(
-            kind=draw(st.sampled_from(["normal", "uniform"])), sigma=draw(non_negative), seed=draw(seeds)
+            kind=draw(st.sampled_from(["normal", "uniform"])),
+            sigma=draw(non_negative),
+            seed=draw(noise_seeds),
         ),
         initial_guess=guess,
         filter=FilterSpec(
@@ -579,3 +595,12 @@ def test_r_start_sets_the_start_noise_covariance_and_round_trips():
         base.with_overrides(filter={**base.filter.to_dict(), "R_start": [1.0, 2.0]})
     with pytest.raises(ScenarioError, match=r"filter\.R_start"):
         base.with_overrides(filter={**base.filter.to_dict(), "R_start": 0.0})
+
+
+def test_a_guess_with_a_zero_mass_is_refused_before_the_run():
+    """A guess of 0 for a mass divides the first OCP's dynamics by zero (every update was
+    skipped); the loader names the entry. (Not in the schema table: a schema cannot see it.)"""
+    data = _valid_dict()
+    data["initial_guess"] = {"theta": [1.0] * 3 + [0.0] + [1.0] * 20}
+    with pytest.raises(ScenarioError, match=r"^initial_guess\.theta\[3\]: expected a positive number \(mass"):
+        Scenario.from_dict(data)

@@ -36,14 +36,23 @@ SCHEMA_CANNOT_SEE = {
     ("filter.Q_start", "12 numbers"),
     ("horizon", 10**9),
 }
+#: ... and the loader's messages of rejections a schema cannot see among lists it can: a
+#: physical parameter or weight of theta <= 0 (which entries those are depends on the model).
+SCHEMA_CANNOT_SEE_MESSAGES = ("expected a positive number (",)
 
 
 def _key(path, value):
-    """The case's entry in SCHEMA_CANNOT_SEE: lists (also inside an object) by their length."""
+    """The case's entry in SCHEMA_CANNOT_SEE: lists (also inside an object) by their length and
+    whether they hold only numbers."""
     if isinstance(value, dict):
         lists = [item for item in value.values() if isinstance(item, list)]
         value = lists[0] if lists else None
-    return (path, f"{len(value)} numbers") if isinstance(value, list) else (path, value)
+    if isinstance(value, list):
+        numbers = all(isinstance(item, (int, float)) and not isinstance(item, bool) for item in value)
+        if not numbers:
+            return (path, f"{len(value)} entries")
+        return (path, f"{len(value)} numbers")
+    return (path, value)
 
 
 def test_the_schema_is_a_valid_draft_2020_12_schema():
@@ -104,7 +113,10 @@ def test_the_schema_rejects_what_the_loader_rejects_where_a_schema_can(path, val
     if not _is_strict_json(data):
         return  # NaN or Infinity: not JSON, though Python's parser reads them; the loader rejects them
     schema_rejects = not VALIDATOR.is_valid(data)
-    if value is not DELETE and _key(path, value) in SCHEMA_CANNOT_SEE:
+    invisible = _key(path, value) in SCHEMA_CANNOT_SEE or any(
+        m in expected for m in SCHEMA_CANNOT_SEE_MESSAGES
+    )
+    if value is not DELETE and invisible:
         assert not schema_rejects, "the schema now sees this case: drop it from SCHEMA_CANNOT_SEE"
     else:
         assert schema_rejects, f"the schema accepts {path} = {value!r}, which the loader rejects"

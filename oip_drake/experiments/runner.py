@@ -59,7 +59,8 @@ def _as_stored(data: Any) -> Any:
 #: Modules that only present results (tables, figures, the command line, the benchmark): a change
 #: in them keeps the stored trials (:func:`code_fingerprint`).
 PRESENTATION_MODULES = frozenset({
-    "bench.py", "bench_options.py", "cli.py", "diagram_files.py", "meshcat_recording.py", "plotting.py",
+    "bench.py", "bench_options.py", "cli.py", "diagram_files.py", "meshcat_recording.py", "outputs.py",
+    "plotting.py",
     "experiments/summaries.py",
 })  # fmt: skip
 

@@ -64,6 +64,7 @@ def drake_acrobot() -> DrakeSystemModel:
         final_blocks={"w_q": ((0, 1), 10.0), "w_qdot": ((2, 3), 1.0)},
         velocity_state_indices=(2, 3),
         input_weight=0.1,
+        position_unit="rad",
     )
 
 
@@ -84,6 +85,10 @@ def register_model(name: str, factory: Callable[[], ControlModel]) -> None:
         name: the registry name (replaces a model registered under it before).
         factory: a callable without arguments that returns a new model, e.g. the model class.
     """
+    if not (isinstance(name, str) and name):
+        raise ValueError(f"name: expected a non-empty string, got {name!r}")
+    if not callable(factory):
+        raise TypeError(f"factory: expected a callable that returns a ControlModel, got {factory!r}")
     _REGISTRY[name] = factory
 
 
@@ -100,7 +105,10 @@ def get_model(name: str) -> ControlModel:
         factory = _REGISTRY[name]
     except KeyError:
         raise ValueError(f"model: unknown model {name!r}; known models: {', '.join(model_names())}") from None
-    return factory()
+    model = factory()
+    if not isinstance(model, ControlModel):
+        raise TypeError(f"model {name!r}: its factory returned {type(model).__name__}, not a ControlModel")
+    return model
 
 
 __all__ = [

@@ -47,6 +47,16 @@ class FinalBlock:
     weight: float
 
 
+def _positive_weight(value, name: str) -> float:
+    """A cost weight: a finite number > 0 (a weight <= 0 makes the agent's OCP unbounded or
+    degenerate); else ValueError naming it."""
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise ValueError(f"{name}: expected a positive number, got {value!r}")
+    if not (np.isfinite(value) and value > 0):
+        raise ValueError(f"{name}: expected a positive number, got {value!r}")
+    return float(value)
+
+
 def _describe(system: System) -> str:
     name = system.get_name() or "(unnamed)"
     return f"{name!r} ({type(system).__name__})"
@@ -149,6 +159,7 @@ class DrakeSystemModel(ControlModel):
             input port; ``actuation`` for a MultibodyPlant).
         state_output_port: the name of the state output port, or None to find it (``state`` or
             the only port whose name ends with ``state``).
+        position_unit: the unit of the position entries (figure labels).
 
     Raises :class:`DrakeSystemError` when the system cannot be adapted.
     """
@@ -170,9 +181,27 @@ class DrakeSystemModel(ControlModel):
         goal_guess: Sequence[float] | None,
         input_port: str | None,
         state_output_port: str | None,
+        position_unit: str = "m",
     ):
         if not isinstance(system, System):
             raise TypeError(f"system: expected a Drake System, got {type(system).__name__}")
+        if not (isinstance(name, str) and name):
+            raise ValueError(f"name: expected a non-empty string, got {name!r}")
+        if not (isinstance(position_unit, str) and position_unit):
+            raise ValueError(f"position_unit: expected a non-empty string, got {position_unit!r}")
+        self.position_unit = position_unit
+        if not final_blocks:
+            raise ValueError("final_blocks: expected at least one block (label -> (state indices, weight))")
+        for label, block in final_blocks.items():
+            _positive_weight(block.weight, f"final_blocks[{label!r}] weight")
+        input_weight = _positive_weight(input_weight, "input_weight")
+        labels = [*parameters, "w_u", *final_blocks]
+        if len(set(labels)) != len(labels):
+            repeated = sorted({label for label in labels if labels.count(label) > 1})
+            raise ValueError(
+                f"parameters, final_blocks: expected distinct labels (w_u is the input weight's), "
+                f"got {repeated} more than once"
+            )
         self.name = name
         self._system = system
         self._description = _describe(system)
@@ -229,6 +258,11 @@ class DrakeSystemModel(ControlModel):
         self._parameter_entries = tuple(
             self._checked_entry(label, entry, context) for label, entry in parameters.items()
         )
+        if len(set(self._parameter_entries)) != len(self._parameter_entries):
+            raise DrakeSystemError(
+                f"from_drake_system: parameters {dict(parameters)}: two labels name the same numeric "
+                "parameter (group, index); each can be estimated once"
+            )
         goal_state = tuple(int(i) for i in goal_state_indices)
         self._check_indices(goal_state, n, "goal_state_indices")
         self.goal_state_indices = goal_state
@@ -466,12 +500,19 @@ class DrakeSystemModel(ControlModel):
             raise TypeError(f"{self.name}: a discrete-time system has no continuous dynamics")
         return self._evaluate(x, u, p)
 
+    def _check_period(self, dt: float) -> None:
+        """ValueError naming ``dt`` unless it is a discrete system's own period."""
+        if not self._continuous and abs(dt - self.period) > 1e-12 * max(1.0, self.period):
+            raise ValueError(
+                f"dt: model {self.name!r} is a discrete-time system that updates every {self.period:g} s, "
+                f"not every {dt:g} s"
+            )
+
     def discrete_dynamics(self, x, u, theta, dt: float):
         p = theta[self.parameter_layout.slices["dynamics"]]
         if self._continuous:
             return self.euler_step(x, u, p, dt)
-        if abs(dt - self.period) > 1e-12 * max(1.0, self.period):
-            raise ValueError(f"{self.name}: the system updates every {self.period:g} s, not every {dt:g} s")
+        self._check_period(dt)
         return self._evaluate(x, u, p)
 
     # --- the cost ---------------------------------------------------------------------------
@@ -523,18 +564,19 @@ class DrakeSystemModel(ControlModel):
         """The adapted Drake system (double)."""
         return self._system
 
-    def make_plant(self, dt: float, initial_state=None, dynamics_parameters=None) -> System:
+    def make_plant(self, dt: float) -> System:
         """A copy of the Drake system as a discrete-time plant at period ``dt``.
 
         A continuous system is wrapped in Drake's ``DiscreteTimeApproximation`` with one
         explicit-Euler step per period (the model's own discretisation); a discrete one is used
-        as it is. A Drake system's default context keeps the system's own defaults: the start
-        state and dynamics parameters of a run are set per Context
-        (:meth:`oip_drake.diagrams.SimulationDiagram.create_context` does), so
-        ``initial_state`` and ``dynamics_parameters`` are not used here.
+        as it is (``dt`` must be its period). The copy's default context keeps the system's own
+        defaults: set a run's start state and dynamics parameters in its Context
+        (:func:`oip_drake.systems.set_plant_state`, :meth:`set_plant_parameters`;
+        :meth:`oip_drake.diagrams.SimulationDiagram.create_context` does both).
         """
         # A copy through scalar conversion keeps the port names (Clone() of a Python system
         # returns a wrapper whose ports are renamed "wrapped_...").
+        self._check_period(float(dt))
         system = self._system.ToAutoDiffXd().ToScalarType[float]()
         if not self._continuous:
             return system
@@ -587,6 +629,7 @@ def from_drake_system(
     goal_guess: Sequence[float] | None = None,
     input_port: str | None = None,
     state_output_port: str | None = None,
+    position_unit: str = "m",
 ) -> DrakeSystemModel:
     """A :class:`~oip_drake.model.ControlModel` whose dynamics are the Drake ``system``'s.
 
@@ -616,15 +659,22 @@ def from_drake_system(
             ``actuation`` for a MultibodyPlant).
         state_output_port: the name of the state output port (default ``state`` or the only
             port whose name ends with ``state``).
+        position_unit: the unit of the position entries, for figure labels (default "m"; e.g.
+            "rad" for joint angles).
 
     Raises :class:`DrakeSystemError` naming the system and the reason when it cannot be adapted
     (e.g. it does not support ``ToSymbolic``). All derivatives are then derived, once per model,
     with Drake symbolic from the system's own equations by :mod:`oip_drake.derivatives`.
     """
-    blocks = {
-        label: FinalBlock(tuple(int(i) for i in indices), float(weight))
-        for label, (indices, weight) in final_blocks.items()
-    }
+    blocks = {}
+    for label, block in dict(final_blocks).items():
+        try:
+            indices, weight = block
+            blocks[label] = FinalBlock(tuple(int(i) for i in indices), weight)
+        except (TypeError, ValueError):
+            raise ValueError(
+                f"final_blocks[{label!r}]: expected (state indices, weight), got {block!r}"
+            ) from None
     return DrakeSystemModel(
         system,
         name=name,
@@ -642,4 +692,5 @@ def from_drake_system(
         goal_guess=goal_guess,
         input_port=input_port,
         state_output_port=state_output_port,
+        position_unit=position_unit,
     )

@@ -9,10 +9,10 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from oip_drake.agent import AGENT_SOLVER_OPTIONS, AgentPlan, next_plan, normalise_goal_schedule, switch_goal
-from oip_drake.model import ControlModel
+from oip_drake.model import ControlModel, check_model
 from oip_drake.ocp import NewtonOCPSolver
 from oip_drake.systems.lifetime import weak_method
-from oip_drake.validation import positive_number
+from oip_drake.validation import is_count, positive_number
 
 
 class GoalSwitchingAgent(LeafSystem):
@@ -57,16 +57,15 @@ class GoalSwitchingAgent(LeafSystem):
         goal_schedule: Sequence,
     ):
         LeafSystem.__init__(self)
-        if not isinstance(model, ControlModel):
-            raise TypeError(f"model: expected a ControlModel, got {type(model).__name__}")
         dt = positive_number(dt, "dt")
-        if not (isinstance(horizon, (int, np.integer)) and horizon >= 1):
+        check_model(model, dt)
+        if not is_count(horizon):
             raise ValueError(f"horizon: expected an integer >= 1, got {horizon!r}")
         self.model = model
         self.dt = float(dt)
         self.horizon = int(horizon)
         theta = self._checked_theta(true_theta)
-        schedule = normalise_goal_schedule(model, goal_schedule)
+        schedule = self._checked_schedule(goal_schedule)
         self.schedule_size = len(schedule)
         self._solver = NewtonOCPSolver(model, self.dt, AGENT_SOLVER_OPTIONS)
         n, m = model.state_size, model.input_size
@@ -90,6 +89,15 @@ class GoalSwitchingAgent(LeafSystem):
         if theta.shape != (self.model.parameter_size,) or not np.all(np.isfinite(theta)):
             raise ValueError(f"true_theta: expected {self.model.parameter_size} finite numbers")
         return theta
+
+    def _checked_schedule(self, goal_schedule) -> list[tuple[int, np.ndarray]]:
+        schedule = normalise_goal_schedule(self.model, goal_schedule)
+        late = [step for step, _ in schedule if step >= self.horizon]
+        if late:
+            raise ValueError(
+                f"goal_schedule: expected switch steps below the horizon {self.horizon}, got {late}"
+            )
+        return schedule
 
     def _flat_schedule(self, schedule: list[tuple[int, np.ndarray]]) -> np.ndarray:
         return np.concatenate([np.concatenate([[step], goal]) for step, goal in schedule])
@@ -128,7 +136,7 @@ class GoalSwitchingAgent(LeafSystem):
             goal_schedule: (step, goal) pairs, first step 0 and steps increasing; a goal may be
                 its position entries only. It must have as many entries as the constructor's.
         """
-        schedule = normalise_goal_schedule(self.model, goal_schedule)
+        schedule = self._checked_schedule(goal_schedule)
         if len(schedule) != self.schedule_size:
             raise ValueError(
                 f"goal_schedule: this agent was built for {self.schedule_size} entries, got {len(schedule)}"

@@ -8,6 +8,7 @@ import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from oip_drake.systems.lifetime import weak_method
+from oip_drake.validation import SEED_LIMIT, is_count, positive_number
 
 NOISE_KINDS = ("normal", "uniform")
 
@@ -60,27 +61,25 @@ class ObservationNoise(LeafSystem):
         first_step: int = 0,
     ):
         LeafSystem.__init__(self)
-        if not (isinstance(size, int) and size >= 1):
+        if not is_count(size):
             raise ValueError(f"size: expected an integer >= 1, got {size!r}")
-        if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
-            raise ValueError(f"dt: expected a positive number, got {dt!r}")
+        dt = positive_number(dt, "dt")
         if kind not in NOISE_KINDS:
             raise ValueError(f"kind: expected one of {NOISE_KINDS}, got {kind!r}")
-        if not (isinstance(level, (int, float)) and math.isfinite(level) and level >= 0):
-            raise ValueError(f"level: expected a number >= 0, got {level!r}")
+        level = positive_number(level, "level", allow_zero=True)
         _check_seed(seed)
         if not (
             isinstance(first_step, (int, np.integer)) and not isinstance(first_step, bool) and first_step >= 0
         ):
             raise ValueError(f"first_step: expected an integer >= 0, got {first_step!r}")
         self.first_step = int(first_step)
-        self.size = size
+        self.size = int(size)
         self.dt = float(dt)
         self.kind = kind
         self.level = float(level)
         self._seed_index = self.DeclareNumericParameter(BasicVector([float(seed)]))
-        self.DeclareVectorInputPort("state", size)
-        self.DeclareVectorOutputPort("observation", size, weak_method(self._calc_observation))
+        self.DeclareVectorInputPort("state", self.size)
+        self.DeclareVectorOutputPort("observation", self.size, weak_method(self._calc_observation))
 
     def sample_index(self, time: float) -> int:
         """The sample k whose period holds ``time`` (s)."""
@@ -106,5 +105,5 @@ class ObservationNoise(LeafSystem):
 
 
 def _check_seed(seed) -> None:
-    if not (isinstance(seed, (int, np.integer)) and not isinstance(seed, bool) and 0 <= seed < 2**52):
+    if not (isinstance(seed, (int, np.integer)) and not isinstance(seed, bool) and 0 <= seed < SEED_LIMIT):
         raise ValueError(f"seed: expected an integer in [0, 2**52), got {seed!r}")

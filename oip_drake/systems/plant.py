@@ -12,15 +12,14 @@ import numpy as np
 from pydrake.systems.framework import BasicVector_, LeafSystem_, System
 from pydrake.systems.scalar_conversion import TemplateSystem
 
-from oip_drake.model import ControlModel
+from oip_drake.model import ControlModel, check_model
 from oip_drake.systems.lifetime import weak_method
+from oip_drake.validation import positive_number
 
 
 def _check_plant_arguments(model, dt, initial_state) -> np.ndarray:
-    if not isinstance(model, ControlModel):
-        raise TypeError(f"model: expected a ControlModel, got {type(model).__name__}")
-    if not (isinstance(dt, (int, float)) and not isinstance(dt, bool) and np.isfinite(dt) and dt > 0):
-        raise ValueError(f"dt: expected a positive number, got {dt!r}")
+    dt = positive_number(dt, "dt")
+    check_model(model, dt)
     x0 = model.default_initial_state() if initial_state is None else np.array(initial_state, dtype=float)
     if x0.shape != (model.state_size,) or not np.all(np.isfinite(x0)):
         raise ValueError(f"initial_state: expected {model.state_size} finite numbers, got {initial_state!r}")
@@ -112,6 +111,8 @@ def ModelPlant_(T):
             x = np.asarray(x)
             if x.shape != (self.model.state_size,):
                 raise ValueError(f"x: expected {self.model.state_size} numbers, got shape {x.shape}")
+            if x.dtype != object and not np.all(np.isfinite(x)):
+                raise ValueError(f"x: expected finite numbers, got {x.tolist()}")
             context.get_mutable_discrete_state(self._state_index).SetFromVector(x)
 
     return Impl
@@ -127,6 +128,8 @@ def _checked_parameters(model: ControlModel, p) -> np.ndarray:
         raise ValueError(
             f"p: expected {size} numbers (the dynamics block of {model.name}), got shape {p.shape}"
         )
+    if p.dtype != object and not np.all(np.isfinite(p)):
+        raise ValueError(f"p: expected finite numbers, got {p.tolist()}")
     return p
 
 
@@ -135,13 +138,30 @@ def make_plant(model: ControlModel, dt: float, initial_state=None, dynamics_para
     a Drake system, that system discretised by Drake (see ``DrakeSystemModel.make_plant``).
 
     Its input port is named ``model.input_port_name``, its state output
-    :func:`plant_state_port_name`. ``initial_state`` and ``dynamics_parameters`` are its
-    defaults (None: the model's start state and the dynamics block of its default theta).
+    :func:`plant_state_port_name`. For a :class:`ModelPlant`, ``initial_state`` and
+    ``dynamics_parameters`` are its defaults (None: the model's start state and the dynamics
+    block of its default theta). A Drake system's copy keeps that system's own defaults, so for
+    such a model both must be None (ValueError otherwise): set a run's start state and
+    parameters in its Context with :func:`set_plant_state` and :func:`set_plant_parameters`
+    (see :func:`plant_takes_defaults`).
     """
-    maker = getattr(model, "make_plant", None)
-    if maker is not None:
-        return maker(dt, initial_state, dynamics_parameters)
-    return ModelPlant(model, dt, initial_state, dynamics_parameters)
+    if plant_takes_defaults(model):
+        return ModelPlant(model, dt, initial_state, dynamics_parameters)
+    for name, value in (("initial_state", initial_state), ("dynamics_parameters", dynamics_parameters)):
+        if value is not None:
+            raise ValueError(
+                f"{name}: the plant of model {model.name!r} is a copy of its Drake system, which keeps "
+                "the system's own defaults; set a run's value in the plant's Context with "
+                "oip_drake.systems.set_plant_state / set_plant_parameters"
+            )
+    return model.make_plant(dt)
+
+
+def plant_takes_defaults(model: ControlModel) -> bool:
+    """Whether :func:`make_plant` takes a start state and dynamics parameters as the plant's
+    defaults: True for a :class:`ModelPlant`, False for a model that brings its own plant (a
+    model adapted from a Drake system)."""
+    return getattr(model, "make_plant", None) is None
 
 
 def plant_state_port_name(model: ControlModel) -> str:
