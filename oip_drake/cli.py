@@ -144,10 +144,12 @@ def _simulate(
         written.append(_write_meshcat(results, meshcat_html, simulated=True))
         results.predicted_trajectories = {k: results.predicted_trajectories[k] for k in kept}
     written.insert(0, results.write_json(out_dir / "results.json"))
-    if plots:
-        from oip_drake.plotting import save_figures
+    from oip_drake.plotting import SIMULATION_FIGURES, remove_stale_figures, save_figures
 
+    if plots:
         written += save_figures(results.to_json_dict(), out_dir)
+    else:
+        remove_stale_figures(out_dir, SIMULATION_FIGURES)
     final = results.goal_error[-1]
     seconds = results.update_seconds[1:]
     skipped = sum(status.startswith("skipped") for status in results.status)

@@ -263,15 +263,32 @@ def plot_top_view(results: Mapping[str, Any], path: str | Path) -> Path:
     return Path(path)
 
 
+#: The figures of a simulation's output folder (:func:`save_figures`).
+SIMULATION_FIGURES = ("goal_error.png", "top_view.png")
+#: The figures of a replay's output folder (:func:`save_replay_figures`).
+REPLAY_FIGURES = ("replay_top_view.png", "replay_predictions.png", "replay_distance.png")
+
+
 def save_figures(results: Mapping[str, Any], out_dir: str | Path) -> list[Path]:
-    """Writes ``goal_error.png`` and ``top_view.png`` of ``results`` into ``out_dir`` (created if
-    needed); returns their paths."""
+    """Writes :data:`SIMULATION_FIGURES` (``goal_error.png``, ``top_view.png``) of ``results``
+    into ``out_dir`` (created if needed); returns their paths."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    return [
-        plot_goal_error(results, out_dir / "goal_error.png"),
-        plot_top_view(results, out_dir / "top_view.png"),
-    ]
+    goal_error, top_view = SIMULATION_FIGURES
+    return [plot_goal_error(results, out_dir / goal_error), plot_top_view(results, out_dir / top_view)]
+
+
+def remove_stale_figures(out_dir: str | Path, names: Sequence[str]) -> list[Path]:
+    """Removes the figures ``names`` from ``out_dir`` where an earlier run left them: a run
+    without plots replaces ``results.json``, so they no longer show its results. Returns the
+    paths removed."""
+    removed = []
+    for name in names:
+        path = Path(out_dir) / name
+        if path.is_file():
+            path.unlink()
+            removed.append(path)
+    return removed
 
 
 # --- replay of a recording ------------------------------------------------------------------------
@@ -408,14 +425,16 @@ def plot_replay_distance(results: Mapping[str, Any], path: str | Path) -> Path:
 
 
 def save_replay_figures(results: Mapping[str, Any], out_dir: str | Path) -> list[Path]:
-    """Writes ``replay_top_view.png``, ``replay_predictions.png`` and ``replay_distance.png`` of
-    ``results`` (``ReplayResults.to_json_dict()``) into ``out_dir``; returns their paths."""
+    """Writes :data:`REPLAY_FIGURES` (``replay_top_view.png``, ``replay_predictions.png``,
+    ``replay_distance.png``) of ``results`` (``ReplayResults.to_json_dict()``) into ``out_dir``;
+    returns their paths."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    top_view, predictions, distance = REPLAY_FIGURES
     return [
-        plot_replay_top_view(results, out_dir / "replay_top_view.png"),
-        plot_replay_predictions(results, out_dir / "replay_predictions.png"),
-        plot_replay_distance(results, out_dir / "replay_distance.png"),
+        plot_replay_top_view(results, out_dir / top_view),
+        plot_replay_predictions(results, out_dir / predictions),
+        plot_replay_distance(results, out_dir / distance),
     ]
 
 

@@ -287,17 +287,20 @@ class ReplayResults:
         return result
 
     def write(self, out_dir: str | os.PathLike, plots: bool = True) -> list[Path]:
-        """Writes ``results.json`` and (``plots``) the replay figures into ``out_dir``."""
+        """Writes ``results.json`` and (``plots``) the replay figures into ``out_dir``; without
+        ``plots``, figures an earlier replay left there are removed (they show other results)."""
         out_dir = Path(out_dir)
         out_dir.mkdir(parents=True, exist_ok=True)
         data = self.to_json_dict()
         path = out_dir / "results.json"
         path.write_text(json.dumps(data, allow_nan=False))
         written = [path]
-        if plots:
-            from oip_drake.plotting import save_replay_figures
+        from oip_drake.plotting import REPLAY_FIGURES, remove_stale_figures, save_replay_figures
 
+        if plots:
             written += save_replay_figures(data, out_dir)
+        else:
+            remove_stale_figures(out_dir, REPLAY_FIGURES)
         return written
 
 

@@ -135,12 +135,19 @@ def test_the_demo_writes_the_noisy_and_the_exact_run(tmp_path, capsys):
     assert "with noisy observations in" in capsys.readouterr().err
 
 
-def test_simulate_start_state_option_overrides_the_scenario(tmp_path):
+def test_simulate_start_state_option_overrides_the_scenario(tmp_path, capsys):
+    """Also: without plots, figures an earlier run left are removed (they showed other results),
+    other files are kept; stderr says how many updates were skipped."""
+    (tmp_path / "goal_error.png").write_bytes(b"an earlier run's figure")
+    (tmp_path / "notes.txt").write_text("the user's")
     assert (
         main(["simulate", "r2-noisy", "--start-state", "observed", "--no-plots", "--out", str(tmp_path)]) == 0
     )
     results = json.loads((tmp_path / "results.json").read_text())
     assert results["scenario"]["start_state"] == "observed"
+    assert not (tmp_path / "goal_error.png").exists() and (tmp_path / "notes.txt").exists()
+    skipped = sum(status.startswith("skipped") for status in results["status"])
+    assert f"; {skipped} of 99 updates skipped" in capsys.readouterr().err
 
 
 def _stat_fields(pid: int) -> list[str] | None:

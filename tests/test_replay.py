@@ -83,17 +83,21 @@ def test_simulated_recording_replays_to_the_known_goal_measuring_planar_position
 def test_replay_with_the_observed_start_state_through_the_cli(tmp_path):
     """--start-state observed reaches the replay's estimator: a 5 mm x, y log of the ground robot
     ends closer to its goal than with the default estimated start state (measured: 0.0057
-    against 0.037 m), and results.json records the start state and the relative floor."""
+    against 0.037 m), and results.json records the start state and the relative floor; with
+    --no-plots, a figure an earlier replay left in the folder is removed."""
     path = make_recording(tmp_path / "walk.csv", "ground-robot", ROBOT_GOAL)
     finals = {}
     for start_state in ("estimated", "observed"):
         out = tmp_path / start_state
+        out.mkdir()
+        (out / "replay_top_view.png").write_bytes(b"an earlier replay's figure")
         arguments = ["replay", str(path), "--model", "ground-robot", "--true-goal", "1,-4", "--out", str(out),
                      "--start-state", start_state, "--no-plots"]  # fmt: skip
         assert cli.main(arguments) == 0
         data = json.loads((out / "results.json").read_text())
         assert data["start_state"] == start_state and data["filter"]["relative_floor"] == 0.03
         finals[start_state] = data["final"]["goal_distance"]
+        assert not (out / "replay_top_view.png").exists()  # --no-plots: it showed other results
     assert finals["observed"] < 0.5 * finals["estimated"] < 0.05
 
 
