@@ -72,7 +72,8 @@ def test_calibrated_threshold_holds_its_false_alarm_rate_on_fresh_draws(dof, rat
         if detected:
             alarms += 1
     measured = alarms / len(values)
-    assert 0.4 * rate < measured < 1.5 * rate, measured
+    # Measured 0.90-1.02 times the rate; with 200-400 expected alarms one standard deviation is 5-7 %.
+    assert 0.75 * rate < measured < 1.25 * rate, measured
 
 
 def test_calibration_is_deterministic_and_a_lower_rate_needs_a_higher_threshold():

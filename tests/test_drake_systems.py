@@ -372,3 +372,26 @@ def test_a_discrete_system_refuses_another_period_by_the_name_dt():
     ):
         model.make_plant(0.05)
     model.make_plant(0.1)
+
+
+def test_pdp_of_an_adapted_multibody_plant_matches_finite_differences():
+    """PDP's dx/dtheta on the two-link arm (a MultibodyPlant's manipulator equations: mass matrix,
+    Coriolis and gravity terms) against central differences of re-solved OCPs."""
+    from test_pdp import TIGHT, _finite_difference_sensitivity
+
+    from oip_drake.ocp import NewtonOCPSolver
+    from oip_drake.pdp import solution_sensitivity
+
+    model = arm_model()
+    solver = NewtonOCPSolver(model, 0.05, TIGHT)
+    theta = model.theta_with_goal(model.default_theta(), [0.9, -0.6])
+    x0 = model.default_initial_state()
+    base = solver.solve(theta, x0, 20)
+    assert base.converged
+    pdp = solution_sensitivity(solver.derivatives, base, theta).state
+    fd = _finite_difference_sensitivity(solver, theta, x0, 20, base)
+    norms = np.linalg.norm(pdp.reshape(-1, theta.shape[0]), axis=0)
+    assert np.all(norms > 1e-6 * norms.max()), norms
+    for j in range(theta.shape[0]):
+        error = np.linalg.norm(fd[..., j] - pdp[..., j]) / norms[j]
+        assert error <= 1e-5, (model.parameter_layout.labels[j], error)

@@ -22,7 +22,7 @@ def meshcat():
 
     try:
         viewer = start_meshcat()
-    except Exception as error:  # no free port or no network stack: this feature cannot run here
+    except (RuntimeError, OSError) as error:  # Drake's "failed to open a websocket port", no network
         pytest.skip(f"Meshcat cannot start: {error}")
     assert "localhost" in viewer.web_url()
     return viewer

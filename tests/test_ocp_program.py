@@ -104,7 +104,9 @@ def test_ipopt_agrees_with_newton(name):
     )
     ipopt_solution = MathematicalProgramOCPSolver(model, DT, solver="ipopt").solve(theta, x0, HORIZON)
     assert ipopt_solution.converged, ipopt_solution.message
-    assert np.max(np.abs(ipopt_solution.controls - newton_solution.controls)) <= 1e-5
+    assert (
+        np.max(np.abs(ipopt_solution.controls - newton_solution.controls)) <= 2e-8
+    )  # measured 7.6e-9 (quadrotor), 8.7e-11 (point mass)
 
 
 def test_added_constraint_is_respected():

@@ -23,10 +23,19 @@ def _finite_difference_sensitivity(solver, theta, x0, horizon, base):
     return np.stack(columns, axis=-1)  # (N + 1, n, s)
 
 
-@pytest.mark.parametrize("name, goal_position", [("quadrotor", (2.0, 10.0, 1.0)), ("point-mass", None)])
-def test_pdp_matches_finite_differences(name, goal_position):
+@pytest.mark.parametrize(
+    "name, goal_position, dt",
+    [
+        ("quadrotor", (2.0, 10.0, 1.0), 0.15),
+        ("point-mass", None, 0.15),
+        ("ground-robot", (1.0, -2.0), 0.1),
+        ("quadrotor-hardware", (1.0, 0.5, 1.2), 0.1),
+        ("drake-acrobot", (0.8, -0.4), 0.05),  # Drake's own equations, Coriolis terms included
+    ],
+)
+def test_pdp_matches_finite_differences(name, goal_position, dt):
     model = get_model(name)
-    solver = NewtonOCPSolver(model, 0.15, TIGHT)
+    solver = NewtonOCPSolver(model, dt, TIGHT)
     theta = model.default_theta()
     if goal_position is not None:
         theta[model.parameter_layout.goal_slice] = model.goal_from_position(goal_position)
@@ -140,3 +149,45 @@ def test_initial_state_sensitivity_matches_finite_differences(quadrotor):
         fd = (x_plus - x_minus) / (2 * h)
         error = np.abs(fd - Phi[:, :, j]).max() / max(1.0, np.abs(Phi[:, :, j]).max())
         assert error <= 1e-6, (j, error)
+
+
+@pytest.mark.parametrize("name", ["quadrotor", "point-mass"])
+def test_the_warm_start_predictor_is_the_tail_solution_to_first_order(name):
+    """predicted_solution (the estimator's warm start) against tight re-solves of the tail
+    problem with theta and the start state changed by h: its error is second order in h (it
+    falls about 4x when h halves) and a small fraction of the change it predicts; a predictor
+    with the wrong sign or without the correction fails both."""
+    from oip_drake.pdp import predicted_solution
+
+    model = get_model(name)
+    solver = NewtonOCPSolver(model, 0.15, TIGHT)
+    theta = model.default_theta()
+    if name == "quadrotor":
+        theta[model.parameter_layout.goal_slice] = model.goal_from_position((2.0, 10.0, 1.0))
+    x0 = model.default_initial_state()
+    horizon, offset = 20, 2
+    base = solver.solve(theta, x0, horizon, parameter_sensitivity=True)
+    assert base.converged and base.solution_pass is not None
+    rng = np.random.default_rng(3)
+    direction = np.zeros_like(theta)
+    goal = model.parameter_layout.goal_slice
+    direction[goal] = rng.normal(size=goal.stop - goal.start)
+    direction[0] = 0.1 * theta[0]  # a dynamics parameter too
+    start_direction = np.zeros(model.state_size)
+    start_direction[list(model.position_state_indices)] = rng.normal(size=len(model.position_state_indices))
+    errors, changes = [], []
+    for h in (1e-3, 5e-4):
+        new_theta, new_start = theta + h * direction, base.states[offset] + h * start_direction
+        predicted = predicted_solution(
+            base.solution_pass, base.states, base.controls, base.costates, offset, new_theta, new_start
+        )
+        exact = solver.solve(new_theta, new_start, horizon - offset, initial_controls=base.controls[offset:])
+        assert exact.converged
+        truth = (exact.states, exact.controls, exact.costates)
+        old = (base.states[offset:], base.controls[offset:], base.costates[offset:])
+        errors.append([np.abs(p - t).max() for p, t in zip(predicted, truth, strict=True)])
+        changes.append([np.abs(t - o).max() for t, o in zip(truth, old, strict=True)])
+    errors, changes = np.array(errors), np.array(changes)
+    assert np.all(errors[0] < 1e-2 * changes[0]), (errors, changes)  # states, controls, costates
+    ratio = errors[0] / errors[1]
+    assert np.all((ratio > 3.0) & (ratio < 5.0)), ratio

@@ -148,25 +148,36 @@ def test_identity_selection_equals_the_full_state_filter(quadrotor, r2_states):
 
 
 def test_position_measurement_uses_the_selected_rows_of_the_sensitivity(quadrotor, r2_states):
-    """One update measured by position equals the EKF with C = S dx/dtheta computed here."""
+    """One update measured by position (observed start state, full horizon) equals the EKF with
+    C = S dx/dtheta computed here, at a step whose innovation is not zero (at step 1 the
+    position does not depend on theta); the rows of the velocities instead give another theta."""
     from oip_drake.ekf import kalman_update
     from oip_drake.pdp import solution_sensitivity
 
     indices = measurement_indices(quadrotor, "position")
-    estimator = make(quadrotor, measurement="position")
+    estimator = make(quadrotor, memory=None, measurement="position", start_state="observed")
     state = estimator.initial_state()
-    state, _ = estimator.advance(state, r2_states[0, :3])
-    new_state, report = estimator.advance(state, r2_states[1, :3])
-    start = estimator.observed_start_state(state, new_state.observations, 0, 1)
+    step = 5
+    for k in range(step):
+        state, _ = estimator.advance(state, r2_states[k, :3])
+    new_state, report = estimator.advance(state, r2_states[step, :3])
+    assert report.status == "updated"
+    start = estimator.observed_start_state(state, new_state.observations, 0, step)
     solution = estimator.solver.solve(state.theta, start, 100)
-    sensitivity = solution_sensitivity(estimator.solver.derivatives, solution, state.theta, stop_index=1)
-    S = selection_matrix(indices, 13)
+    sensitivity = solution_sensitivity(estimator.solver.derivatives, solution, state.theta, stop_index=step)
     settings = estimator.filter_settings
-    expected = kalman_update(
-        state.theta, state.covariance, S @ sensitivity.state[1],
-        r2_states[1, :3] - S @ solution.states[1], settings.measurement_covariance,
-    )  # fmt: skip
-    np.testing.assert_allclose(report.theta, expected.theta, rtol=1e-8, atol=1e-12)
+
+    def filtered(rows):
+        S = selection_matrix(rows, 13)
+        return kalman_update(
+            state.theta, state.covariance, S @ sensitivity.state[step],
+            r2_states[step, :3] - S @ solution.states[step], settings.measurement_covariance,
+        ).theta  # fmt: skip
+
+    expected = filtered(indices)
+    assert np.abs(expected - state.theta).max() > 1e-3  # an informative update
+    np.testing.assert_allclose(report.theta, expected, rtol=1e-8, atol=1e-12)
+    assert np.abs(filtered([3, 4, 5]) - expected).max() > 1e-3
     assert settings.measurement_covariance.shape == (3, 3)
 
 
@@ -221,7 +232,9 @@ def spread_guess(model, seed, spread=0.25):
 @pytest.mark.parametrize("memory", [None, 10], ids=["r3-ocil", "r4-shifting"])
 def test_stress_random_guesses_never_produce_nan(quadrotor, r3_states, memory):
     """20 seeds of R3 / R4 with +-25 % non-goal guesses: no NaN anywhere (the reference code's
-    OCIL diverged to NaN on one of five seeds). The count of err13 > 10 at the end is printed."""
+    OCIL diverged to NaN on one of five seeds) and, as docs/reliability.md reports, no skipped
+    update; the final err13 (measured medians 5.93 and 0.0113, err13 > 10 in 1 and 0 runs) is
+    bounded with some room, and printed."""
     final_errors, skipped = [], []
     for seed in range(20):
         reports = feed(
@@ -236,6 +249,11 @@ def test_stress_random_guesses_never_produce_nan(quadrotor, r3_states, memory):
     print(f"memory={memory}: err13 > 10 at the end in {(final_errors > 10).sum()} of 20 seeds; "
           f"median final err13 {np.median(final_errors):.3g}; skipped updates per run {skipped}")  # fmt: skip
     assert np.isfinite(final_errors).all()
+    assert skipped == [0] * 20, skipped
+    if memory is None:
+        assert np.median(final_errors) < 10.0 and (final_errors > 10).sum() <= 2
+    else:
+        assert np.median(final_errors) < 0.05 and (final_errors > 10).sum() == 0
 
 
 # --- numerical failure --------------------------------------------------------------------------

@@ -214,7 +214,8 @@ def test_scenarios_with_the_hardware_models(name, goal):
     results = simulate(scenario)
     assert results.goal_estimate.shape == (40, len(goal))
     assert np.isfinite(results.goal_position_error[-1])
-    assert results.goal_position_error[-1] < results.goal_position_error[1]
+    # Measured: quadrotor-hardware 5.0 -> 0.070, ground-robot 16.5 -> 0.0066 (m^2).
+    assert results.goal_position_error[-1] < 0.05 * results.goal_position_error[1]
 
 
 def test_r2_measured_by_position_only_converges_on_each_goal():

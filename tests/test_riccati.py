@@ -62,7 +62,11 @@ def dense_solution(parts, initial):
     z = np.linalg.solve(K, rhs)
     states = np.array([z[i : i + n] for i in index_x])
     controls = np.array([z[i : i + m] for i in index_u])
-    return states, controls
+    # The multipliers of x_0 = initial and of x_{k+1} = F x_k + G u_k + f_k (rows -I, F, G): the
+    # latter are the costates lambda_{k+1}, the former -lambda_0.
+    multipliers = z[size:].reshape(horizon + 1, n)
+    costates = np.concatenate([-multipliers[:1], multipliers[1:]])
+    return states, controls, costates
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
@@ -80,10 +84,14 @@ def test_every_column_matches_the_dense_kkt_solution(seed):
             F, G, H_xx, H_xu, H_uu, linear_x[:, :, column], linear_u[:, :, column],
             forcing[:, :, column], final_hessian, final_linear[:, column],
         )  # fmt: skip
-        states, controls = dense_solution(single, initial[:, column])
+        states, controls, costates = dense_solution(single, initial[:, column])
         np.testing.assert_allclose(X[:, :, column], states, rtol=1e-9, atol=1e-10)
         np.testing.assert_allclose(U[:, :, column], controls, rtol=1e-9, atol=1e-10)
-    # At the solution, each column's value gradient at stage 0 is the costate of x_0.
+        # Along the solution, each column's value gradient S_k x_k + L_k is the costate lambda_k
+        # (the KKT multiplier of the dynamics), at every stage k = 0 .. N.
+        gradients = np.einsum("kij,kj->ki", policy.values[:, :, :n], X[:, :, column])
+        gradients += policy.values[:, :, n + column]
+        np.testing.assert_allclose(gradients, costates, rtol=1e-9, atol=1e-10)
     assert policy.values.shape == (problem.sizes[0] + 1, n, n + c)
 
 

@@ -19,7 +19,9 @@ def run(model, observations, horizon, start_state, settings=None, convention="pa
 
 
 @pytest.mark.parametrize("scenario", ["R2", "R4"])
-def test_noise_free_runs_end_within_twice_the_observed_start(quadrotor, r2_states, r3_states, scenario):
+def test_noise_free_runs_end_ten_times_closer_than_the_observed_start(
+    quadrotor, r2_states, r3_states, scenario
+):
     states, horizon, schedule = (
         (r2_states, 100, R2_SCHEDULE) if scenario == "R2" else (r3_states, 120, R3_SCHEDULE)
     )
@@ -27,8 +29,13 @@ def test_noise_free_runs_end_within_twice_the_observed_start(quadrotor, r2_state
     reports = run(quadrotor, states, horizon, "estimated")
     estimated = goal_errors(quadrotor, reports, schedule)[0]
     assert all(r.status == "updated" for r in reports[1:])
-    # Measured: R2 0.0032 against 0.068, R4 0.011 against 0.20.
-    assert estimated[-1] <= 2.0 * observed[-1], (estimated[-1], observed[-1])
+    # Measured: R2 0.0032 against 0.068, R4 0.011 against 0.20. The issue asked for 2x; the docs
+    # claim an order of magnitude better, which this checks.
+    assert estimated[-1] <= 0.1 * observed[-1], (estimated[-1], observed[-1])
+    # The warm start (the first-order predictor) makes about one Newton iteration per update on
+    # clean data (measured 1.11 on R2, 1.14 on R4; 2.46 with the predictor's sign flipped).
+    iterations = np.mean([r.solver_iterations for r in reports[2:]])
+    assert iterations <= 1.3, iterations
 
 
 def test_noisy_observations_find_the_goal_only_with_the_estimated_start(quadrotor, r2_states):
@@ -47,9 +54,11 @@ def test_noisy_observations_find_the_goal_only_with_the_estimated_start(quadroto
     assert err_observed[-1] > 3 * err_estimated[-1]
     last = estimated[-1]
     assert abs(np.linalg.norm(last.start_state[6:10]) - 1.0) < 1e-12
-    # The filtered current state is closer to the truth than the observation's noise.
+    # The filtered current position is closer to the truth than the observed one, step by step
+    # (measured medians 0.0649 against 0.0715 m).
     errors = [np.linalg.norm(r.state_estimate[:3] - r2_states[r.step, :3]) for r in estimated[30:]]
-    assert np.median(errors) < 0.05 * np.sqrt(3), np.median(errors)
+    raw = [np.linalg.norm(noisy[r.step, :3] - r2_states[r.step, :3]) for r in estimated[30:]]
+    assert np.median(errors) < 0.95 * np.median(raw), (np.median(errors), np.median(raw))
     assert last.state_covariance.shape == (13, 13)
     assert np.linalg.eigvalsh(last.state_covariance).min() > -1e-12
 
@@ -156,6 +165,19 @@ def test_re_anchoring_moves_xi_towards_the_observation_and_holds_theta_and_its_c
     before, after = (np.linalg.norm(x[:3] - r2_states[10, :3]) for x in (start, new_start))
     assert after < 0.9 * before, (before, after)
     assert np.trace(new_covariance[s:, s:]) < np.trace(covariance[s:, s:])
+    # The closed form, written out: the Kalman update of xi alone (every entry measured, noise
+    # reanchor_inflation R_start), theta held with its cross-covariance carried along, then the
+    # projection onto the unit quaternion and its derivative.
+    P_xx, P_tx = covariance[s:, s:], covariance[:s, s:]
+    noise = settings.reanchor_inflation * estimator.filter_settings.start_noise_covariance
+    gain = P_xx @ np.linalg.inv(P_xx + noise)
+    xi = start + gain @ (r2_states[10] - start)
+    J = quadrotor.normalised_state_jacobian(xi)
+    np.testing.assert_allclose(new_start, quadrotor.normalised_state(xi), rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(new_covariance[s:, s:], J @ (P_xx - gain @ P_xx) @ J.T, rtol=1e-9, atol=1e-15)
+    np.testing.assert_allclose(
+        new_covariance[:s, s:], P_tx @ (np.eye(n) - gain).T @ J.T, rtol=1e-9, atol=1e-15
+    )
     with pytest.raises(ValueError, match="held"):
         from oip_drake.ekf import kalman_update
 
@@ -205,12 +227,14 @@ def test_the_start_state_covariance_carries_no_variance_off_the_unit_quaternion(
     assert checked >= 29
 
 
-def _batch_posterior_check(memory, skipped, gate=False):
+def _batch_posterior_check(memory, skipped, gate=False, process=0.0):
     """The linear-Gaussian point mass with only the goal and xi unknown, Q_xi = 0 and no
-    re-anchoring: the estimator's goal, its variance and its state estimate equal the batch
-    Kalman posterior over the observations it used (finite-difference Jacobians of the exact OCP
-    solution map, which is affine here). ``skipped`` observations are NaN, or outliers the
-    innovation gate rejects (``gate``)."""
+    re-anchoring: the estimator's goal, its covariance, its state estimate and that estimate's
+    covariance equal the batch Kalman posterior over the observations it used (finite-difference
+    Jacobians of the exact OCP solution map, which is affine here). ``skipped`` observations are
+    NaN, or outliers the innovation gate rejects (``gate``). With ``process`` > 0 the goal is a
+    random walk (Q = process I on its entries): then the reference is the sequential Kalman
+    filter of that model, written out here."""
     from oip_drake.models import get_model
     from oip_drake.ocp import NewtonOCPSolver, NewtonOptions
 
@@ -234,9 +258,12 @@ def _batch_posterior_check(memory, skipped, gate=False):
     R = sigma**2 * np.eye(n)
     P0 = np.zeros((s, s))
     P0[goal, goal] = np.diag([4.0, 4.0, 1.0, 1.0])
+    Q = np.zeros((s, s))
+    Q[goal, goal] = process * np.eye(4)
     settings = FilterSettings(
         initial_covariance=P0, measurement_covariance=R, start_process_covariance=np.zeros((n, n)),
         reanchor_inflation=None, relative_floor=0.0, start_hypothesis_steps=0,
+        process_covariance=Q if process else None,
     )  # fmt: skip
     estimator = ShiftingHorizonEstimator(
         model, dt=dt, horizon=T, memory=memory, initial_theta=guess, filter_settings=settings,
@@ -255,24 +282,42 @@ def _batch_posterior_check(memory, skipped, gate=False):
     base = trajectory(prior)
     jacobian = np.stack([(trajectory(prior + 1e-3 * e) - base) / 1e-3 for e in np.eye(8)], axis=2)
     used = [t for t in range(1, T) if t not in skipped]
-    H = np.concatenate([jacobian[t] for t in used])
-    residual = np.concatenate([observations[t] - base[t] for t in used])
-    S = H @ prior_covariance @ H.T + np.kron(np.eye(len(used)), R)
-    gain = prior_covariance @ H.T @ np.linalg.inv(S)
-    posterior = prior + gain @ residual
-    posterior_covariance = prior_covariance - gain @ H @ prior_covariance
+    if process:
+        posterior, posterior_covariance = prior.copy(), prior_covariance.copy()
+        for t in used:
+            posterior_covariance[:4, :4] += Q[goal, goal]
+            H = jacobian[t]
+            S = H @ posterior_covariance @ H.T + R
+            gain = posterior_covariance @ H.T @ np.linalg.inv(S)
+            posterior = posterior + gain @ (observations[t] - base[t] - H @ (posterior - prior))
+            posterior_covariance = posterior_covariance - gain @ H @ posterior_covariance
+    else:
+        H = np.concatenate([jacobian[t] for t in used])
+        residual = np.concatenate([observations[t] - base[t] for t in used])
+        S = H @ prior_covariance @ H.T + np.kron(np.eye(len(used)), R)
+        gain = prior_covariance @ H.T @ np.linalg.inv(S)
+        posterior = prior + gain @ residual
+        posterior_covariance = prior_covariance - gain @ H @ prior_covariance
     last = reports[-1]
     np.testing.assert_allclose(last.theta[goal], posterior[:4], atol=1e-8)
+    scale = np.abs(posterior_covariance[:4, :4]).max()
     np.testing.assert_allclose(
-        np.diag(last.covariance[goal, goal]), np.diag(posterior_covariance[:4, :4]), rtol=1e-6
+        last.covariance[goal, goal], posterior_covariance[:4, :4], rtol=1e-6, atol=1e-9 * scale
     )
     state = base[T - 1] + jacobian[T - 1] @ (posterior - prior)
     np.testing.assert_allclose(last.state_estimate, state, atol=1e-8)
+    state_covariance = jacobian[T - 1] @ posterior_covariance @ jacobian[T - 1].T
+    np.testing.assert_allclose(last.state_covariance, state_covariance, rtol=1e-6, atol=1e-9 * scale)
 
 
 @pytest.mark.parametrize("memory", [None, 4])
 def test_the_joint_filter_is_the_batch_posterior_on_a_linear_gaussian_agent(memory):
     _batch_posterior_check(memory, [])
+
+
+def test_the_joint_filter_with_process_noise_is_the_sequential_kalman_filter():
+    """Q > 0 (a goal that may drift): the reference is the Kalman filter of the random walk."""
+    _batch_posterior_check(None, [], process=1e-2)
 
 
 @pytest.mark.parametrize(("skipped", "gate"), [([8], False), ([6, 10, 14], False), ([8], True)])
