@@ -365,6 +365,8 @@ class ModelDerivatives:
         self._final = _compile(
             "final", final_inputs, dict(h=final[0], h_x=h_x, h_xx=h_xx, h_xtheta=h_xtheta), "float"
         )
+        # The value alone, for the line search's costs (the derivatives cost 5x more to evaluate).
+        self._final_cost = _compile("final_cost", final_inputs, dict(h=final[0]), "float")
         self._generic_gradients = _compile(
             "generic_gradients", costate_inputs, dict(H_x=H_x, H_u=H_u), "generic"
         )
@@ -411,6 +413,14 @@ class ModelDerivatives:
             n, s = self.state_size, self.parameter_size
             return float("nan"), np.full(n, np.nan), np.full((n, n), np.nan), np.full((n, s), np.nan)
         return float(h), h_x, h_xx, h_xtheta
+
+    def final_cost(self, x: np.ndarray, theta: np.ndarray) -> float:
+        """h at the final state ``x`` (n,) under ``theta``; NaN where Python's float arithmetic
+        raises."""
+        try:
+            return float(self._final_cost(x, theta))
+        except (ArithmeticError, ValueError):
+            return float("nan")
 
     def hamiltonian_gradients(self, x, u, lam, theta):
         """(H_x, H_u) at one stage ``x``, ``u``, ``lam``, ``theta``, for any scalar type (used with

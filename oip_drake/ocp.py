@@ -346,7 +346,7 @@ class NewtonOCPSolver:
         """The cost J of ``states`` (N + 1, n) and ``controls`` (N, m) under ``theta``: the running
         costs of the N stages plus the final cost."""
         running = self.derivatives.running_cost(states[:-1], controls, theta)
-        return float(np.sum(running) + self.derivatives.final(states[-1], theta)[0])
+        return float(np.sum(running) + self.derivatives.final_cost(states[-1], theta))
 
     def gaps(self, theta: np.ndarray, states: np.ndarray, controls: np.ndarray) -> np.ndarray:
         """The dynamics gaps F(x_k, u_k) - x_{k+1} (N, n) of ``states`` (N + 1, n) and ``controls``
@@ -561,10 +561,12 @@ class NewtonOCPSolver:
                 policy = backward_pass(problem, regularisation)
             if policy is not None:
                 if feasible:
-                    slope, curvature = _feasible_model(policy)
+                    expected = _quadratic(*_feasible_model(policy))
                 else:
-                    slope, curvature = _gap_model(problem, policy, first_order, h_x)
-                accepted = self._line_search(theta, iterate, policy, slope, curvature)
+                    expected = _GapModel(
+                        problem, policy, first_order, h_x, exact_full_step=not regularisation
+                    )
+                accepted = self._line_search(theta, iterate, policy, expected)
                 if accepted is not None:
                     trial, step_size = accepted
                     # The new multipliers: the LQ value gradient s_k + S_k dx_k at the new iterate.
@@ -576,10 +578,11 @@ class NewtonOCPSolver:
             if regularisation > cap:
                 return None
 
-    def _line_search(self, theta, iterate: _Iterate, policy: LQPolicy, slope: float, curvature: float):
+    def _line_search(self, theta, iterate: _Iterate, policy: LQPolicy, expected_change):
         """The first step size whose trial the LQ model predicts well enough.
 
-        The model predicts the cost change alpha slope + alpha^2 curvature / 2. Where it predicts
+        ``expected_change(alpha)`` is the model's cost change alpha slope + alpha^2 curvature / 2
+        along the step (:func:`_feasible_model`, :class:`_GapModel`). Where it predicts
         a decrease, the trial must achieve a fraction (Armijo) of it. Where it predicts an
         increase, which happens while gaps are being closed, the trial may raise the cost by at
         most twice the prediction (the feasibility-driven acceptance of FDDP).
@@ -595,7 +598,7 @@ class NewtonOCPSolver:
             if trial is None:
                 continue
             change = trial.cost - cost
-            expected = step_size * slope + 0.5 * step_size**2 * curvature
+            expected = expected_change(step_size)
             if expected < 0:
                 accepted = change <= options.armijo * expected or (
                     -expected <= resolution and change <= resolution
@@ -616,9 +619,11 @@ class NewtonOCPSolver:
         new_gaps = (1.0 - step_size) * iterate.gaps
         gains = policy.gains
         new_states[0] = states[0]
+        closing = step_size != 1.0  # a full step closes the gaps: subtracting zeros changes nothing
         for k in range(horizon):
             new_controls[k] += gains[k].dot(new_states[k] - states[k])
-            new_states[k + 1] = step(new_states[k], new_controls[k], theta) - new_gaps[k]
+            next_state = step(new_states[k], new_controls[k], theta)
+            new_states[k + 1] = next_state - new_gaps[k] if closing else next_state
         if not (np.isfinite(new_states).all() and np.isfinite(new_controls).all()):
             return None
         cost = self.total_cost(theta, new_states, new_controls)
@@ -662,6 +667,51 @@ def _newton_problem(first_order, hessians, gaps, h_x, h_xx, columns):
         final_linear = np.concatenate([final_linear, h_xtheta], axis=1)
     return stage_problem(
         first_order.F, first_order.G, hessians, linear_x, linear_u, forcing, h_xx, final_linear
+    )
+
+
+def _quadratic(slope: float, curvature: float):
+    """The model's change alpha slope + alpha^2 curvature / 2 as a function of alpha."""
+    return lambda step_size: step_size * slope + 0.5 * step_size**2 * curvature
+
+
+class _GapModel:
+    """The LQ model's cost change along a step that also closes gaps, as a function of alpha.
+
+    For the full step (alpha = 1) of an unregularised pass it is the LQ problem's optimal value
+    from dx_0 = 0, which the backward pass's value functions give without a rollout:
+
+        sum_k L_{k+1}' f_k + f_k' S_{k+1} f_k / 2 - k_k' Q_uu,k k_k / 2
+
+    (the value function's constant term, built up stage by stage; equal to slope + curvature / 2
+    of :func:`_gap_model` to rounding, 1.5e-14 relative on R2 and R4). Shorter steps, and a
+    regularised pass (whose policy solves another LQ problem), use the linear rollout of
+    :func:`_gap_model`, made once when first needed.
+    """
+
+    def __init__(self, problem, policy: LQPolicy, first_order, h_x, exact_full_step: bool):
+        self._arguments = (problem, policy, first_order, h_x)
+        self._full_step = _lq_optimal_value(problem, policy) if exact_full_step else None
+        self._slope_curvature = None
+
+    def __call__(self, step_size: float) -> float:
+        if step_size == 1.0 and self._full_step is not None:
+            return self._full_step
+        if self._slope_curvature is None:
+            self._slope_curvature = _gap_model(*self._arguments)
+        slope, curvature = self._slope_curvature
+        return step_size * slope + 0.5 * step_size**2 * curvature
+
+
+def _lq_optimal_value(problem, policy: LQPolicy) -> float:
+    """The optimal value of the Newton column's LQ problem from dx_0 = 0 (see :class:`_GapModel`)."""
+    n = problem.final_hessian.shape[0]
+    S, L = policy.values[1:, :, :n], policy.values[1:, :, n]
+    f, k = problem.forcing[:, :, 0], policy.feedforward[:, :, 0]
+    return float(
+        np.einsum("ki,ki->", L, f)
+        + 0.5 * np.einsum("ki,kij,kj->", f, S, f)
+        - 0.5 * np.einsum("ki,kij,kj->", k, policy.control_hessian, k)
     )
 
 

@@ -114,3 +114,28 @@ def test_stop_index_truncates_the_forward_pass():
     part = forward_pass(problem.dynamics, policy.gains, policy.feedforward, problem.forcing, initial, 2)
     np.testing.assert_array_equal(part[0], full[0][:3])
     np.testing.assert_array_equal(part[1], full[1][:2])
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_the_optimal_value_from_the_value_functions_equals_the_dense_solutions_objective(seed):
+    """The line search's full-step model without a rollout (oip_drake.ocp._lq_optimal_value):
+    sum_k L_{k+1}' f_k + f_k' S_{k+1} f_k / 2 - k_k' Q_uu k_k / 2 is the LQ problem's optimal
+    value from x_0 = 0, here against the objective at the dense KKT solution."""
+    from oip_drake.ocp import _lq_optimal_value
+
+    rng = np.random.default_rng(seed)
+    problem, parts = random_problem(rng, columns=1)
+    policy = backward_pass(problem)
+    F, G, H_xx, H_xu, H_uu, linear_x, linear_u, forcing, final_hessian, final_linear = parts
+    single = (
+        F, G, H_xx, H_xu, H_uu, linear_x[:, :, 0], linear_u[:, :, 0], forcing[:, :, 0], final_hessian,
+        final_linear[:, 0],
+    )  # fmt: skip
+    n = final_hessian.shape[0]
+    states, controls, _ = dense_solution(single, np.zeros(n))
+    objective = final_linear[:, 0] @ states[-1] + 0.5 * states[-1] @ final_hessian @ states[-1]
+    for k in range(G.shape[0]):
+        x, u = states[k], controls[k]
+        objective += 0.5 * (x @ H_xx[k] @ x + 2 * x @ H_xu[k] @ u + u @ H_uu[k] @ u)
+        objective += linear_x[k, :, 0] @ x + linear_u[k, :, 0] @ u
+    assert _lq_optimal_value(problem, policy) == pytest.approx(objective, rel=1e-10, abs=1e-12)
