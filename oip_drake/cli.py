@@ -332,7 +332,7 @@ def _column_map(text: str | None) -> dict | None:
         if channel in columns:
             raise ValueError(f"--columns: channel {channel!r} is given more than once")
         column = column.strip()
-        if column.lstrip("+-").isdigit():
+        if column[1:].isdigit() if column[:1] in "+-" else column.isdigit():
             if int(column) < 0:
                 raise ValueError(f"--columns: {channel}: expected a column number >= 0, got {column}")
             columns[channel] = int(column)

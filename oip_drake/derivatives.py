@@ -365,7 +365,7 @@ class ModelDerivatives:
         self._final = _compile(
             "final", final_inputs, dict(h=final[0], h_x=h_x, h_xx=h_xx, h_xtheta=h_xtheta), "float"
         )
-        # The value alone, for the line search's costs (the derivatives cost 5x more to evaluate).
+        # The value alone, for the line search's costs (with the derivatives it costs 6-10x more).
         self._final_cost = _compile("final_cost", final_inputs, dict(h=final[0]), "float")
         self._generic_gradients = _compile(
             "generic_gradients", costate_inputs, dict(H_x=H_x, H_u=H_u), "generic"

@@ -268,8 +268,8 @@ def _noise_levels(sigma, size: int) -> np.ndarray:
             sigmas = np.array(sigma, dtype=float)
         except (TypeError, ValueError):
             raise ValueError(f"{expected}, got {sigma!r}") from None
-        if sigmas.ndim == 0 and not isinstance(sigma, str):
-            sigmas = np.full(size, float(sigmas))
+        if sigmas.size == 1 and sigmas.ndim <= 1 and not isinstance(sigma, str):
+            sigmas = np.full(size, float(sigmas.reshape(-1)[0]))  # one number, also as [sigma]
         if isinstance(sigma, str) or sigmas.shape != (size,):
             raise ValueError(f"{expected}, got {sigma!r}")
     if not (np.all(np.isfinite(sigmas)) and np.all(sigmas > 0)):

@@ -368,6 +368,7 @@ def replay(
                 f"time), got {available}"
             )
         horizon = available - 1  # the final time at the last step: the agent arrives there
+        check_run_memory(model, horizon)  # a long log, or a slow one resampled at a small dt
     horizon = int(horizon)
     steps = min(available, horizon)
     if steps < 2:

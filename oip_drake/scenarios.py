@@ -496,14 +496,14 @@ class Scenario:
             _set(self, "initial_state", _vector(self.initial_state, "initial_state", (n,)))
         if self.true_theta is not None:
             _set(self, "true_theta", _vector(self.true_theta, "true_theta", (s,)))
-            _check_physical(model, self.true_theta, "true_theta")
+            _check_physical(model, self.true_theta, "true_theta", self.initial_state, self.dt)
         _set(self, "goal_schedule", self._validated_schedule(goal_sizes))
         _set(self, "noise", _part(self.noise, NoiseSpec, "noise"))
         guess = _part(self.initial_guess, InitialGuessSpec, "initial_guess")
         if guess.theta is not None and len(guess.theta) != s:
             raise _fail("initial_guess.theta", f"expected {s} numbers, got {len(guess.theta)}")
         if guess.theta is not None:
-            _check_physical(model, guess.theta, "initial_guess.theta")
+            _check_physical(model, guess.theta, "initial_guess.theta", self.initial_state, self.dt)
         if guess.goal is not None and len(guess.goal) not in goal_sizes:
             raise _fail(
                 "initial_guess.goal",
@@ -788,18 +788,33 @@ def available_memory_bytes() -> int | None:
         return None
 
 
-def _check_physical(model: ControlModel, theta: Sequence[float], path: str) -> None:
-    """Fails unless theta's non-goal entries (physical parameters and cost weights) are > 0, as
-    the estimator's floor assumes (a zero mass or inertia divides the dynamics by zero)."""
+def _check_physical(model: ControlModel, theta: Sequence[float], path: str, x0, dt: float) -> None:
+    """Fails unless theta's non-goal entries (physical parameters and cost weights) are >= 0, as
+    the estimator's floor assumes, and the model's dynamics are finite with them from the start
+    state ``x0`` at the nominal input (a zero mass or inertia divides by zero)."""
     values = np.asarray(theta, dtype=float)
     labels = model.parameter_layout.labels
     for index in np.flatnonzero(model.parameter_layout.non_goal_mask):
-        if not values[index] > 0:
+        if not values[index] >= 0:
             raise _fail(
                 f"{path}[{index}]",
-                f"expected a positive number ({labels[index]}: the physical parameters and weights "
-                f"are > 0), got {values[index]:g}",
+                f"expected a number >= 0 ({labels[index]}: the physical parameters and weights are "
+                f"not negative), got {values[index]:g}",
             )
+    x0 = np.asarray(model.default_initial_state() if x0 is None else x0, dtype=float)
+    try:
+        with np.errstate(all="ignore"):
+            step = np.asarray(
+                model.discrete_dynamics(x0, model.nominal_input(values), values, dt), dtype=float
+            )
+    except (ArithmeticError, ValueError):
+        step = np.array([np.nan])
+    if not np.all(np.isfinite(step)):
+        raise _fail(
+            path,
+            "the model's dynamics are not finite with these parameters (from the start state, at the "
+            "nominal input): a zero mass or inertia?",
+        )
 
 
 def check_run_memory(model: ControlModel, horizon: int) -> None:

@@ -311,7 +311,11 @@ def test_cli_bad_input_is_one_line_and_a_nonzero_exit(argv, field, capsys):
 
 
 def test_numpy_scalars_are_accepted_where_python_numbers_are():
-    """np.float32 / np.int64 arguments (e.g. read from an array) work like Python numbers."""
+    """np.float32 / np.int64 arguments (e.g. read from an array) work like Python numbers, and
+    one noise level may be given as a list of one."""
+    one = FilterSettings.from_noise(Q, [0.1]).measurement_covariance
+    np.testing.assert_array_equal(one, FilterSettings.from_noise(Q, 0.1).measurement_covariance)
+    FilterSettings.from_noise(Q, np.float32(0.1))
     plant = ModelPlant(Q, np.float32(0.15))
     assert plant.dt == pytest.approx(0.15)
     noise = ObservationNoise(np.int64(13), 0.15, "normal", np.float64(0.1), 0)
@@ -340,3 +344,18 @@ def test_replay_options_are_checked_before_the_run(tmp_path, capsys):
         assert main(argv) == 2, options
         error = capsys.readouterr().err.strip().splitlines()
         assert error[-1].startswith(f"oip-drake replay: error: {message}"), error
+
+
+def test_replay_checks_the_horizon_it_takes_from_the_data_against_memory(tmp_path, monkeypatch):
+    """Without --horizon the horizon is the data's length, e.g. a long log resampled at a small
+    dt: it gets the same memory check (here with 200 kB free)."""
+    from oip_drake import scenarios
+    from oip_drake.replay import ReplaySettings, replay
+
+    csv = tmp_path / "walk.csv"
+    rows = [f"{0.1 * k:.1f},{0.1 * k:.2f},0,0,0,0,0" for k in range(30)]
+    csv.write_text("time,x,y,z,roll,pitch,yaw\n" + "\n".join(rows) + "\n")
+    monkeypatch.setattr(scenarios, "available_memory_bytes", lambda: 200_000)
+    for horizon in (29, None):
+        with pytest.raises(ValueError, match=r"^horizon: 29 steps would need about"):
+            replay(csv, "ground-robot", ReplaySettings(horizon=horizon))

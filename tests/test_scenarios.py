@@ -311,8 +311,8 @@ BAD_INPUTS = [
     ("name", ".hidden", "name: expected a folder name"),
     ("filter.floor", 1e300, "filter.floor: expected a magnitude <= 1e+06"),
     ("noise.seed", 2**70, "noise.seed: expected an integer below 4503599627370496"),
-    ("true_theta", [1.0] * 3 + [0.0] + [1.0] * 20, "true_theta[3]: expected a positive number (mass"),
-    ("true_theta", [-1.0] * 24, "true_theta[0]: expected a positive number (Jx"),
+    ("true_theta", [1.0] * 3 + [0.0] + [1.0] * 20, "true_theta: the model's dynamics are not finite"),
+    ("true_theta", [-1.0] * 24, "true_theta[0]: expected a number >= 0 (Jx"),
     ("initial_guess", {"theta": None}, "initial_guess.theta: expected a list of numbers, got null"),
 ]
 
@@ -599,8 +599,23 @@ def test_r_start_sets_the_start_noise_covariance_and_round_trips():
 
 def test_a_guess_with_a_zero_mass_is_refused_before_the_run():
     """A guess of 0 for a mass divides the first OCP's dynamics by zero (every update was
-    skipped); the loader names the entry. (Not in the schema table: a schema cannot see it.)"""
+    skipped); a zero drag or weight is a valid value. (Not in the schema table: a schema cannot
+    see either.)"""
     data = _valid_dict()
     data["initial_guess"] = {"theta": [1.0] * 3 + [0.0] + [1.0] * 20}
-    with pytest.raises(ScenarioError, match=r"^initial_guess\.theta\[3\]: expected a positive number \(mass"):
+    with pytest.raises(ScenarioError, match=r"^initial_guess\.theta: the model's dynamics are not finite"):
         Scenario.from_dict(data)
+    frictionless = Scenario(
+        model="point-mass", horizon=30, memory=10, goal_schedule=[(0, (3.0, -2.0))],
+        true_theta=(1.0, 0.0, 0.1, 10.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+    )  # fmt: skip
+    assert frictionless.true_theta[1] == 0.0
+
+
+def test_noise_from_a_step_at_or_past_the_horizon_is_refused():
+    data = _valid_dict()
+    data["noise"] = {"kind": "normal", "sigma": 0.1, "first_step": data["horizon"]}
+    with pytest.raises(ScenarioError, match=r"^noise\.first_step: expected a step < horizon"):
+        Scenario.from_dict(data)
+    data["noise"]["sigma"] = 0.0  # no noise: first_step has no effect
+    Scenario.from_dict(data)

@@ -38,7 +38,7 @@ SCHEMA_CANNOT_SEE = {
 }
 #: ... and the loader's messages of rejections a schema cannot see among lists it can: a
 #: physical parameter or weight of theta <= 0 (which entries those are depends on the model).
-SCHEMA_CANNOT_SEE_MESSAGES = ("expected a positive number (",)
+SCHEMA_CANNOT_SEE_MESSAGES = ("expected a number >= 0 (", "the model's dynamics are not finite")
 
 
 def _key(path, value):

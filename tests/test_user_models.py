@@ -123,7 +123,10 @@ def test_goal_helpers_check_sizes():
         model.theta_with_goal(model.default_theta()[:5], np.zeros(4))
 
 
-def test_register_model_checks_its_arguments():
+def test_register_model_checks_its_arguments(monkeypatch):
+    from oip_drake import models
+
+    monkeypatch.setattr(models, "_REGISTRY", dict(models._REGISTRY))  # the registrations below stay here
     with pytest.raises(TypeError, match="factory"):
         register_model("not-callable", 5)
     with pytest.raises(ValueError, match="name"):
