@@ -346,7 +346,32 @@ def _number(value) -> str:
     return "n/a" if value is None else f"{value:.4g}"
 
 
+#: The replay options by the names of the settings they set (an error names the option).
+REPLAY_OPTIONS = {
+    "P0_goal_position": "--P0-goal", "P0": "--P0", "R": "--R", "true_goal": "--true-goal",
+    "initial_goal": "--initial-goal", "horizon": "--horizon", "dt": "--dt", "window": "--window",
+    "measurement": "--measure", "memory": "--memory", "start_hypothesis_steps": "--start-hypothesis-steps",
+    "columns": "--columns",
+}  # fmt: skip
+
+
+def _option_error(error: ValueError, options: dict[str, str]) -> ValueError:
+    """``error`` with its leading setting name (``"P0_goal_position: ..."``) replaced by the
+    command-line option that sets it (``"--P0-goal: ..."``)."""
+    field, separator, rest = str(error).partition(": ")
+    if separator and field in options:
+        return ValueError(f"{options[field]}: {rest}")
+    return error
+
+
 def _replay(arguments) -> Path:
+    try:
+        return _replayed(arguments)
+    except ValueError as error:
+        raise _option_error(error, REPLAY_OPTIONS) from error
+
+
+def _replayed(arguments) -> Path:
     from oip_drake import replay
     from oip_drake.recordings import read_recording
 
@@ -377,8 +402,9 @@ def _replay(arguments) -> Path:
     results = replay.replay(
         recording, arguments.model, settings, every_prediction=bool(arguments.meshcat_html)
     )
-    # The timing of the replayed part, with the gap rule of the resampling (as in results.json).
-    print(f"replayed {arguments.csv}: {results.sampled.timing.summary()}", file=sys.stderr)
+    # The timing of the recording (its --window), with the gap rule of the resampling (as in
+    # results.json); the line below says when the horizon replays only part of it.
+    print(f"replayed {arguments.csv}, recorded: {results.sampled.timing.summary()}", file=sys.stderr)
     if results.cut_by_horizon:
         # Of the steps a default replay runs: all but the last, the final time at the end of the data.
         dt, horizon, data = results.sampled.dt, results.horizon, results.recorded_steps - 1

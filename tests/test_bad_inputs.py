@@ -326,17 +326,18 @@ def test_numpy_scalars_are_accepted_where_python_numbers_are():
 
 def test_replay_options_are_checked_before_the_run(tmp_path, capsys):
     """A horizon too large for memory (it had exhausted the machine's memory) and magnitudes a
-    scenario file refuses are one error line naming the option's field, before anything runs."""
+    scenario file refuses are one error line naming the option, before anything runs."""
     csv = tmp_path / "walk.csv"
     rows = [f"{0.1 * k:.1f},{0.1 * k:.2f},0,0,0,0,0" for k in range(20)]
     csv.write_text("time,x,y,z,roll,pitch,yaw\n" + "\n".join(rows) + "\n")
     cases = [
-        (["--horizon", str(10**9)], "horizon: 1000000000 steps would need about"),
-        (["--initial-goal", "1e300,1"], "initial_goal: expected magnitudes <= 1e+06"),
-        (["--true-goal", "1e300,1"], "true_goal: expected magnitudes <= 1e+06"),
-        (["--P0", "1e300"], "P0: expected a magnitude <= 1e+06"),
-        (["--R", "1e300"], "R: expected a magnitude <= 1e+06"),
-        (["--P0-goal=-1"], "P0_goal_position: expected a number >= 0"),
+        (["--horizon", str(10**9)], "--horizon: 1000000000 steps would need about"),
+        (["--initial-goal", "1e300,1"], "--initial-goal: expected magnitudes <= 1e+06"),
+        (["--true-goal", "1e300,1"], "--true-goal: expected magnitudes <= 1e+06"),
+        (["--P0", "1e300"], "--P0: expected a magnitude <= 1e+06"),
+        (["--R", "1e300"], "--R: expected a magnitude <= 1e+06"),
+        (["--P0-goal=-1"], "--P0-goal: expected a number >= 0"),
+        (["--dt", "3"], "--dt: expected a number in [0.001, 1] s"),
         (["--out", "/proc/no-such-folder/out"], "--out: cannot write into"),
     ]
     for options, message in cases:

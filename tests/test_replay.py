@@ -283,7 +283,7 @@ def test_horizon_default_validation_and_cut(tmp_path, capsys):
             replay(path, "ground-robot", ReplaySettings(horizon=horizon))
     out = tmp_path / "out"
     assert cli.main(["replay", str(path), "--model", "ground-robot", "--horizon", "0"]) == 2
-    assert "error: horizon: expected an integer >= 2 (steps), got 0" in capsys.readouterr().err
+    assert "error: --horizon: expected an integer >= 2 (steps), got 0" in capsys.readouterr().err
     # A horizon shorter than the data replays that many steps and says so.
     assert cli.main(["replay", str(path), "--model", "ground-robot", "--window", "0", "6", "--horizon", "30",
                      "--out", str(out), "--no-plots"]) == 0  # fmt: skip
