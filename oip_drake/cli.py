@@ -457,10 +457,10 @@ def main(argv: list[str] | None = None) -> int:
             return bench.run(arguments)
         os.environ.setdefault("MPLBACKEND", "Agg")
         if arguments.command == "simulate":
-            from oip_drake.validation import SEED_LIMIT
+            from oip_drake.validation import check_seed
 
-            if arguments.seed is not None and not 0 <= arguments.seed < SEED_LIMIT:
-                raise ValueError(f"--seed: expected an integer in [0, 2**52), got {arguments.seed}")
+            if arguments.seed is not None:
+                check_seed(arguments.seed, "--seed")
             overrides = {}
             if hasattr(arguments, "memory"):
                 overrides["memory"] = arguments.memory

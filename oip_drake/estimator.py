@@ -32,7 +32,7 @@ from oip_drake.measurement import measurement_indices, on_measured_entries
 from oip_drake.model import ControlModel, check_model
 from oip_drake.ocp import NewtonOCPSolver, NewtonOptions, OCPSolution
 from oip_drake.pdp import PDPError, SolutionPass, predicted_solution, solution_sensitivity
-from oip_drake.validation import finite_vector, is_count, is_real, positive_number
+from oip_drake.validation import finite_vector, float_vector, is_count, is_real, positive_number
 
 RESIDUAL_CONVENTIONS = ("paper", "reference-code")
 #: Where each OCP starts: "estimated", the filter's estimate of the agent's state at the window
@@ -615,14 +615,7 @@ class ShiftingHorizonEstimator:
     def _checked_observation(self, observation) -> np.ndarray:
         """``observation`` as a 1-D float array of the measurement's size (NaN and inf allowed:
         a missing entry), else ValueError naming it."""
-        size = self.measurement_size
-        try:
-            array = np.array(observation, dtype=float)
-        except (TypeError, ValueError):
-            raise ValueError(f"observation: expected {size} numbers, got {observation!r}") from None
-        if array.shape != (size,):
-            raise ValueError(f"observation: expected {size} numbers (a 1-D array), got shape {array.shape}")
-        return array
+        return float_vector(observation, self.measurement_size, "observation")
 
     def _start_hypotheses(self, state: EstimatorState, observation: np.ndarray) -> tuple[EstimatorState, ...]:
         """At the first anchoring of xi in a run (the first update with an estimated start

@@ -17,6 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from oip_drake.validation import finite_vector
+
 BLOCK_KINDS = ("dynamics", "running_weights", "final_weights", "goal")
 
 
@@ -269,24 +271,20 @@ def _dot(weights, features):
     """sum_i w_i c_i (0 for an empty block), in the scalar type of the arguments."""
     if len(weights) != len(features):
         raise ValueError(f"expected one feature per weight: {len(weights)} weights, {len(features)} features")
-    total = 0.0
-    for position, (w, c) in enumerate(zip(weights, features, strict=True)):
-        total = w * c if position == 0 else total + w * c
+    if not len(weights):
+        return 0.0
+    total = weights[0] * features[0]
+    for w, c in zip(weights[1:], features[1:], strict=True):
+        total = total + w * c
     return total
 
 
 def _finite_numbers(value, size: int, name: str) -> np.ndarray:
-    """``value`` as a new 1-D float array of ``size`` finite numbers, else ValueError naming ``name``."""
-    try:
-        array = np.array(value, dtype=float)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name}: expected {size} numbers, got {value!r}") from None
-    if array.ndim > 1 or array.size != size:
-        raise ValueError(f"{name}: expected {size} numbers, got shape {array.shape}")
-    array = array.reshape(size)
-    if not np.all(np.isfinite(array)):
-        raise ValueError(f"{name}: expected finite numbers, got {array.tolist()}")
-    return array
+    """:func:`~oip_drake.validation.finite_vector`, where a single number also counts as one
+    entry (a block of size 1)."""
+    if size == 1 and isinstance(value, (numbers.Real, np.ndarray)) and np.ndim(value) == 0:
+        value = [value]
+    return finite_vector(value, size, name)
 
 
 def _indices(model: ControlModel, attribute: str, bound: int, what: str) -> tuple[int, ...]:

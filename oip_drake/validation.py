@@ -8,14 +8,21 @@ import numpy as np
 SEED_LIMIT = 2**52
 
 
-def finite_vector(value, size: int, name: str) -> np.ndarray:
-    """``value`` as a float vector of ``size`` finite numbers, else a ValueError naming ``name``."""
+def float_vector(value, size: int, name: str) -> np.ndarray:
+    """``value`` as a new 1-D float array of ``size`` numbers (NaN and inf allowed), else a
+    ValueError naming ``name``."""
     try:
         array = np.array(value, dtype=float)
     except (TypeError, ValueError):
         raise ValueError(f"{name}: expected {size} numbers, got {value!r}") from None
     if array.shape != (size,):
         raise ValueError(f"{name}: expected {size} numbers (a 1-D array), got shape {array.shape}")
+    return array
+
+
+def finite_vector(value, size: int, name: str) -> np.ndarray:
+    """``value`` as a float vector of ``size`` finite numbers, else a ValueError naming ``name``."""
+    array = float_vector(value, size, name)
     if not np.all(np.isfinite(array)):
         raise ValueError(f"{name}: expected finite numbers, got {array.tolist()}")
     return array
@@ -30,6 +37,12 @@ def positive_number(value, name: str, allow_zero: bool = False) -> float:
     if not np.isfinite(number) or number < 0 or (number == 0 and not allow_zero):
         raise ValueError(f"{name}: expected {expected}, got {value!r}")
     return number
+
+
+def check_seed(seed, name: str = "seed") -> None:
+    """ValueError naming ``name`` unless ``seed`` is an integer in [0, :data:`SEED_LIMIT`)."""
+    if not (isinstance(seed, (int, np.integer)) and not isinstance(seed, bool) and 0 <= seed < SEED_LIMIT):
+        raise ValueError(f"{name}: expected an integer in [0, 2**52), got {seed!r}")
 
 
 def is_real(value) -> bool:

@@ -33,6 +33,7 @@ from pydrake.systems.analysis import DiscreteTimeApproximation, SimulatorConfig
 from pydrake.systems.framework import System
 
 from oip_drake.model import ControlModel, ParameterBlock, ParameterLayout
+from oip_drake.validation import positive_number
 
 
 class DrakeSystemError(ValueError):
@@ -45,16 +46,6 @@ class FinalBlock:
 
     indices: tuple[int, ...]
     weight: float
-
-
-def _positive_weight(value, name: str) -> float:
-    """A cost weight: a finite number > 0 (a weight <= 0 makes the agent's OCP unbounded or
-    degenerate); else ValueError naming it."""
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise ValueError(f"{name}: expected a positive number, got {value!r}")
-    if not (np.isfinite(value) and value > 0):
-        raise ValueError(f"{name}: expected a positive number, got {value!r}")
-    return float(value)
 
 
 def _describe(system: System) -> str:
@@ -192,9 +183,10 @@ class DrakeSystemModel(ControlModel):
         self.position_unit = position_unit
         if not final_blocks:
             raise ValueError("final_blocks: expected at least one block (label -> (state indices, weight))")
+        # A cost weight <= 0 makes the agent's OCP unbounded or degenerate.
         for label, block in final_blocks.items():
-            _positive_weight(block.weight, f"final_blocks[{label!r}] weight")
-        input_weight = _positive_weight(input_weight, "input_weight")
+            positive_number(block.weight, f"final_blocks[{label!r}] weight")
+        input_weight = positive_number(input_weight, "input_weight")
         labels = [*parameters, "w_u", *final_blocks]
         if len(set(labels)) != len(labels):
             repeated = sorted({label for label in labels if labels.count(label) > 1})

@@ -8,7 +8,7 @@ import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from oip_drake.systems.lifetime import weak_method
-from oip_drake.validation import SEED_LIMIT, is_count, positive_number
+from oip_drake.validation import check_seed, is_count, positive_number
 
 NOISE_KINDS = ("normal", "uniform")
 
@@ -67,7 +67,7 @@ class ObservationNoise(LeafSystem):
         if kind not in NOISE_KINDS:
             raise ValueError(f"kind: expected one of {NOISE_KINDS}, got {kind!r}")
         level = positive_number(level, "level", allow_zero=True)
-        _check_seed(seed)
+        check_seed(seed)
         if not (
             isinstance(first_step, (int, np.integer)) and not isinstance(first_step, bool) and first_step >= 0
         ):
@@ -91,7 +91,7 @@ class ObservationNoise(LeafSystem):
 
     def set_seed(self, context, seed: int) -> None:
         """Sets the ``seed`` of ``context`` (an integer in [0, 2**52))."""
-        _check_seed(seed)
+        check_seed(seed)
         context.get_mutable_numeric_parameter(self._seed_index).SetAtIndex(0, float(seed))
 
     def _calc_observation(self, context, output):
@@ -102,8 +102,3 @@ class ObservationNoise(LeafSystem):
             return
         noise = noise_sample(self.kind, self.level, self.get_seed(context), step, self.size)
         output.SetFromVector(state + noise)
-
-
-def _check_seed(seed) -> None:
-    if not (isinstance(seed, (int, np.integer)) and not isinstance(seed, bool) and 0 <= seed < SEED_LIMIT):
-        raise ValueError(f"seed: expected an integer in [0, 2**52), got {seed!r}")
