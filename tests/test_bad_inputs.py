@@ -324,12 +324,19 @@ def test_numpy_scalars_are_accepted_where_python_numbers_are():
     estimator(filter_settings=floored)
 
 
+def _straight_walk(path, samples: int):
+    """A recording of ``samples`` samples at 10 Hz walking along x at 1 m/s."""
+    from oip_drake.recordings import write_recording
+
+    times = 0.1 * np.arange(samples)
+    positions = np.column_stack([times, np.zeros(samples), np.zeros(samples)])
+    return write_recording(path, times, positions, np.zeros((samples, 3)))
+
+
 def test_replay_options_are_checked_before_the_run(tmp_path, capsys):
     """A horizon too large for memory (it had exhausted the machine's memory) and magnitudes a
     scenario file refuses are one error line naming the option, before anything runs."""
-    csv = tmp_path / "walk.csv"
-    rows = [f"{0.1 * k:.1f},{0.1 * k:.2f},0,0,0,0,0" for k in range(20)]
-    csv.write_text("time,x,y,z,roll,pitch,yaw\n" + "\n".join(rows) + "\n")
+    csv = _straight_walk(tmp_path / "walk.csv", 20)
     cases = [
         (["--horizon", str(10**9)], "--horizon: 1000000000 steps would need about"),
         (["--initial-goal", "1e300,1"], "--initial-goal: expected magnitudes <= 1e+06"),
@@ -353,9 +360,7 @@ def test_replay_checks_the_horizon_it_takes_from_the_data_against_memory(tmp_pat
     from oip_drake import scenarios
     from oip_drake.replay import ReplaySettings, replay
 
-    csv = tmp_path / "walk.csv"
-    rows = [f"{0.1 * k:.1f},{0.1 * k:.2f},0,0,0,0,0" for k in range(30)]
-    csv.write_text("time,x,y,z,roll,pitch,yaw\n" + "\n".join(rows) + "\n")
+    csv = _straight_walk(tmp_path / "walk.csv", 30)
     monkeypatch.setattr(scenarios, "available_memory_bytes", lambda: 200_000)
     for horizon in (29, None):
         with pytest.raises(ValueError, match=r"^horizon: 29 steps would need about"):
