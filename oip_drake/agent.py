@@ -69,6 +69,16 @@ def switch_goal(schedule: list[tuple[int, np.ndarray]], step: int) -> np.ndarray
     return None
 
 
+def goal_in_force(schedule: list[tuple[int, np.ndarray]], step: int) -> np.ndarray:
+    """The goal of a normalised ``schedule`` in force at ``step``: that of its last entry at or
+    before ``step`` (the first entry's before it)."""
+    goal = schedule[0][1]
+    for switch_step, entry in schedule:
+        if switch_step <= step:
+            goal = entry
+    return goal
+
+
 @dataclass(frozen=True)
 class AgentPlan:
     """The agent's run-time state at ``step``: the plan in force, made at ``plan_start``, and its goal.

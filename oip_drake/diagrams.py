@@ -21,7 +21,6 @@ plant's state logged at k dt is x[k] and the estimate after the update at k is l
 from __future__ import annotations
 
 import json
-import math
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -323,7 +322,9 @@ def logged(handles: SimulationDiagram, context, name: str, steps: int) -> np.nda
     as a (steps, size) array (NaN where nothing was logged).
 
     Signals (state, observation, true goal) are taken at k dt; estimator outputs after the
-    update at k, i.e. at (k + 1) dt.
+    update at k, i.e. at (k + 1) dt. Samples off that grid (a ``ForcedPublish`` between two
+    ``AdvanceTo`` calls, a Simulator publishing at every step) are left out: they would
+    otherwise overwrite a step's row with a value from later in its period.
     """
     log = handles.loggers[name].FindLog(context)
     data = log.data().T
@@ -331,7 +332,10 @@ def logged(handles: SimulationDiagram, context, name: str, steps: int) -> np.nda
     lag = 1 if name in _AFTER_UPDATE else 0
     out = np.full((steps, data.shape[1]), np.nan)
     for time, row in zip(log.sample_times(), data, strict=True):
-        k = math.floor(time / dt + 1e-6) - lag
+        periods = time / dt
+        if abs(periods - round(periods)) > 1e-6:
+            continue
+        k = round(periods) - lag
         if 0 <= k < steps:
             out[k] = row
     return out

@@ -20,7 +20,9 @@ previous solution, observed states, a straight line), not only from a rollout. E
    where it predicts a decrease, at most twice the predicted increase where closing the gaps
    raises the cost (the acceptance rule of feasibility-driven DDP).
 
-It stops when both the reduced gradient max |l_u + G' lambda| and the gaps are below tolerance.
+It stops when both the backward pass's control gradient max |Q_u| (the gradient in u_k with the
+later inputs following the step's feedback policy; it vanishes exactly where the reduced gradient
+dJ/du = l_u + G' lambda does) and the gaps are below tolerance.
 At the solution one more backward pass, with the parameter directions as extra right-hand-side
 columns, gives the feedback gains and PDP's derivative data (:mod:`oip_drake.pdp`) at once.
 
@@ -60,7 +62,12 @@ class NewtonOptions:
     """Settings of :class:`NewtonOCPSolver`; checked when made (a ValueError names the field).
 
     Args:
-        gradient_tolerance: converged when max_k |dJ/du_k| (the reduced gradient) is below this ...
+        gradient_tolerance: converged when max_k |Q_u,k| is below this ... (the backward pass's
+            gradient of the cost in u_k when the later inputs follow the feedback policy, the
+            closed-loop gradient; zero exactly where the reduced gradient dJ/du_k is, but not
+            equal to it elsewhere: measured on cold quadrotor solves at N = 100, dJ/du up to
+            5e-7 where max |Q_u| had fallen to 2.7e-10, up to 1e-9 at N = 30. The reduced
+            gradient's adjoint recursion amplifies rounding on stiff dynamics, Q_u does not.)
         feasibility_tolerance: ... and every dynamics gap max_k |F(x_k, u_k) - x_{k+1}| is below this.
         max_iterations: the cap on Newton iterations of a cold solve.
         warm_max_iterations: the cap when the solve is warm-started (``initial_states`` or
@@ -124,6 +131,25 @@ class NewtonOptions:
             "warm_max_iterations", "None or an integer >= 1", self.warm_max_iterations,
         )  # fmt: skip
         _require(0 < self.armijo < 0.5, "armijo", "a number in (0, 0.5)", self.armijo)
+        # A growth <= 1 or a zero start would never reach the caps: the solve would not end.
+        _require(
+            is_real(self.initial_regularisation) and 0 < self.initial_regularisation < math.inf,
+            "initial_regularisation", "a finite number > 0", self.initial_regularisation,
+        )  # fmt: skip
+        _require(
+            is_real(self.regularisation_growth) and 1 < self.regularisation_growth < math.inf,
+            "regularisation_growth", "a finite number > 1", self.regularisation_growth,
+        )  # fmt: skip
+        _require(
+            is_real(self.max_regularisation)
+            and self.initial_regularisation <= self.max_regularisation < math.inf,
+            "max_regularisation", "a finite number >= initial_regularisation", self.max_regularisation,
+        )  # fmt: skip
+        _require(
+            is_real(self.max_exact_regularisation)
+            and 0 <= self.max_exact_regularisation <= self.max_regularisation,
+            "max_exact_regularisation", "a number in [0, max_regularisation]", self.max_exact_regularisation,
+        )  # fmt: skip
         _require(
             len(self.step_sizes) > 0 and all(0 < a <= 1 for a in self.step_sizes),
             "step_sizes", "a non-empty sequence of numbers in (0, 1]", self.step_sizes,
@@ -176,7 +202,11 @@ class OCPSolution:
         cost: the total cost J.
         iterations: the Newton iterations taken.
         converged: whether the gradient and feasibility tolerances were met.
-        gradient_norm: max_k |dJ/du_k| at the returned iterate.
+        gradient_norm: the gradient measure of the convergence test at the returned iterate:
+            for :class:`NewtonOCPSolver` max_k |Q_u,k| of its backward pass there (see
+            ``NewtonOptions.gradient_tolerance``; inf when that pass failed, e.g. a Q_uu not
+            positive definite), for :class:`~oip_drake.ocp_program.MathematicalProgramOCPSolver`
+            the reduced gradient max_k |dJ/du_k|.
         message: why the solve stopped short, or a note on a converged solve ("" when none).
         first_order: the stage derivatives at the returned iterate (PDP reuses them), or None.
         gap_norm: max_k |F(x_k, u_k) - x_{k+1}| at the returned iterate.
@@ -439,6 +469,10 @@ class NewtonOCPSolver:
         speculate = False
         gradient_norm = float("inf")
         final_pass = None
+        # The caller's multipliers (initial_costates) make the first Hessians; a guess that already
+        # meets the tests is checked once more with its own costates, so that the gains and PDP's
+        # data at the solution do not rest on the caller's estimate.
+        given_multipliers = multipliers is not None
         while True:
             states, controls = iterate.states, iterate.controls
             first_order = derivatives.first_order(states[:-1], controls, theta)
@@ -464,6 +498,12 @@ class NewtonOCPSolver:
                     message = "non-finite gradient"
                     break
                 if gradient_norm <= options.gradient_tolerance and gap_norm <= options.feasibility_tolerance:
+                    if given_multipliers:
+                        given_multipliers = False
+                        multipliers = adjoint_costates(first_order, h_x)
+                        if not np.isfinite(multipliers).all():
+                            multipliers = policy.values[:, :, n]
+                        continue
                     converged = True
                     message = "converged"
                     break
@@ -495,8 +535,11 @@ class NewtonOCPSolver:
                 break
             iterate, gains, multipliers = step.iterate, step.gains, step.multipliers
             iterations += 1
+            given_multipliers = False  # the step's multipliers are the LQ solution's own
             speculate = step.step_size == 1.0 and gradient_norm <= _SPECULATION_GRADIENT
             regularisation = next_regularisation(step.step_size, step.regularisation, options)
+        if policy is None:
+            gradient_norm = float("inf")  # not known: the backward pass failed at this iterate
         costates = multipliers
         if converged:
             # The costates of the returned iterate by their definition (the adjoint recursion);

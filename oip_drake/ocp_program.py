@@ -99,9 +99,10 @@ class MathematicalProgramOCPSolver:
     * ``costates``: from the adjoint recursion lambda_N = h_x, lambda_k = l_x + F' lambda_{k+1}
       along the solution, with the derivatives of :mod:`oip_drake.derivatives` (not the solver's
       multipliers, whose sign and scaling conventions differ between solvers).
-    * ``gradient_norm``: max_k |l_u + G' lambda_{k+1}|, the reduced gradient that the Newton solver
-      tests; it is the first-order optimality measure of the unconstrained OCP only, so it need not
-      vanish when constraints were added to the program.
+    * ``gradient_norm``: max_k |l_u + G' lambda_{k+1}|, the reduced gradient (the Newton solver
+      tests and reports its backward pass's closed-loop gradient max |Q_u| instead, which vanishes
+      at the same points); it is the first-order optimality measure of the unconstrained OCP only,
+      so it need not vanish when constraints were added to the program.
     * ``feedback_gains``: zeros of shape (N, m, n); a general NLP solver yields no feedback policy.
       For a warm-startable policy, pass ``controls`` to ``NewtonOCPSolver.solve`` as
       ``initial_controls`` (it then needs zero to two iterations and computes the gains).

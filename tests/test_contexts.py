@@ -4,7 +4,7 @@ import inspect
 
 import numpy as np
 import pytest
-from pydrake.systems.analysis import InitializeParams, Simulator
+from pydrake.systems.analysis import Simulator
 
 from oip_drake.diagrams import build_intention_prediction_diagram, logged, run_to_end, simulate
 from oip_drake.estimator import ShiftingHorizonEstimator
@@ -70,9 +70,9 @@ def test_resimulating_a_context_is_bit_identical():
 
 def test_a_context_cloned_mid_run_continues_bit_identically():
     """Cloned in the middle of the start-state hypotheses' comparison (noise-study trial 58 at
-    normal 0.5, full horizon) and continued in a new Simulator with the initialization events
-    suppressed (else the agent's would plan again from step 0), the clone ends where the
-    uninterrupted run does."""
+    normal 0.5, full horizon) and continued in a new Simulator, the clone ends where the
+    uninterrupted run does (the agent's initialization event keeps the plan of the clone's
+    step)."""
     from oip_drake.experiments.base import TrialSpec
     from oip_drake.experiments.registry import get_experiment
 
@@ -99,12 +99,57 @@ def test_a_context_cloned_mid_run_continues_bit_identically():
     clone = context.Clone()
     simulator.AdvanceTo(14.25 * dt)
     resumed = Simulator(handles.diagram, clone)
-    resumed.Initialize(InitializeParams(suppress_initialization_events=True))
+    resumed.Initialize()
     resumed.AdvanceTo(14.25 * dt)
     for run in (context, clone):
         np.testing.assert_array_equal(memory(run).state.theta, memory(reference).state.theta)
         np.testing.assert_array_equal(memory(run).state.observations, memory(reference).state.observations)
         np.testing.assert_array_equal(memory(run).status, memory(reference).status)
+
+
+def _logged_run(handles, context, steps) -> dict:
+    names = ("true_state", "true_goal", "observation", "goal_estimate", "parameter_covariance", "status")
+    return {name: logged(handles, context, name, steps) for name in names}
+
+
+def test_initializing_again_mid_run_or_a_forced_publish_changes_nothing():
+    """A Simulator initialized again mid-run (as after editing a Context) keeps the agent's plan
+    (it used to plan again from step 0 and run behind its schedule), and a ForcedPublish between
+    two AdvanceTo calls (a visualizer's refresh) adds a logger sample off the sampling grid that
+    the logs leave out (it used to overwrite the row of its step)."""
+    handles = build_intention_prediction_diagram(SHORT)
+    steps, dt = SHORT.horizon, SHORT.dt
+    reference = _logged_run(handles, run_to_end(handles, steps, handles.create_context()), steps)
+    for interruption in ("initialize", "publish"):
+        context = handles.create_context()
+        simulator = Simulator(handles.diagram, context)
+        simulator.Initialize()
+        simulator.AdvanceTo(3.3 * dt)
+        if interruption == "initialize":
+            simulator.Initialize()
+        else:
+            handles.diagram.ForcedPublish(context)
+        simulator.AdvanceTo(steps * dt)
+        interrupted = _logged_run(handles, context, steps)
+        for name, values in reference.items():
+            np.testing.assert_array_equal(interrupted[name], values, err_msg=f"{interruption}: {name}")
+    # The goal switch at step 6 is in the logged truth after the re-initialization as well.
+    assert reference["true_goal"][5, 0] == 2.0 and reference["true_goal"][6, 0] == 10.0
+
+
+def test_the_agents_outputs_before_initialization_are_the_contexts():
+    handles = build_intention_prediction_diagram(SHORT)
+    model, agent = SHORT.model_instance(), handles.agent
+    context = agent.CreateDefaultContext()
+    theta = model.default_theta()
+    theta[3] *= 2.0  # the mass, hence the hover thrust
+    agent.set_true_theta(context, theta)
+    agent.set_goal_schedule(context, [(0, (7.0, 7.0, 7.0)), (6, (1.0, 2.0, 3.0))])
+    goal = agent.GetOutputPort("current_goal").Eval(context)
+    np.testing.assert_array_equal(goal[:3], (7.0, 7.0, 7.0))
+    thrusts = agent.GetOutputPort(model.input_port_name).Eval(context)
+    np.testing.assert_array_equal(thrusts, model.nominal_input(theta))
+    assert thrusts[0] == 2.0 * model.nominal_input(model.default_theta())[0]
 
 
 def test_initial_guess_is_a_context_parameter():

@@ -100,6 +100,55 @@ def test_bad_options_are_rejected():
     for ceiling in (0.0, 1e-7, float("inf"), float("nan")):
         with pytest.raises(ValueError, match="short_step_max_regularisation"):
             NewtonOptions(short_step_max_regularisation=ceiling)
+    # Settings under which the regularisation would never reach its caps (the solve hung).
+    for field, value in [
+        ("regularisation_growth", 1.0), ("regularisation_growth", 0.5), ("initial_regularisation", 0.0),
+        ("initial_regularisation", -1.0), ("max_regularisation", -1.0), ("max_regularisation", float("inf")),
+        ("max_exact_regularisation", float("nan")), ("max_exact_regularisation", 1e11),
+    ]:  # fmt: skip
+        with pytest.raises(ValueError, match=field):
+            NewtonOptions(**{field: value})
+
+
+def test_a_converged_guess_gets_its_gains_and_derivatives_from_its_own_costates(problem):
+    """A warm start that already meets the tests (0 iterations) with wrong initial_costates:
+    the gains, costates and PDP's derivative data equal those of the solution itself (they were
+    built from the caller's multipliers: 0.38-4.8 off with zero or 1.1x costates)."""
+    model, theta, x0 = problem
+    solver = NewtonOCPSolver(model, 0.15)
+    solution = solver.solve(theta, x0, HORIZON, parameter_sensitivity=True)
+    reference = solver.solve(
+        theta, x0, HORIZON, initial_controls=solution.controls, initial_states=solution.states,
+        initial_costates=solution.costates, parameter_sensitivity=True,
+    )  # fmt: skip
+    assert reference.converged and reference.iterations == 0
+    for wrong in (np.zeros_like(solution.costates), 1.1 * solution.costates):
+        again = solver.solve(
+            theta, x0, HORIZON, initial_controls=solution.controls, initial_states=solution.states,
+            initial_costates=wrong, parameter_sensitivity=True,
+        )  # fmt: skip
+        assert again.converged and again.iterations == 0
+        np.testing.assert_allclose(again.costates, reference.costates, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(again.feedback_gains, reference.feedback_gains, rtol=0, atol=1e-7)
+        for field in ("gains", "parameter_feedforward", "value_hessian"):
+            np.testing.assert_allclose(
+                getattr(again.solution_pass, field), getattr(reference.solution_pass, field),
+                rtol=0, atol=1e-7, err_msg=field,
+            )  # fmt: skip
+
+
+def test_the_gradient_norm_of_an_unfinished_solve_is_not_a_stale_one(problem):
+    """Stopped by the iteration cap where the backward pass fails (a Q_uu not positive
+    definite far from the solution), the solve reported the gradient of its first iterate."""
+    model, theta, x0 = problem
+    reports = set()
+    for cap in (1, 4, 8):
+        solution = NewtonOCPSolver(model, 0.15, NewtonOptions(max_iterations=cap)).solve(
+            theta, x0 + 0.5, 80, initial_controls=np.zeros((80, 4))
+        )
+        assert not solution.converged
+        reports.add(solution.gradient_norm)
+    assert len(reports) == 3 or reports == {float("inf")}
 
 
 @pytest.mark.parametrize("sigma", [0.2, 0.5])

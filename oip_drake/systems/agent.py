@@ -2,13 +2,21 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from oip_drake.agent import AGENT_SOLVER_OPTIONS, AgentPlan, next_plan, normalise_goal_schedule, switch_goal
+from oip_drake.agent import (
+    AGENT_SOLVER_OPTIONS,
+    AgentPlan,
+    goal_in_force,
+    next_plan,
+    normalise_goal_schedule,
+    switch_goal,
+)
 from oip_drake.model import ControlModel, check_model
 from oip_drake.ocp import NewtonOCPSolver
 from oip_drake.systems.lifetime import weak_method
@@ -23,7 +31,11 @@ class GoalSwitchingAgent(LeafSystem):
     horizon T - k (:func:`oip_drake.agent.next_plan`). Its plan (an
     :class:`~oip_drake.agent.AgentPlan`) is abstract state in the Context. The re-planning event
     fires half a period before each sample time, once the plant has reached x[k], so that the
-    plant's update at k dt already uses the new plan.
+    plant's update at k dt already uses the new plan. An initialization at a later time (a
+    Simulator initialized again mid-run, or on a Context cloned mid-run) keeps the plan when it
+    is the one for that time's step, and otherwise plans anew at that step, to the goal then in
+    force. Before the first initialization the outputs are the Context's: the nominal input of
+    its true theta and the first goal of its schedule.
 
     The true theta and the goal schedule are numeric parameters of the Context
     (:meth:`set_true_theta`, :meth:`set_goal_schedule`; the constructor's values are the
@@ -69,7 +81,8 @@ class GoalSwitchingAgent(LeafSystem):
         self.schedule_size = len(schedule)
         self._solver = NewtonOCPSolver(model, self.dt, AGENT_SOLVER_OPTIONS)
         n, m = model.state_size, model.input_size
-        empty = AgentPlan(0, 0, np.tile(model.nominal_input(theta), (self.horizon, 1)), schedule[0][1])
+        # No plan yet (step -1): the outputs come from the Context's parameters.
+        empty = AgentPlan(-1, 0, np.zeros((0, m)), schedule[0][1])
         self._plan_index = self.DeclareAbstractState(AbstractValue.Make(empty))
         self._theta_index = self.DeclareNumericParameter(BasicVector(theta))
         self._schedule_index = self.DeclareNumericParameter(BasicVector(self._flat_schedule(schedule)))
@@ -150,8 +163,19 @@ class GoalSwitchingAgent(LeafSystem):
         state = None if goal is None else np.array(self.GetInputPort("state").Eval(context))
         return next_plan(self._solver, self.get_true_theta(context), self.horizon, step, state, goal, current)
 
+    def _step_at(self, time: float) -> int:
+        """The step whose plan is in force at ``time``, before the re-planning events due then:
+        the events at (j + 1/2) dt earlier than ``time`` have each moved the plan one step on."""
+        return max(0, math.ceil(time / self.dt - 0.5 - 1e-9))
+
     def _initialize(self, context, state):
-        state.get_mutable_abstract_state(self._plan_index).set_value(self._next_plan(context, 0, None))
+        step = self._step_at(context.get_time())
+        if self.get_plan(context).step == step:
+            return  # initialized again mid-run: the plan in force is kept
+        goal = goal_in_force(self.get_goal_schedule(context), step)
+        state_now = np.array(self.GetInputPort("state").Eval(context))
+        plan = next_plan(self._solver, self.get_true_theta(context), self.horizon, step, state_now, goal)
+        state.get_mutable_abstract_state(self._plan_index).set_value(plan)
 
     def _advance(self, context, state):
         current = self.get_plan(context)
@@ -165,4 +189,5 @@ class GoalSwitchingAgent(LeafSystem):
         output.SetFromVector(control)
 
     def _calc_goal(self, context, output):
-        output.SetFromVector(self.get_plan(context).goal)
+        plan = self.get_plan(context)
+        output.SetFromVector(plan.goal if plan.step >= 0 else self.get_goal_schedule(context)[0][1])
