@@ -112,7 +112,8 @@ class FilterSettings:
     Args:
         initial_covariance: P0 (s x s), the prior covariance of theta.
         measurement_covariance: R (measurement size, square), the observation noise.
-        process_covariance: Q (s x s) added to theta's covariance at each update; None means 0.
+        process_covariance: Q (s x s) added to theta's covariance at each step (an update or a
+            skipped one: theta is a random walk); None means 0.
         floor: the lower bound kept on the non-goal entries of theta (masses, inertias, weights).
         relative_floor: a second lower bound on each non-goal entry, this fraction of the size of
             its initial guess: the filter may move a mass, an inertia or a weight to
@@ -702,6 +703,13 @@ class ShiftingHorizonEstimator:
 
         def finish(status: str, **details) -> tuple[EstimatorState, UpdateReport]:
             """Reports ``new_state`` (theta and P held unless updated); ``details`` are report fields."""
+            process = self.filter_settings.process_covariance
+            if process is not None and status.startswith("skipped") and 1 <= step < self.horizon:
+                # theta is a random walk: a step without an update still lets it drift by Q.
+                covariance = new_state.covariance.copy()
+                size = self.model.parameter_size
+                covariance[:size, :size] += process
+                new_state.covariance = covariance
             if status == STATUS_SKIPPED_SOLVER:
                 new_state.failed_solves = state.failed_solves + 1
                 # Rule: a failed solve re-anchors the start state next time (at the observations, or at

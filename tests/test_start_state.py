@@ -284,8 +284,10 @@ def _batch_posterior_check(memory, skipped, gate=False, process=0.0):
     used = [t for t in range(1, T) if t not in skipped]
     if process:
         posterior, posterior_covariance = prior.copy(), prior_covariance.copy()
-        for t in used:
-            posterior_covariance[:4, :4] += Q[goal, goal]
+        for t in range(1, T):
+            posterior_covariance[:4, :4] += Q[goal, goal]  # the drift of every step, skipped or not
+            if t not in used:
+                continue
             H = jacobian[t]
             S = H @ posterior_covariance @ H.T + R
             gain = posterior_covariance @ H.T @ np.linalg.inv(S)
@@ -315,9 +317,11 @@ def test_the_joint_filter_is_the_batch_posterior_on_a_linear_gaussian_agent(memo
     _batch_posterior_check(memory, [])
 
 
-def test_the_joint_filter_with_process_noise_is_the_sequential_kalman_filter():
-    """Q > 0 (a goal that may drift): the reference is the Kalman filter of the random walk."""
-    _batch_posterior_check(None, [], process=1e-2)
+@pytest.mark.parametrize("skipped", [[], [6, 10, 14]])
+def test_the_joint_filter_with_process_noise_is_the_sequential_kalman_filter(skipped):
+    """Q > 0 (a goal that may drift): the reference is the Kalman filter of the random walk,
+    whose covariance also grows by Q at a step whose observation is missing (it used not to)."""
+    _batch_posterior_check(None, skipped, process=1e-2)
 
 
 @pytest.mark.parametrize(("skipped", "gate"), [([8], False), ([6, 10, 14], False), ([8], True)])
