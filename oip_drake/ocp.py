@@ -68,6 +68,8 @@ class NewtonOptions:
             equal to it elsewhere: measured on cold quadrotor solves at N = 100, dJ/du up to
             5e-7 where max |Q_u| had fallen to 2.7e-10, up to 1e-9 at N = 30. The reduced
             gradient's adjoint recursion amplifies rounding on stiff dynamics, Q_u does not.)
+            The tolerance is absolute: with costs of order 1e9 (weights scaled by 1e8) rounding
+            keeps the gradient near 1e-8, so scale it with the cost.
         feasibility_tolerance: ... and every dynamics gap max_k |F(x_k, u_k) - x_{k+1}| is below this.
         max_iterations: the cap on Newton iterations of a cold solve.
         warm_max_iterations: the cap when the solve is warm-started (``initial_states`` or
@@ -392,11 +394,7 @@ class NewtonOCPSolver:
     def _initial_iterate(self, theta, x0, horizon, initial_controls, initial_policy, initial_states):
         n, m = self.model.state_size, self.model.input_size
         if initial_policy is not None:
-            if initial_policy.controls.shape != (horizon, m):
-                raise ValueError(
-                    f"initial_policy: expected controls of shape {(horizon, m)}, "
-                    f"got {initial_policy.controls.shape}"
-                )
+            initial_policy = _checked_policy(initial_policy, horizon, n, m)
             states, controls = self._closed_loop(theta, x0, initial_policy)
             if np.all(np.isfinite(states)) and np.all(np.isfinite(controls)):
                 return self._iterate(theta, states, controls, np.zeros((horizon, n)))
@@ -783,6 +781,20 @@ def _feasible_model(policy: LQPolicy) -> tuple[float, float]:
     slope = float(np.sum(policy.control_gradient[:, :, 0] * feedforward))
     curvature = float(np.einsum("ki,kij,kj->", feedforward, policy.control_hessian, feedforward))
     return slope, curvature
+
+
+def _checked_policy(policy: Policy, horizon: int, n: int, m: int) -> Policy:
+    """``policy`` as float arrays of the shapes of ``horizon`` stages; a ValueError names the
+    field. Non-finite entries are allowed: the closed-loop rollout then fails and the solve
+    starts from the policy's controls."""
+    shapes = {"controls": (horizon, m), "states": (horizon, n), "gains": (horizon, m, n)}
+    arrays = {}
+    for name, shape in shapes.items():
+        array = np.asarray(getattr(policy, name), dtype=float)
+        if array.shape != shape:
+            raise ValueError(f"initial_policy: expected {name} of shape {shape}, got {array.shape}")
+        arrays[name] = array
+    return Policy(**arrays)
 
 
 def _require(condition: bool, name: str, expected: str, value) -> None:

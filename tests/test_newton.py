@@ -8,7 +8,7 @@ import pytest
 from oip_drake.diagrams import simulate
 from oip_drake.estimator import ESTIMATOR_SOLVER_OPTIONS
 from oip_drake.models import get_model
-from oip_drake.ocp import NewtonOCPSolver, NewtonOptions, next_regularisation
+from oip_drake.ocp import NewtonOCPSolver, NewtonOptions, Policy, next_regularisation
 
 TIGHT = NewtonOptions(gradient_tolerance=1e-11, max_iterations=100)
 HORIZON = 30
@@ -82,6 +82,30 @@ def test_warm_start_from_a_shifted_solution_with_a_new_start_state(problem):
         (dict(initial_controls=np.zeros((HORIZON, 4)), initial_states=np.zeros((3, 13))), "initial_states"),
         (dict(initial_costates=np.zeros((2, 13))), "initial_costates"),
         (dict(initial_costates=np.full((HORIZON + 1, 13), np.nan)), "initial_costates"),
+        (
+            dict(
+                initial_policy=Policy(
+                    np.zeros((HORIZON, 4)), np.zeros((HORIZON, 13)), np.zeros((HORIZON, 4, 12))
+                )
+            ),
+            "initial_policy: expected gains of shape",
+        ),
+        (
+            dict(
+                initial_policy=Policy(
+                    np.zeros((HORIZON, 4)), np.zeros((HORIZON - 2, 13)), np.zeros((HORIZON, 4, 13))
+                )
+            ),
+            "initial_policy: expected states of shape",
+        ),
+        (
+            dict(
+                initial_policy=Policy(
+                    np.zeros((HORIZON + 1, 4)), np.zeros((HORIZON, 13)), np.zeros((HORIZON, 4, 13))
+                )
+            ),
+            "initial_policy: expected controls of shape",
+        ),
     ],
 )
 def test_bad_guesses_are_rejected(problem, kwargs, field):
