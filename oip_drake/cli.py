@@ -8,6 +8,7 @@ import os
 import shutil
 import signal
 import sys
+import time
 from importlib import metadata
 from pathlib import Path
 
@@ -236,6 +237,7 @@ def _experiment(arguments) -> Path:
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     from oip_drake.experiments import get_experiment, run_study
+    from oip_drake.experiments.runner import SourceChangedError
 
     get_experiment(arguments.name)
     out_dir = Path(arguments.out) if arguments.out else Path("out") / "experiments" / arguments.name
@@ -249,6 +251,8 @@ def _experiment(arguments) -> Path:
         print(f"\noip-drake experiment: interrupted; the finished trials are in {out_dir / 'trials'}, "
               "continue with --resume", file=sys.stderr)  # fmt: skip
         raise SystemExit(130) from None
+    except SourceChangedError as error:
+        raise ValueError(str(error)) from None
     wall = f"wall time {result.wall_seconds:.0f} s"
     if result.earlier_seconds:
         wall = f"study wall time {result.wall_seconds:.0f} s (this run's and the earlier runs')"
@@ -371,6 +375,24 @@ def _replay(arguments) -> Path:
         raise _option_error(error, REPLAY_OPTIONS) from error
 
 
+def _step_progress(name: str, every: float = 10.0):
+    """A ``progress(done, total)`` callback that prints a line on stderr every ``every`` seconds
+    (and at the end, if it printed before): a long replay says how far it is."""
+    start = time.monotonic()
+    last = {"printed": start}
+
+    def report(done: int, total: int) -> None:
+        now = time.monotonic()
+        if now - last["printed"] < every and not (done == total and last["printed"] > start):
+            return
+        last["printed"] = now
+        elapsed = now - start
+        eta = elapsed / done * (total - done)
+        print(f"{name}: {done}/{total} steps, elapsed {elapsed:.0f} s, ETA {eta:.0f} s", file=sys.stderr)
+
+    return report
+
+
 def _replayed(arguments) -> Path:
     from oip_drake import replay
     from oip_drake.recordings import read_recording
@@ -400,8 +422,9 @@ def _replayed(arguments) -> Path:
         **filter_values,
     )
     results = replay.replay(
-        recording, arguments.model, settings, every_prediction=bool(arguments.meshcat_html)
-    )
+        recording, arguments.model, settings, every_prediction=bool(arguments.meshcat_html),
+        progress=_step_progress("replay"),
+    )  # fmt: skip
     # The timing of the recording (its --window), with the gap rule of the resampling (as in
     # results.json); the line below says when the horizon replays only part of it.
     print(f"replayed {arguments.csv}, recorded: {results.sampled.timing.summary()}", file=sys.stderr)

@@ -1,9 +1,10 @@
 """The parameter filter: one extended-Kalman-filter update of theta.
 
 theta is the state of a random-walk system (theta_t = theta_{t-1}, process noise Q, zero in the
-paper; the estimator also adds Q at a step whose update it skips) observed through the OCP solution: y_t = x_hat_t(theta) + v_t, linearised with
-C_t = d x_hat_t / d theta from PDP. The covariance update uses the Joseph form, which keeps P
-symmetric positive semi-definite in floating point.
+paper; the estimator also adds Q at a step whose update it skips) observed through the OCP
+solution: y_t = x_hat_t(theta) + v_t, linearised with C_t = d x_hat_t / d theta from PDP. The
+covariance update uses the Joseph form, which keeps P symmetric positive semi-definite in
+floating point.
 """
 
 from __future__ import annotations

@@ -36,6 +36,15 @@ from oip_drake.validation import parses_as_float
 #: The channels a recording can hold, in the order of the default 7-column layout.
 CHANNELS = ("time", "x", "y", "z", "roll", "pitch", "yaw")
 REQUIRED_CHANNELS = ("time", "x", "y")
+#: The state names a recording gives values for (SampledRecording.channel_values), each with the
+#: channels it needs: positions, their velocities, Euler angles, and from the attitude the
+#: quaternion and body rates.
+_CHANNELS_NEEDED = {
+    "x": {"x"}, "rx": {"x"}, "px": {"x"}, "y": {"y"}, "ry": {"y"}, "py": {"y"},
+    "z": {"z"}, "rz": {"z"}, "roll": {"roll"}, "pitch": {"pitch"}, "yaw": {"yaw"}, "psi": {"yaw"},
+    "vx": {"x"}, "vy": {"y"}, "vz": {"z"},
+    **{name: {"roll", "pitch", "yaw"} for name in ("qw", "qx", "qy", "qz", "wx", "wy", "wz")},
+}  # fmt: skip
 INTERPOLATIONS = ("nearest", "linear")
 #: Time stamps closer than this (s) are the same instant when resampling.
 TIME_TOLERANCE = 1e-9
@@ -438,21 +447,25 @@ class SampledRecording:
             values.update(zip(("vx", "vy", "vz"), velocity.T, strict=True))
             values.update(zip(("wx", "wy", "wz"), body_rates(quaternions, self.dt).T, strict=True))
         recorded = set(self.channels)
-        needs = {
-            "x": {"x"}, "rx": {"x"}, "px": {"x"}, "y": {"y"}, "ry": {"y"}, "py": {"y"},
-            "z": {"z"}, "rz": {"z"}, "roll": {"roll"}, "pitch": {"pitch"}, "yaw": {"yaw"}, "psi": {"yaw"},
-            "vx": {"x"}, "vy": {"y"}, "vz": {"z"},
-        }  # fmt: skip
-        attitude = {"roll", "pitch", "yaw"}
-        for name in ("qw", "qx", "qy", "qz", "wx", "wy", "wz"):
-            needs[name] = attitude
-        return {name: value for name, value in values.items() if needs[name] <= recorded}
+        return {name: value for name, value in values.items() if _CHANNELS_NEEDED[name] <= recorded}
+
+    @staticmethod
+    def _state_channels(model: ControlModel) -> list[str]:
+        """The recording's name for each state entry of ``model``: its state name, except that the
+        model's position entries whose names are not x, y, z (e.g. a Drake system's x0, x1, x2)
+        read the x, y, z channels in order."""
+        names = list(model.state_names)
+        positions = list(model.position_state_indices)
+        if not {names[i] for i in positions} & {"x", "y", "z"}:
+            for channel, i in zip(("x", "y", "z"), positions, strict=False):
+                names[i] = channel
+        return names
 
     def states(self, model: ControlModel) -> np.ndarray:
         """(K, n) states of ``model`` (NaN where the recording has no value for a state entry)."""
         values = self.channel_values()
         states = np.full((self.steps, model.state_size), np.nan)
-        for i, name in enumerate(model.state_names):
+        for i, name in enumerate(self._state_channels(model)):
             if name in values:
                 states[:, i] = values[name]
         return states
@@ -461,15 +474,21 @@ class SampledRecording:
         """(K, len(indices)): the entries ``indices`` of :meth:`states` for ``model``; every one
         must be recorded (ValueError otherwise)."""
         values = self.channel_values()
+        channels = self._state_channels(model)
         for i in indices:
-            name = model.state_names[i]
+            name = channels[i]
             if name not in values:
                 hint = ""
                 if name[0] in "vw" and not self.velocities:
                     hint = " (estimate them by finite differences: --velocities, resample(velocities=True))"
+                elif name not in _CHANNELS_NEEDED:
+                    hint = (
+                        " (a replay reads state entries by name: x, y, z, roll, pitch, yaw, qw-qz, "
+                        "vx-vz, wx-wz, and the model's position entries as x, y, z)"
+                    )
                 raise ValueError(
-                    f"measurement: state entry {i} ({name!r}) of model {model.name!r} is not in the "
-                    f"recording{hint}; measure fewer entries"
+                    f"measurement: state entry {i} ({model.state_names[i]!r}) of model {model.name!r} is not "
+                    f"in the recording{hint}; measure fewer entries"
                 )
         return self.states(model)[:, list(indices)]
 
@@ -496,7 +515,7 @@ def read_recording(
     """
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        text = path.read_text(encoding="utf-8-sig")  # Excel's "CSV UTF-8" starts with a byte-order mark
     except (OSError, UnicodeDecodeError) as error:
         raise ValueError(f"{path}: cannot read the recording: {error}") from None
     return parse_recording(text, columns, delimiter, source=str(path))

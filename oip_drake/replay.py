@@ -14,7 +14,7 @@ from __future__ import annotations
 import json
 import numbers
 import os
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -36,6 +36,13 @@ from oip_drake.validation import is_real
 
 #: Defaults of a replay (the filter's are those the replay tests use for a 5 mm noisy recording).
 DEFAULT_DT = 0.1
+#: The longest recording (in steps at dt) that replays with the default horizon, the whole
+#: recording; a longer one needs an explicit horizon. Why: each update solves the OCP to the
+#: final time, so the run time grows with the square of the length, and a log whose time stamps
+#: are not in seconds resamples to far more steps than meant.
+MAX_DEFAULT_REPLAY_STEPS = 500
+#: The measurement the error message above quotes.
+SLOW_REPLAY_EXAMPLE = "a 30 s log at dt 0.1 s, 300 steps, ran over 15 min on a shared 2-core machine"
 DEFAULT_MEMORY = 10
 DEFAULT_P0 = 1e-7
 DEFAULT_P0_GOAL_POSITION = 0.01
@@ -309,11 +316,18 @@ def replay(
     model: ControlModel | str,
     settings: ReplaySettings | None = None,
     every_prediction: bool = False,
+    progress: Callable[[int, int], None] | None = None,
 ) -> ReplayResults:
     """Replays ``recording`` (a file, a raw or a resampled recording) through the estimator.
 
     The predicted trajectory is kept at the steps of :func:`snapshot_steps`, or at every step
-    with ``every_prediction`` (e.g. for a Meshcat recording).
+    with ``every_prediction`` (e.g. for a Meshcat recording). ``progress(done, steps)`` is called
+    after each step's update (the command line prints a progress line from it).
+
+    The default horizon is the whole recording, and each update solves the OCP to its end, so the
+    run time grows with the square of the length: a recording of more than
+    :data:`MAX_DEFAULT_REPLAY_STEPS` steps needs an explicit ``horizon`` (or a ``window``, a
+    larger ``dt``).
 
     Args:
         recording: a CSV path, a :class:`~oip_drake.recordings.Recording`, or a
@@ -368,6 +382,15 @@ def replay(
                 f"time), got {available}"
             )
         horizon = available - 1  # the final time at the last step: the agent arrives there
+        if horizon > MAX_DEFAULT_REPLAY_STEPS:
+            raise ValueError(
+                f"recording: {horizon} steps at dt = {dt:g} s ({horizon * dt:g} s); the default horizon "
+                f"is the whole recording and each update solves the OCP to its end, so the run time "
+                f"grows with the square of the length ({SLOW_REPLAY_EXAMPLE}); "
+                f"replay a part of it with --window, or give --horizon (at most "
+                f"{MAX_DEFAULT_REPLAY_STEPS} steps replay without it), or a larger --dt (are the time "
+                f"stamps in seconds?)"
+            )
         check_run_memory(model, horizon)  # a long log, or a slow one resampled at a small dt
     horizon = int(horizon)
     steps = min(available, horizon)
@@ -390,9 +413,13 @@ def replay(
     simulator.Initialize()
     estimator_context = estimator.GetMyContextFromRoot(context)
     predicted = {}
-    for k in range(steps) if every_prediction else snapshot_steps(steps):
-        simulator.AdvanceTo((k + 0.25) * dt)
-        predicted[k] = np.array(estimator.get_memory(estimator_context).predicted_trajectory)
+    kept = set(range(steps) if every_prediction else snapshot_steps(steps))
+    for k in range(steps):
+        simulator.AdvanceTo((k + 0.25) * dt)  # just after the update at k (chunks change nothing)
+        if k in kept:
+            predicted[k] = np.array(estimator.get_memory(estimator_context).predicted_trajectory)
+        if progress is not None:
+            progress(k + 1, steps)
     simulator.AdvanceTo(steps * dt)
 
     status = read_status_log(logged(handles, context, "status", steps))

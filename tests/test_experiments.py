@@ -122,6 +122,68 @@ def test_resume_after_an_interruption_computes_only_the_missing_trials(tmp_path)
     assert _deterministic(victim) == deterministic[str(victim.relative_to(out))]
 
 
+def test_an_interrupted_study_writes_the_trials_that_finish_while_it_stops(tmp_path, monkeypatch):
+    """Interrupted (Ctrl-C or kill) while trials run in the pool's workers: the trials that
+    finish while the pool shuts down are written (they were thrown away), those not started
+    are not run."""
+    import concurrent.futures as cf
+
+    from oip_drake.experiments import runner
+
+    calls = {"wait": 0}
+    real_wait = cf.wait
+
+    def interrupted_wait(*args, **kwargs):
+        calls["wait"] += 1
+        if calls["wait"] == 2:
+            raise KeyboardInterrupt
+        return real_wait(*args, **kwargs)
+
+    monkeypatch.setattr(runner.cf, "wait", interrupted_wait)
+    submitted, started = [], []
+
+    class Pool(cf.ThreadPoolExecutor):
+        def submit(self, fn, /, *args, **kwargs):
+            submitted.append(args[0])
+
+            def run(*args, **kwargs):
+                started.append(args[0])
+                return fn(*args, **kwargs)
+
+            return super().submit(run, *args, **kwargs)
+
+    out = tmp_path / "study"
+    with Pool(2) as pool, pytest.raises(KeyboardInterrupt):
+        run_study("three-switches", 3, out, executor=pool, max_in_flight=2, quick=True, progress=False)
+    assert len(submitted) == 3 and len(started) >= 2  # two at first, one after the first finished
+    assert sorted(_trial_files(out)) == sorted(spec.relative_path for spec in started)
+
+
+def test_resume_without_a_study_file_refuses_another_studys_trials(tmp_path):
+    out = tmp_path / "study"
+    run_study("three-switches", 1, out, executor=CountingExecutor(), quick=True, progress=False)
+    (out / "study.json").unlink()
+    before = {name: path.read_text() for name, path in _trial_files(out).items()}
+    with pytest.raises(ValueError, match=r"different study.*three-switches"):
+        run_study(
+            "two-switches", 1, out, executor=CountingExecutor(), resume=True, quick=True, progress=False
+        )
+    assert {name: path.read_text() for name, path in _trial_files(out).items()} == before
+    # The same study resumes from its records alone.
+    result = run_study("three-switches", 1, out, executor=CountingExecutor(), resume=True, quick=True,
+                       progress=False)  # fmt: skip
+    assert (result.computed, result.resumed) == (0, len(before))
+
+
+def test_a_worker_whose_source_changed_refuses_to_run_a_trial():
+    from oip_drake.experiments.runner import SourceChangedError, code_fingerprint
+
+    spec = TrialSpec("three-switches", get_experiment("three-switches").settings(True)[0], 0, 0, True)
+    with pytest.raises(SourceChangedError, match="source changed"):
+        run_trial(spec, code="0" * 16)
+    assert run_trial(spec, code=code_fingerprint())["estimator_settings"]["code"] == code_fingerprint()
+
+
 @pytest.mark.parametrize(
     "field, change",
     [

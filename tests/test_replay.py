@@ -297,6 +297,48 @@ def test_horizon_default_validation_and_cut(tmp_path, capsys):
     assert longer.steps == 21 and longer.horizon == 50 and not longer.cut_by_horizon
 
 
+def test_a_long_log_or_one_in_milliseconds_needs_an_explicit_horizon(tmp_path, capsys):
+    """The default horizon is the whole log, and the run time grows with its square: a log in
+    ms (10 s read as 10000 s) or of an hour ran silently for hours; now refused at once, naming
+    the options, and an explicit horizon replays a part with a progress line."""
+    path = make_recording(tmp_path / "walk.csv", "ground-robot", ROBOT_GOAL)
+    recording = read_recording(path)
+    in_ms = tmp_path / "walk_ms.csv"
+    write_recording(in_ms, 1000.0 * recording.times, recording.positions, recording.angles)
+    assert cli.main(["replay", str(in_ms), "--model", "ground-robot", "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert re.search(r"error: recording: 1000\d\d steps at dt = 0.1 s \(1000\d s\)", err)
+    assert "--window" in err and "--horizon" in err and "in seconds?" in err
+    assert not (tmp_path / "o" / "results.json").exists()
+    # An explicit horizon replays the start of a longer log, reporting each step.
+    ticks = []
+    results = replay(in_ms, "ground-robot", ReplaySettings(window=(0.0, 3000.0), horizon=40),
+                     progress=lambda done, total: ticks.append((done, total)))  # fmt: skip
+    assert results.steps == 40 and ticks == [(k, 40) for k in range(1, 41)]
+
+
+def test_a_byte_order_mark_and_a_drake_systems_position_names_are_read(tmp_path):
+    """Excel's "CSV UTF-8" starts with a byte-order mark (refused as column '\ufefftime'); a
+    model adapted from a Drake system names its states x0, x1, ...: its position entries read
+    the x, y, z channels."""
+    path = make_recording(tmp_path / "run.csv", "quadrotor-hardware", QUADROTOR_GOAL)
+    marked = tmp_path / "marked.csv"
+    marked.write_bytes(b"\xef\xbb\xbf" + path.read_bytes())
+    for with_header in (True, False):
+        text = path.read_text()
+        if not with_header:
+            text = text.split("\n", 1)[1]
+        marked.write_bytes(b"\xef\xbb\xbf" + text.encode())
+        np.testing.assert_array_equal(read_recording(marked).positions, read_recording(path).positions)
+    model = get_model("drake-quadrotor")
+    assert model.state_names[:3] == ("x0", "x1", "x2")
+    sampled = read_recording(path).resample(DT)
+    observations = sampled.observations(model, (0, 1, 2))
+    np.testing.assert_array_equal(observations, sampled.positions)
+    with pytest.raises(ValueError, match=r"state entry 6 \('x6'\).*by name"):
+        sampled.observations(model, (0, 6))
+
+
 def test_bad_true_goal_fails_before_the_replay(tmp_path):
     missing = tmp_path / "not-there.csv"  # the goal is checked before the file is read
     cases = [((1.0, 2.0, 3.0, 4.0), "expected 2 numbers, got 4"), ((1.0, np.nan), "expected finite")]

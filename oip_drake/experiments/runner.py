@@ -179,14 +179,27 @@ def built_diagrams() -> int:
     return len(_DIAGRAMS)
 
 
-def run_trial(spec: TrialSpec, reuse_diagram: bool = True) -> dict:
+class SourceChangedError(RuntimeError):
+    """The package's source changed while a study ran: its trials would mix two versions."""
+
+
+def run_trial(spec: TrialSpec, reuse_diagram: bool = True, code: str | None = None) -> dict:
     """Builds the scenario of trial ``spec``, simulates it through the Drake diagram, returns its record.
 
     With ``reuse_diagram`` (the default) the diagram of the trial's setting is built once per
     process (:func:`trial_diagram`); without it, a diagram is built for this trial alone.
+    ``code``: the :func:`code_fingerprint` the study started with; a process whose own differs
+    (the source was edited after the study started) raises :class:`SourceChangedError` rather
+    than store results of one version under the other's fingerprint.
     """
     from oip_drake.diagrams import simulate
     from oip_drake.estimator import ESTIMATOR_SOLVER_OPTIONS
+
+    if code is not None and code != code_fingerprint():
+        raise SourceChangedError(
+            f"the package's source changed after the study started (code fingerprint {code}, now "
+            f"{code_fingerprint()}); run the study again (--resume keeps the trials made before)"
+        )
 
     experiment = get_experiment(spec.experiment)
     start = time.perf_counter()
@@ -268,25 +281,59 @@ def write_json_atomic(path: Path, data: Any) -> Path:
     return path
 
 
-def _load_trial(path: Path, spec: TrialSpec, experiment: Experiment) -> tuple[dict | None, bool]:
+#: Why a stored trial file is not reused (:func:`_load_trial`), as the resume's message says it
+#: (of one file; "was" becomes "were" for several).
+_NOT_REUSED = {
+    "unreadable": "was unreadable (truncated, or not a trial record)",
+    "other trial": "was of another study, setting, trial or seed",
+    "other settings": "was made with other settings (scenario or estimator settings)",
+}
+
+
+def _load_trial(path: Path, spec: TrialSpec, experiment: Experiment) -> tuple[dict | None, str | None]:
     """The stored record of ``spec`` if ``path`` holds a readable one made with the settings
-    ``spec`` gives now (its scenario dict and :func:`estimator_settings`), else None; and whether
-    a record of ``spec`` was there but made with other settings."""
+    ``spec`` gives now (its scenario dict and :func:`estimator_settings`), else None; and why it
+    is not reused (a key of :data:`_NOT_REUSED`; None when it is)."""
     try:
         record = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, ValueError):
-        return None, False
+        return None, "unreadable"
     if not isinstance(record, dict):
-        return None, False
+        return None, "unreadable"
     keys = ("experiment", "setting", "index", "base_seed", "quick")
     if any(record.get(key) != getattr(spec, key) for key in keys):
-        return None, False
+        return None, "other trial"
     scenario = experiment.scenario(spec)
     if record.get("scenario") != _as_stored(scenario.to_dict()) or record.get(
         "estimator_settings"
     ) != estimator_settings(scenario):
-        return None, True
-    return record, False
+        return None, "other settings"
+    return record, None
+
+
+def _stored_study(out: Path, study_path: Path) -> dict | None:
+    """What study ``out`` holds: its ``study.json``, or where that is missing or unreadable, the
+    identity (experiment, base seed, quick) its trial records share; None when neither tells."""
+    try:
+        stored = json.loads(study_path.read_text(encoding="utf-8"))
+        if isinstance(stored, dict):
+            return stored
+    except (OSError, ValueError):
+        pass
+    identities = set()
+    for path in sorted((out / "trials").rglob("*.json")):
+        try:
+            record = json.loads(path.read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            continue
+        if isinstance(record, dict):
+            identities.add(tuple(record.get(key) for key in ("experiment", "base_seed", "quick")))
+    if len(identities) == 1:
+        experiment, base_seed, quick = identities.pop()
+        return {"experiment": experiment, "base_seed": base_seed, "quick": quick}
+    if identities:
+        return {"experiment": "several studies' trials", "base_seed": None, "quick": None}
+    return None
 
 
 class _Progress:
@@ -411,9 +458,8 @@ def run_study(
             raise ValueError(
                 f"--out: {out} already holds a study; pass --resume to continue it or choose another folder"
             )
-        try:
-            stored = json.loads(study_path.read_text(encoding="utf-8"))
-        except (OSError, ValueError):
+        stored = _stored_study(out, study_path)
+        if stored is None:
             stored = dict(meta)
         if any(stored.get(key) != value for key, value in meta.items()):
             raise ValueError(
@@ -432,25 +478,25 @@ def run_study(
     ]
     records: dict[tuple[str, int], dict] = {}
     pending = []
-    outdated = 0
+    not_reused = dict.fromkeys(_NOT_REUSED, 0)
     for spec in specs:
         path = out / spec.relative_path
         record = None
         if resume and path.exists():
-            record, other_settings = _load_trial(path, spec, experiment)
-            outdated += other_settings
+            record, reason = _load_trial(path, spec, experiment)
+            if reason is not None:
+                not_reused[reason] += 1
         if record is None:
             pending.append(spec)
         else:
             records[(spec.setting, spec.index)] = record
     resumed = len(records)
-    if outdated:
-        counted = "1 stored trial was" if outdated == 1 else f"{outdated} stored trials were"
-        print(
-            f"{name}: {counted} made with other settings (scenario or estimator settings); "
-            f"{'it runs' if outdated == 1 else 'they run'} again",
-            file=sys.stderr,
-        )
+    for reason, count in not_reused.items():
+        if count:
+            what = _NOT_REUSED[reason] if count == 1 else _NOT_REUSED[reason].replace("was", "were", 1)
+            again = "it runs again" if count == 1 else "they run again"
+            print(f"{name}: {count} stored trial{'s' * (count > 1)} {what}; {again}", file=sys.stderr)
+    code = code_fingerprint()  # the source this study runs; a worker that loads another refuses
 
     own_executor = executor is None
     if own_executor:
@@ -462,7 +508,7 @@ def run_study(
         max_in_flight = 1
     meter = _Progress(name, len(pending), resumed) if progress else None
     try:
-        _run_pending(executor, pending, out, records, meter, max_in_flight or len(pending) or 1)
+        _run_pending(executor, pending, out, records, meter, max_in_flight or len(pending) or 1, code)
     finally:
         if own_executor:
             executor.shutdown(wait=True, cancel_futures=True)
@@ -487,21 +533,37 @@ def _elapsed(start: float, pending: list) -> float:
     return time.monotonic() - start if pending else 0.0
 
 
-def _run_pending(executor, pending, out, records, meter, window: int) -> None:
+def _run_pending(executor, pending, out, records, meter, window: int, code: str | None = None) -> None:
     queue = list(reversed(pending))
     running: dict[cf.Future, TrialSpec] = {}
-    while queue or running:
-        while queue and len(running) < window:
-            spec = queue.pop()
-            running[executor.submit(run_trial, spec)] = spec
-        done, _ = cf.wait(running, return_when=cf.FIRST_COMPLETED)
-        for future in done:
-            spec = running.pop(future)
-            record = future.result()
-            write_json_atomic(out / spec.relative_path, record)
-            records[(spec.setting, spec.index)] = record
-            if meter is not None:
-                meter.update()
+
+    def store(future: cf.Future) -> None:
+        spec = running.pop(future)
+        record = future.result()
+        write_json_atomic(out / spec.relative_path, record)
+        records[(spec.setting, spec.index)] = record
+        if meter is not None:
+            meter.update()
+
+    try:
+        while queue or running:
+            while queue and len(running) < window:
+                spec = queue.pop()
+                running[executor.submit(run_trial, spec, code=code)] = spec
+            done, _ = cf.wait(running, return_when=cf.FIRST_COMPLETED)
+            for future in done:
+                store(future)
+    except (KeyboardInterrupt, SystemExit):
+        # Interrupted (Ctrl-C, kill): the trials not started are cancelled; those running finish
+        # while the pool shuts down (workers that got the signal too fail at once), and what
+        # they finish is written, not thrown away. A second interrupt stops the wait.
+        for future in list(running):
+            if future.cancel():
+                running.pop(future)
+        for future in cf.as_completed(list(running)):
+            if future.exception() is None:
+                store(future)
+        raise
     if meter is not None:
         meter.finish()
 
