@@ -209,7 +209,7 @@ def _add_experiment_parser(commands) -> None:
     )
     experiment.add_argument("--trials", type=int, default=100, help="random cases per setting (default: 100)")
     experiment.add_argument("--out", default=None, help="output folder (default: out/experiments/NAME)")
-    experiment.add_argument("--workers", type=int, default=None, help="worker processes (default: all cores)")
+    experiment.add_argument("--workers", type=int, default=None, help="worker processes (default: one per available core)")
     experiment.add_argument(
         "--resume", action="store_true", help="keep finished trials, run the rest (default: off)"
     )
@@ -253,6 +253,8 @@ def _experiment(arguments) -> Path:
         raise SystemExit(130) from None
     except SourceChangedError as error:
         raise ValueError(str(error)) from None
+    except ValueError as error:
+        raise _option_error(error, EXPERIMENT_OPTIONS) from error
     wall = f"wall time {result.wall_seconds:.0f} s"
     if result.earlier_seconds:
         wall = f"study wall time {result.wall_seconds:.0f} s (this run's and the earlier runs')"
@@ -355,8 +357,10 @@ REPLAY_OPTIONS = {
     "P0_goal_position": "--P0-goal", "P0": "--P0", "R": "--R", "true_goal": "--true-goal",
     "initial_goal": "--initial-goal", "horizon": "--horizon", "dt": "--dt", "window": "--window",
     "measurement": "--measure", "memory": "--memory", "start_hypothesis_steps": "--start-hypothesis-steps",
-    "columns": "--columns",
+    "columns": "--columns", "model": "--model",
 }  # fmt: skip
+#: The study settings run_study names in its errors, by the option that sets them.
+EXPERIMENT_OPTIONS = {"trials": "--trials", "workers": "--workers", "seed": "--seed"}
 
 
 def _option_error(error: ValueError, options: dict[str, str]) -> ValueError:

@@ -285,8 +285,18 @@ def test_bad_arguments_are_clear_errors(tmp_path, capsys):
         run_study("noise", 2, tmp_path / "y", workers=0)
     with pytest.raises(ValueError, match="seed"):
         run_study("noise", 2, tmp_path / "y", base_seed=-1)
-    assert main(["experiment", "noise", "--trials", "0", "--out", str(tmp_path / "z")]) == 2
-    assert "trials" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="trials: expected at most"):
+        run_study("noise", 10**9, tmp_path / "y")  # its task list would fill the memory
+    for option, value in (
+        ("--trials", "0"),
+        ("--trials", "1000000000"),
+        ("--workers", "0"),
+        ("--seed", "-1"),
+    ):
+        assert main(["experiment", "noise", option, value, "--out", str(tmp_path / "z")]) == 2
+        error = capsys.readouterr().err.strip().splitlines()
+        assert len(error) == 1 and f"error: {option}: expected" in error[0], error
+    assert not (tmp_path / "y").exists() and not (tmp_path / "z").exists()
 
 
 def test_switch_tracking_pairs_share_their_case_and_differ_only_in_the_start_state():

@@ -8,7 +8,8 @@ bit. On ``resume`` a stored trial is reused only when its scenario dict and its 
 settings (:func:`estimator_settings`) equal those its spec gives now; otherwise it runs again.
 
 The runner (:func:`run_study`) submits the tasks to any :class:`concurrent.futures.Executor`
-(default: a process pool of ``os.cpu_count()`` spawned workers, one BLAS thread each), writes
+(default: a process pool of one spawned worker per available core, :func:`available_cores`, one
+BLAS thread each), writes
 each finished trial atomically to ``OUT/trials/<setting>/<index>.json``, prints a progress line
 on stderr, and at the end writes the experiment's figures and summary table (``summary.json``,
 ``summary.md``) into ``OUT``. Serial and parallel runs give identical trial files apart from
@@ -410,10 +411,25 @@ class StudyResult:
     earlier_seconds: float = 0.0
 
 
-def _positive_int(value: Any, name: str) -> int:
+#: The most trials per setting a study runs (its task list is made up front).
+MAX_TRIALS = 100_000
+
+
+def _positive_int(value: Any, name: str, largest: int | None = None) -> int:
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
         raise ValueError(f"{name}: expected an integer >= 1, got {value!r}")
+    if largest is not None and value > largest:
+        raise ValueError(f"{name}: expected at most {largest}, got {value!r}")
     return int(value)
+
+
+def available_cores() -> int:
+    """The cores this process may run on (its CPU affinity where the system tells it, e.g. under
+    ``taskset`` or a container's CPU set), else ``os.cpu_count()``."""
+    try:
+        return len(os.sched_getaffinity(0)) or 1
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
 
 
 def run_study(
@@ -433,7 +449,7 @@ def run_study(
 
     ``executor`` (any :class:`concurrent.futures.Executor`, e.g. ``dask.distributed.Client(...)
     .get_executor()``) runs the tasks; by default a process pool of ``workers`` (default
-    ``os.cpu_count()``) spawned processes, or this process when ``workers == 1``. Each finished
+    :func:`available_cores`) spawned processes, or this process when ``workers == 1``. Each finished
     trial is written to ``out_dir/trials/`` as it completes. ``resume`` keeps the trial files of
     a previous run of the same study (same experiment, base seed and size) and computes only the
     missing ones; without it an ``out_dir`` that already holds trial files is an error.
@@ -444,7 +460,7 @@ def run_study(
     at once on a given executor).
     """
     experiment = get_experiment(name)
-    trials = _positive_int(trials, "trials")
+    trials = _positive_int(trials, "trials", MAX_TRIALS)
     if workers is not None:
         workers = _positive_int(workers, "workers")
     if isinstance(base_seed, bool) or not isinstance(base_seed, (int, np.integer)) or base_seed < 0:
@@ -500,7 +516,7 @@ def run_study(
 
     own_executor = executor is None
     if own_executor:
-        count = workers or os.cpu_count() or 1
+        count = workers or available_cores()
         executor = SerialExecutor() if count == 1 else process_pool(count)
         if max_in_flight is None and count > 1:
             max_in_flight = 2 * count
