@@ -209,7 +209,9 @@ def _add_experiment_parser(commands) -> None:
     )
     experiment.add_argument("--trials", type=int, default=100, help="random cases per setting (default: 100)")
     experiment.add_argument("--out", default=None, help="output folder (default: out/experiments/NAME)")
-    experiment.add_argument("--workers", type=int, default=None, help="worker processes (default: one per available core)")
+    experiment.add_argument(
+        "--workers", type=int, default=None, help="worker processes (default: one per available core)"
+    )
     experiment.add_argument(
         "--resume", action="store_true", help="keep finished trials, run the rest (default: off)"
     )
