@@ -112,10 +112,25 @@ def _continuous_sign(quaternions: np.ndarray) -> np.ndarray:
     return out
 
 
+def finite_differences(values: np.ndarray, dt: float) -> np.ndarray:
+    """d values / dt (K, d) by central differences of each column of ``values`` (K, d) sampled
+    every ``dt`` s, one-sided at the ends of each run of finite values, so that a gap (NaN) leaves
+    the samples beside it their own estimate; NaN in a gap and in a run of a single sample."""
+    result = np.full(values.shape, np.nan)
+    for column in range(values.shape[1]):
+        finite = np.isfinite(values[:, column])
+        edges = np.flatnonzero(np.diff(np.concatenate([[False], finite, [False]]).astype(int)))
+        for start, stop in zip(edges[::2], edges[1::2], strict=True):
+            if stop - start >= 2:
+                result[start:stop, column] = np.gradient(values[start:stop, column], dt)
+    return result
+
+
 def body_rates(quaternions: np.ndarray, dt: float) -> np.ndarray:
     """Body angular rates w (K, 3) from q' = 1/2 q (x) [0, w], by central differences of the
-    ``quaternions`` (K, 4) sampled every ``dt`` s (one-sided at the ends)."""
-    q_dot = np.gradient(quaternions, dt, axis=0)
+    ``quaternions`` (K, 4) sampled every ``dt`` s (one-sided at the ends, and beside a gap:
+    :func:`finite_differences`)."""
+    q_dot = finite_differences(quaternions, dt)
     w, x, y, z = quaternions.T
     dw, dx, dy, dz = q_dot.T
     # 2 * vector part of conj(q) (x) q'.
@@ -443,7 +458,7 @@ class SampledRecording:
         quaternions = self.quaternions()
         values.update(zip(("qw", "qx", "qy", "qz"), quaternions.T, strict=True))
         if self.velocities:
-            velocity = np.gradient(self.positions, self.dt, axis=0)
+            velocity = finite_differences(self.positions, self.dt)
             values.update(zip(("vx", "vy", "vz"), velocity.T, strict=True))
             values.update(zip(("wx", "wy", "wz"), body_rates(quaternions, self.dt).T, strict=True))
         recorded = set(self.channels)

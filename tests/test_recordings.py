@@ -174,6 +174,13 @@ def test_gaps_longer_than_a_period_become_nan_steps_and_are_reported():
         sampled = recording.resample(0.1, interpolation)
         assert list(np.flatnonzero(sampled.missing)) == [5, 6]
         assert np.all(np.isnan(sampled.positions[[5, 6]])) and np.all(np.isfinite(sampled.positions[[4, 7]]))
+        # Velocities and body rates: NaN in the gap only; beside it one-sided differences (the
+        # central ones spread the gap's NaN to steps 4 and 7, whose updates were skipped).
+        states = recording.resample(0.1, interpolation, velocities=True).states(
+            get_model("quadrotor-hardware")
+        )
+        assert np.all(np.isnan(states[[5, 6], 3:])) and np.all(np.isfinite(states[[0, 4, 7, 12], 3:]))
+        np.testing.assert_allclose(states[4, 3:6], (states[4, 0:3] - states[3, 0:3]) / 0.1, rtol=1e-12)
     # A gap shorter than the period is no gap at 0.1 s.
     assert recording.timing(0.5).gaps == ()
 
