@@ -522,8 +522,9 @@ def read_recording(
         path: the CSV file.
         columns: channel name -> 0-based column number or header name, for other layouts; None
             for the default layout (by header names where there is a header).
-        delimiter: the column separator; None means a comma when the line has one, else
-            whitespace. Lines starting with ``#`` are comments.
+        delimiter: the column separator; None means a semicolon when the line has one, else a
+            comma when it has one, else whitespace (numbers with decimal points). Lines starting
+            with ``#`` are comments.
 
     Returns:
         The :class:`Recording`. Raises ValueError naming the file, the line and the column.
@@ -609,8 +610,8 @@ def parse_recording(
 
 
 def _split(line: str, delimiter: str | None) -> list[str]:
-    if delimiter is None:
-        delimiter = "," if "," in line else None
+    if delimiter is None:  # a semicolon (spreadsheets in many locales), a comma, else whitespace
+        delimiter = ";" if ";" in line else "," if "," in line else None
     return [item.strip() for item in line.split(delimiter)]
 
 

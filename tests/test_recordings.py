@@ -62,6 +62,9 @@ def test_default_layout_with_and_without_header_and_column_map(tmp_path):
     np.testing.assert_array_equal(with_header.positions[:, 1], 2 * times)
     np.testing.assert_array_equal(with_header.lines, [2, 3, 4, 5])
     assert with_header.channels == ("time", "x", "y", "z", "roll", "pitch", "yaw")
+    # A spreadsheet's semicolon-separated export reads without a delimiter argument.
+    semicolons = parse_recording(f"{HEADER}\n{_rows(times)}\n".replace(",", ";"))
+    np.testing.assert_array_equal(semicolons.positions, with_header.positions)
     # Another layout: extra columns, different order, by header names or by column numbers.
     text = "frame;t;heading;px;py\n" + "\n".join(f"{i};{t};{0.5 * t};{t};{-t}" for i, t in enumerate(times))
     by_name = parse_recording(text, {"time": "t", "x": "px", "y": "py", "yaw": "heading"}, delimiter=";")
