@@ -341,3 +341,12 @@ def test_read_status_log_reads_each_column_of_the_status_rows():
     np.testing.assert_array_equal(log.start_hypotheses, [1, 4, 4, 1])
     np.testing.assert_array_equal(log.memory, [np.nan, 1, np.nan, 2])
     assert log.detections == [{"step": 3, "statistic": 12.5, "inflation": 0.25}]
+
+
+def test_an_agent_fed_a_non_finite_state_names_itself_and_its_input():
+    model = get_model("quadrotor")
+    agent = GoalSwitchingAgent(model, 0.15, 10, model.default_theta(), [(0, (2.0, 10.0, 1.0))])
+    simulator = Simulator(agent)
+    agent.GetInputPort("state").FixValue(simulator.get_mutable_context(), np.full(13, np.nan))
+    with pytest.raises(ValueError, match=r"GoalSwitchingAgent: its 'state' input is not finite at step 0"):
+        simulator.Initialize()

@@ -158,9 +158,19 @@ class GoalSwitchingAgent(LeafSystem):
             self._flat_schedule(schedule)
         )
 
+    def _state(self, context, step: int) -> np.ndarray:
+        """The ``state`` input, which the agent plans from at ``step``; finite (ValueError)."""
+        state = np.array(self.GetInputPort("state").Eval(context))
+        if not np.all(np.isfinite(state)):
+            raise ValueError(
+                f"GoalSwitchingAgent: its 'state' input is not finite at step {step} ({state}); the "
+                "plant it is connected to diverged or was given a non-finite state"
+            )
+        return state
+
     def _next_plan(self, context, step: int, current: AgentPlan | None) -> AgentPlan:
         goal = switch_goal(self.get_goal_schedule(context), step)
-        state = None if goal is None else np.array(self.GetInputPort("state").Eval(context))
+        state = None if goal is None else self._state(context, step)
         return next_plan(self._solver, self.get_true_theta(context), self.horizon, step, state, goal, current)
 
     def _step_at(self, time: float) -> int:
@@ -173,7 +183,7 @@ class GoalSwitchingAgent(LeafSystem):
         if self.get_plan(context).step == step:
             return  # initialized again mid-run: the plan in force is kept
         goal = goal_in_force(self.get_goal_schedule(context), step)
-        state_now = np.array(self.GetInputPort("state").Eval(context))
+        state_now = self._state(context, step)
         plan = next_plan(self._solver, self.get_true_theta(context), self.horizon, step, state_now, goal)
         state.get_mutable_abstract_state(self._plan_index).set_value(plan)
 
