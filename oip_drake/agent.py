@@ -88,12 +88,16 @@ class AgentPlan:
         plan_start: the step at which the plan in force was made.
         controls: that plan's controls (T - plan_start, m), from ``plan_start`` on.
         goal: the full goal vector the plan heads for.
+        made_with: in the Drake system, the Context's true theta and goal schedule when the plan
+            was made or last carried on (an initialization keeps the plan only while they hold);
+            None elsewhere.
     """
 
     step: int
     plan_start: int
     controls: np.ndarray
     goal: np.ndarray
+    made_with: tuple | None = None
 
     def control(self) -> np.ndarray | None:
         """The plan's control at ``step``, or None outside the plan."""

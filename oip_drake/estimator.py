@@ -701,15 +701,22 @@ class ShiftingHorizonEstimator:
 
         timings = dict(ocp=0.0, pdp=0.0, filter=0.0, total=0.0)
 
+        process = self.filter_settings.process_covariance
+        drift = {"added": False}  # whether a skipped step's Q is in new_state's covariance yet
+
+        def drifted(covariance: np.ndarray) -> np.ndarray:
+            """``covariance`` plus Q on theta's entries: theta is a random walk, so a step
+            without an update still lets it drift (before a window shift, as an update does)."""
+            drift["added"] = True
+            covariance = covariance.copy()
+            covariance[: process.shape[0], : process.shape[0]] += process
+            return covariance
+
         def finish(status: str, **details) -> tuple[EstimatorState, UpdateReport]:
             """Reports ``new_state`` (theta and P held unless updated); ``details`` are report fields."""
-            process = self.filter_settings.process_covariance
-            if process is not None and status.startswith("skipped") and 1 <= step < self.horizon:
-                # theta is a random walk: a step without an update still lets it drift by Q.
-                covariance = new_state.covariance.copy()
-                size = self.model.parameter_size
-                covariance[:size, :size] += process
-                new_state.covariance = covariance
+            skipped = status.startswith("skipped") and 1 <= step < self.horizon
+            if process is not None and skipped and not drift["added"]:
+                new_state.covariance = drifted(new_state.covariance)
             if status == STATUS_SKIPPED_SOLVER:
                 new_state.failed_solves = state.failed_solves + 1
                 # Rule: a failed solve re-anchors the start state next time (at the observations, or at
@@ -828,11 +835,13 @@ class ShiftingHorizonEstimator:
             """A skipped update: theta held, xi moved to the next window start (_held_start);
             ``added_variance``: a detection's goal inflation, applied after the move (as after
             an update)."""
-            if self._held_start(
-                new_state, solution, sensitivity, window_start, step, detector, state.covariance
+            covariance = state.covariance if process is None else drifted(state.covariance)
+            if not self._held_start(
+                new_state, solution, sensitivity, window_start, step, detector, covariance
             ):
-                if added_variance is not None:
-                    new_state.covariance = self._inflated_goal(new_state.covariance, state, added_variance)
+                drift["added"] = False  # xi did not move: new_state keeps the covariance without Q
+            elif added_variance is not None:
+                new_state.covariance = self._inflated_goal(new_state.covariance, state, added_variance)
             return finish(status, **solved)
 
         if missing:

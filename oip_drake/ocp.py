@@ -148,9 +148,8 @@ class NewtonOptions:
             "max_regularisation", "a finite number >= initial_regularisation", self.max_regularisation,
         )  # fmt: skip
         _require(
-            is_real(self.max_exact_regularisation)
-            and 0 <= self.max_exact_regularisation <= self.max_regularisation,
-            "max_exact_regularisation", "a number in [0, max_regularisation]", self.max_exact_regularisation,
+            is_real(self.max_exact_regularisation) and 0 <= self.max_exact_regularisation < math.inf,
+            "max_exact_regularisation", "a finite number >= 0", self.max_exact_regularisation,
         )  # fmt: skip
         _require(
             len(self.step_sizes) > 0 and all(0 < a <= 1 for a in self.step_sizes),

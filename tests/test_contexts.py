@@ -137,6 +137,47 @@ def test_initializing_again_mid_run_or_a_forced_publish_changes_nothing():
     assert reference["true_goal"][5, 0] == 2.0 and reference["true_goal"][6, 0] == 10.0
 
 
+def test_initializing_again_after_an_edit_or_just_after_an_event_plans_right():
+    """An edit of the goal schedule between two initializations (at t = 0 or mid-run) is
+    followed (the plan was kept: the agent flew the old goal); a time one rounding error after
+    a re-planning event counts that event (the agent planned again a step behind)."""
+    handles = build_intention_prediction_diagram(SHORT)
+    steps, dt, agent = SHORT.horizon, SHORT.dt, handles.agent
+    edited = [(0, (-5.0, -5.0, 3.0)), (6, (10.0, 5.0, 1.0))]
+    reference = handles.create_context()
+    agent.set_goal_schedule(agent.GetMyMutableContextFromRoot(reference), edited)
+    expected = logged(handles, run_to_end(handles, steps, reference), "true_state", steps)
+    context = handles.create_context()
+    simulator = Simulator(handles.diagram, context)
+    simulator.Initialize()
+    agent.set_goal_schedule(agent.GetMyMutableContextFromRoot(context), edited)
+    simulator.Initialize()
+    simulator.AdvanceTo(steps * dt)
+    np.testing.assert_array_equal(logged(handles, context, "true_state", steps), expected)
+    # Mid-run: the edit takes effect from the re-initialization on (a new plan to the goal then
+    # in force), so the path leaves the unedited one there.
+    unedited = _logged_run(handles, run_to_end(handles, steps, handles.create_context()), steps)
+    context = handles.create_context()
+    simulator = Simulator(handles.diagram, context)
+    simulator.Initialize()
+    simulator.AdvanceTo(3.3 * dt)
+    agent.set_goal_schedule(agent.GetMyMutableContextFromRoot(context), edited)
+    simulator.Initialize()
+    simulator.AdvanceTo(steps * dt)
+    path = logged(handles, context, "true_state", steps)
+    np.testing.assert_array_equal(path[:4], unedited["true_state"][:4])
+    assert np.abs(path[6:] - unedited["true_state"][6:]).max() > 1e-3
+    assert agent.get_plan(agent.GetMyContextFromRoot(context)).goal[0] == 10.0  # the switch at 6
+    for k in (2, 3, 6):  # (k + 1/2) dt is one rounding error after Drake's event time for k = 3, 6
+        context = handles.create_context()
+        simulator = Simulator(handles.diagram, context)
+        simulator.Initialize()
+        simulator.AdvanceTo((k + 0.5) * dt)
+        simulator.Initialize()
+        simulator.AdvanceTo(steps * dt)
+        np.testing.assert_array_equal(logged(handles, context, "true_state", steps), unedited["true_state"])
+
+
 def test_the_agents_outputs_before_initialization_are_the_contexts():
     handles = build_intention_prediction_diagram(SHORT)
     model, agent = SHORT.model_instance(), handles.agent

@@ -158,11 +158,31 @@ def test_an_interrupted_study_writes_the_trials_that_finish_while_it_stops(tmp_p
     assert len(submitted) == 3 and len(started) >= 2  # two at first, one after the first finished
     assert sorted(_trial_files(out)) == sorted(spec.relative_path for spec in started)
 
+    # A second interrupt while the running trials finish does not lose them either.
+    calls["wait"] = 0
+    real_as_completed = cf.as_completed
+    interrupted = {"done": False}
+
+    def interrupted_as_completed(*args, **kwargs):
+        if not interrupted["done"]:
+            interrupted["done"] = True
+            raise KeyboardInterrupt
+        return real_as_completed(*args, **kwargs)
+
+    monkeypatch.setattr(runner.cf, "as_completed", interrupted_as_completed)
+    submitted.clear(), started.clear()
+    out = tmp_path / "again"
+    with Pool(2) as pool, pytest.raises(KeyboardInterrupt):
+        run_study("three-switches", 3, out, executor=pool, max_in_flight=2, quick=True, progress=False)
+    assert interrupted["done"] and len(started) >= 2
+    assert sorted(_trial_files(out)) == sorted(spec.relative_path for spec in started)
+
 
 def test_resume_without_a_study_file_refuses_another_studys_trials(tmp_path):
     out = tmp_path / "study"
     run_study("three-switches", 1, out, executor=CountingExecutor(), quick=True, progress=False)
     (out / "study.json").unlink()
+    (out / "trials" / "stray.json").write_text("{}")  # a readable file of no study
     before = {name: path.read_text() for name, path in _trial_files(out).items()}
     with pytest.raises(ValueError, match=r"different study.*three-switches"):
         run_study(
@@ -172,7 +192,7 @@ def test_resume_without_a_study_file_refuses_another_studys_trials(tmp_path):
     # The same study resumes from its records alone.
     result = run_study("three-switches", 1, out, executor=CountingExecutor(), resume=True, quick=True,
                        progress=False)  # fmt: skip
-    assert (result.computed, result.resumed) == (0, len(before))
+    assert (result.computed, result.resumed) == (0, len(before) - 1)
 
 
 def test_a_worker_whose_source_changed_refuses_to_run_a_trial():

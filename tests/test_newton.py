@@ -128,7 +128,7 @@ def test_bad_options_are_rejected():
     for field, value in [
         ("regularisation_growth", 1.0), ("regularisation_growth", 0.5), ("initial_regularisation", 0.0),
         ("initial_regularisation", -1.0), ("max_regularisation", -1.0), ("max_regularisation", float("inf")),
-        ("max_exact_regularisation", float("nan")), ("max_exact_regularisation", 1e11),
+        ("max_exact_regularisation", float("nan")), ("max_exact_regularisation", float("inf")),
     ]:  # fmt: skip
         with pytest.raises(ValueError, match=field):
             NewtonOptions(**{field: value})

@@ -327,8 +327,9 @@ def _stored_study(out: Path, study_path: Path) -> dict | None:
             record = json.loads(path.read_text(encoding="utf-8"))
         except (OSError, ValueError):
             continue
-        if isinstance(record, dict):
-            identities.add(tuple(record.get(key) for key in ("experiment", "base_seed", "quick")))
+        keys = ("experiment", "base_seed", "quick")
+        if isinstance(record, dict) and all(key in record for key in keys):
+            identities.add(tuple(record[key] for key in keys))
     if len(identities) == 1:
         experiment, base_seed, quick = identities.pop()
         return {"experiment": experiment, "base_seed": base_seed, "quick": quick}
@@ -569,16 +570,25 @@ def _run_pending(executor, pending, out, records, meter, window: int, code: str 
             done, _ = cf.wait(running, return_when=cf.FIRST_COMPLETED)
             for future in done:
                 store(future)
-    except (KeyboardInterrupt, SystemExit):
-        # Interrupted (Ctrl-C, kill): the trials not started are cancelled; those running finish
-        # while the pool shuts down (workers that got the signal too fail at once), and what
-        # they finish is written, not thrown away. A second interrupt stops the wait.
+    except BaseException:
+        # Interrupted (Ctrl-C, kill) or a trial failed: the trials not started are cancelled;
+        # those running finish anyway (the pool's shutdown waits for them; workers that got the
+        # signal too fail at once), so what they finish is written, not thrown away. Further
+        # interrupts do not stop that wait (kill -9 does; the workers then end themselves).
         for future in list(running):
             if future.cancel():
                 running.pop(future)
-        for future in cf.as_completed(list(running)):
-            if future.exception() is None:
-                store(future)
+        if running:
+            print(f"\n{len(running)} running trial(s) finish first; kill -9 stops at once", file=sys.stderr)
+        while running:
+            try:
+                for future in cf.as_completed(list(running)):
+                    if future.exception() is None:
+                        store(future)
+                    else:
+                        running.pop(future)
+            except (KeyboardInterrupt, SystemExit):
+                continue
         raise
     if meter is not None:
         meter.finish()

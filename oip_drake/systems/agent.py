@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import replace
 
 import numpy as np
 from pydrake.common.value import AbstractValue
@@ -33,9 +34,10 @@ class GoalSwitchingAgent(LeafSystem):
     fires half a period before each sample time, once the plant has reached x[k], so that the
     plant's update at k dt already uses the new plan. An initialization at a later time (a
     Simulator initialized again mid-run, or on a Context cloned mid-run) keeps the plan when it
-    is the one for that time's step, and otherwise plans anew at that step, to the goal then in
-    force. Before the first initialization the outputs are the Context's: the nominal input of
-    its true theta and the first goal of its schedule.
+    is the one for that time's step and the Context's true theta and goal schedule are those it
+    was made with; otherwise (and always at step 0) it plans anew at that step from the current
+    state, to the goal then in force. Before the first initialization the outputs are the
+    Context's: the nominal input of its true theta and the first goal of its schedule.
 
     The true theta and the goal schedule are numeric parameters of the Context
     (:meth:`set_true_theta`, :meth:`set_goal_schedule`; the constructor's values are the
@@ -174,22 +176,39 @@ class GoalSwitchingAgent(LeafSystem):
         return next_plan(self._solver, self.get_true_theta(context), self.horizon, step, state, goal, current)
 
     def _step_at(self, time: float) -> int:
-        """The step whose plan is in force at ``time``, before the re-planning events due then:
-        the events at (j + 1/2) dt earlier than ``time`` have each moved the plan one step on."""
-        return max(0, math.ceil(time / self.dt - 0.5 - 1e-9))
+        """The step whose plan is in force at ``time``: the number of re-planning events before
+        it, at the times Drake gives them (dt/2 + j dt, computed as it does, so that a time one
+        rounding error after an event counts it)."""
+        offset = 0.5 * self.dt
+        step = max(0, math.floor((time - offset) / self.dt))
+        while step > 0 and offset + (step - 1) * self.dt >= time:
+            step -= 1
+        while offset + step * self.dt < time:
+            step += 1
+        return step
+
+    def _inputs(self, context) -> tuple:
+        """What a plan rests on besides the state it starts from: the Context's true theta and
+        goal schedule."""
+        schedule = context.get_numeric_parameter(self._schedule_index).CopyToVector()
+        return tuple(self.get_true_theta(context)), tuple(schedule)
 
     def _initialize(self, context, state):
         step = self._step_at(context.get_time())
-        if self.get_plan(context).step == step:
-            return  # initialized again mid-run: the plan in force is kept
+        current = self.get_plan(context)
+        if 0 < step == current.step and current.made_with == self._inputs(context):
+            return  # initialized again mid-run with the same inputs: the plan in force is kept
         goal = goal_in_force(self.get_goal_schedule(context), step)
         state_now = self._state(context, step)
         plan = next_plan(self._solver, self.get_true_theta(context), self.horizon, step, state_now, goal)
-        state.get_mutable_abstract_state(self._plan_index).set_value(plan)
+        state.get_mutable_abstract_state(self._plan_index).set_value(
+            replace(plan, made_with=self._inputs(context))
+        )
 
     def _advance(self, context, state):
         current = self.get_plan(context)
         new = self._next_plan(context, current.step + 1, current)
+        new = replace(new, made_with=self._inputs(context))
         state.get_mutable_abstract_state(self._plan_index).set_value(new)
 
     def _calc_input(self, context, output):
