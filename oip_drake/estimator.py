@@ -702,7 +702,7 @@ class ShiftingHorizonEstimator:
         timings = dict(ocp=0.0, pdp=0.0, filter=0.0, total=0.0)
 
         process = self.filter_settings.process_covariance
-        drift = {"added": False}  # whether a skipped step's Q is in new_state's covariance yet
+        drift = {"added": False}  # whether a skipped step's Q is in new_state's covariance
 
         def drifted(covariance: np.ndarray) -> np.ndarray:
             """``covariance`` plus Q on theta's entries: theta is a random walk, so a step
@@ -839,7 +839,7 @@ class ShiftingHorizonEstimator:
             if not self._held_start(
                 new_state, solution, sensitivity, window_start, step, detector, covariance
             ):
-                drift["added"] = False  # xi did not move: new_state keeps the covariance without Q
+                new_state.covariance = covariance  # xi did not move: P with the step's Q, unmoved
             elif added_variance is not None:
                 new_state.covariance = self._inflated_goal(new_state.covariance, state, added_variance)
             return finish(status, **solved)

@@ -193,6 +193,13 @@ def test_resume_without_a_study_file_refuses_another_studys_trials(tmp_path):
     result = run_study("three-switches", 1, out, executor=CountingExecutor(), resume=True, quick=True,
                        progress=False)  # fmt: skip
     assert (result.computed, result.resumed) == (0, len(before) - 1)
+    (out / "study.json").unlink()
+    (out / "trials" / "other.json").write_text(json.dumps({"experiment": "two-switches", "base_seed": 0,
+                                                           "quick": True}))  # fmt: skip
+    with pytest.raises(ValueError, match="several studies"):
+        run_study(
+            "three-switches", 1, out, executor=CountingExecutor(), resume=True, quick=True, progress=False
+        )
 
 
 def test_a_worker_whose_source_changed_refuses_to_run_a_trial():

@@ -314,7 +314,8 @@ def _load_trial(path: Path, spec: TrialSpec, experiment: Experiment) -> tuple[di
 
 def _stored_study(out: Path, study_path: Path) -> dict | None:
     """What study ``out`` holds: its ``study.json``, or where that is missing or unreadable, the
-    identity (experiment, base seed, quick) its trial records share; None when neither tells."""
+    identity (experiment, base seed, quick) its trial records share; None when neither tells.
+    Raises ValueError when the records are of several studies."""
     try:
         stored = json.loads(study_path.read_text(encoding="utf-8"))
         if isinstance(stored, dict):
@@ -322,19 +323,20 @@ def _stored_study(out: Path, study_path: Path) -> dict | None:
     except (OSError, ValueError):
         pass
     identities = set()
+    keys = ("experiment", "base_seed", "quick")
     for path in sorted((out / "trials").rglob("*.json")):
         try:
             record = json.loads(path.read_text(encoding="utf-8"))
         except (OSError, ValueError):
             continue
-        keys = ("experiment", "base_seed", "quick")
         if isinstance(record, dict) and all(key in record for key in keys):
             identities.add(tuple(record[key] for key in keys))
-    if len(identities) == 1:
+    if len(identities) > 1:
+        several = sorted(identities, key=repr)
+        raise ValueError(f"--resume: {out} holds the trials of several studies {several}; cannot resume it")
+    if identities:
         experiment, base_seed, quick = identities.pop()
         return {"experiment": experiment, "base_seed": base_seed, "quick": quick}
-    if identities:
-        return {"experiment": "several studies' trials", "base_seed": None, "quick": None}
     return None
 
 
