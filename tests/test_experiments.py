@@ -170,7 +170,8 @@ def test_an_interrupted_study_writes_the_trials_that_finish_while_it_stops(tmp_p
         return real_as_completed(*args, **kwargs)
 
     monkeypatch.setattr(runner.cf, "as_completed", interrupted_as_completed)
-    submitted.clear(), started.clear()
+    submitted.clear()
+    started.clear()
     out = tmp_path / "again"
     with Pool(2) as pool, pytest.raises(KeyboardInterrupt):
         run_study("three-switches", 3, out, executor=pool, max_in_flight=2, quick=True, progress=False)

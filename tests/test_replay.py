@@ -325,7 +325,6 @@ def test_a_byte_order_mark_and_a_drake_systems_position_names_are_read(tmp_path)
     the x, y, z channels."""
     path = make_recording(tmp_path / "run.csv", "quadrotor-hardware", QUADROTOR_GOAL)
     marked = tmp_path / "marked.csv"
-    marked.write_bytes(b"\xef\xbb\xbf" + path.read_bytes())
     for with_header in (True, False):
         text = path.read_text()
         if not with_header:
