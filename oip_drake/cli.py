@@ -8,12 +8,12 @@ import os
 import shutil
 import signal
 import sys
-import time
 from importlib import metadata
 from pathlib import Path
 
 from oip_drake.bench_options import add_bench_arguments
 from oip_drake.outputs import writable_file, writable_folder
+from oip_drake.progress import Progress
 
 
 def _memory(value: str):
@@ -362,6 +362,8 @@ REPLAY_OPTIONS = {
     "columns": "--columns", "model": "--model",
 }  # fmt: skip
 #: The study settings run_study names in its errors, by the option that sets them.
+#: A replay that runs longer than this (s) prints a progress line (every 10 s, and at the end).
+REPLAY_PROGRESS_DELAY = 10.0
 EXPERIMENT_OPTIONS = {"trials": "--trials", "workers": "--workers", "seed": "--seed"}
 
 
@@ -379,24 +381,6 @@ def _replay(arguments) -> Path:
         return _replayed(arguments)
     except ValueError as error:
         raise _option_error(error, REPLAY_OPTIONS) from error
-
-
-def _step_progress(name: str, every: float = 10.0):
-    """A ``progress(done, total)`` callback that prints a line on stderr every ``every`` seconds
-    (and at the end, if it printed before): a long replay says how far it is."""
-    start = time.monotonic()
-    last = {"printed": start}
-
-    def report(done: int, total: int) -> None:
-        now = time.monotonic()
-        if now - last["printed"] < every and not (done == total and last["printed"] > start):
-            return
-        last["printed"] = now
-        elapsed = now - start
-        eta = elapsed / done * (total - done)
-        print(f"{name}: {done}/{total} steps, elapsed {elapsed:.0f} s, ETA {eta:.0f} s", file=sys.stderr)
-
-    return report
 
 
 def _replayed(arguments) -> Path:
@@ -429,7 +413,7 @@ def _replayed(arguments) -> Path:
     )
     results = replay.replay(
         recording, arguments.model, settings, every_prediction=bool(arguments.meshcat_html),
-        progress=_step_progress("replay"),
+        progress=Progress("replay", 0, "steps", delay=REPLAY_PROGRESS_DELAY).update,
     )  # fmt: skip
     # The timing of the recording (its --window), with the gap rule of the resampling (as in
     # results.json); the line below says when the horizon replays only part of it.

@@ -40,6 +40,7 @@ from oip_drake.experiments.base import Experiment, TrialSpec
 from oip_drake.experiments.registry import get_experiment
 from oip_drake.experiments.summaries import Summary, markdown_table
 from oip_drake.plain_json import plain
+from oip_drake.progress import Progress, duration
 from oip_drake.scenarios import Scenario
 
 if TYPE_CHECKING:
@@ -340,55 +341,6 @@ def _stored_study(out: Path, study_path: Path) -> dict | None:
     return None
 
 
-class _Progress:
-    """A progress line on stderr: count, rate, ETA (rewritten in place on a terminal)."""
-
-    def __init__(self, name: str, total: int, resumed: int, stream=None, every: float = 10.0):
-        self.name, self.total, self.resumed = name, total, resumed
-        self.stream = sys.stderr if stream is None else stream
-        self.every = every
-        self.start = time.monotonic()
-        self.done = 0
-        self.last = -math.inf
-        self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
-
-    def line(self) -> str:
-        elapsed = time.monotonic() - self.start
-        rate = self.done / elapsed if elapsed > 0 else 0.0
-        remaining = self.total - self.done
-        eta = remaining / rate if rate > 0 else math.inf
-        text = f"{self.name}: {self.done}/{self.total} trials"
-        if self.resumed:
-            text += f" (+{self.resumed} resumed)"
-        return text + f", {rate:.2f} trials/s, elapsed {_duration(elapsed)}, ETA {_duration(eta)}"
-
-    def update(self) -> None:
-        """One more trial finished."""
-        self.done += 1
-        now = time.monotonic()
-        if self.tty:
-            print("\r" + self.line(), end="", file=self.stream, flush=True)
-        elif now - self.last >= self.every or self.done == self.total:
-            print(self.line(), file=self.stream, flush=True)
-            self.last = now
-
-    def finish(self) -> None:
-        """Ends the line (on a terminal), or reports a study with nothing left to compute."""
-        if self.tty and self.done:
-            print(file=self.stream, flush=True)
-        elif not self.done:
-            print(self.line(), file=self.stream, flush=True)
-
-
-def _duration(seconds: float) -> str:
-    if not math.isfinite(seconds):
-        return "?"
-    seconds = round(seconds)
-    hours, rest = divmod(seconds, 3600)
-    minutes, secs = divmod(rest, 60)
-    return f"{hours}h{minutes:02d}m{secs:02d}s" if hours else f"{minutes}m{secs:02d}s"
-
-
 @dataclass
 class StudyResult:
     """What :func:`run_study` produced.
@@ -525,7 +477,7 @@ def run_study(
             max_in_flight = 2 * count
     if isinstance(executor, SerialExecutor):
         max_in_flight = 1
-    meter = _Progress(name, len(pending), resumed) if progress else None
+    meter = Progress(name, len(pending), "trials", resumed) if progress else None
     try:
         _run_pending(executor, pending, out, records, meter, max_in_flight or len(pending) or 1, code)
     finally:
@@ -629,7 +581,7 @@ def write_summary(
         "",
         f"{experiment.description}. {trials} trials per setting, base seed {base_seed}"
         + (", quick (CI) size" if quick else "")
-        + f", wall time {_duration(wall)}.",
+        + f", wall time {duration(wall)}.",
         "",
     ]
     for title, headers, rows in summary.tables:
