@@ -80,7 +80,7 @@ def test_a_setting_builds_one_diagram_and_its_trials_equal_fresh_builds():
     assert reused[0]["final_goal_estimate"] != reused[1]["final_goal_estimate"]
 
 
-def test_resume_after_an_interruption_computes_only_the_missing_trials(tmp_path):
+def test_resume_after_an_interruption_computes_only_the_missing_trials(tmp_path, capsys):
     out = tmp_path / "study"
     with pytest.raises(KeyboardInterrupt):
         run_study(
@@ -112,6 +112,17 @@ def test_resume_after_an_interruption_computes_only_the_missing_trials(tmp_path)
     )
     assert result.computed == 0 and result.wall_seconds == wall
     assert json.loads((out / "study.json").read_text())["wall_seconds"] == wall
+    capsys.readouterr()
+    # A resume with fewer trials says that it summarises the first ones; the others come back.
+    fewer = run_study(
+        "three-switches", 1, out, executor=CountingExecutor(), resume=True, quick=True, progress=False
+    )
+    assert fewer.computed == 0 and {len(records) for records in fewer.records.values()} == {1}
+    assert "has 2 trials per setting; this run summarises the first 1" in capsys.readouterr().err
+    again = run_study(
+        "three-switches", 2, out, executor=CountingExecutor(), resume=True, quick=True, progress=False
+    )
+    assert (again.computed, again.resumed) == (0, 4) and capsys.readouterr().err == ""
 
     # A corrupt trial file is recomputed; nothing else is.
     victim = next(iter(finished.values()))

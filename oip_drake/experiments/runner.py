@@ -438,6 +438,14 @@ def run_study(
                 f"{stored.get('base_seed')}, quick {stored.get('quick')}); cannot resume it as {meta}"
             )
         previous_seconds = float(stored.get("wall_seconds", 0.0))
+        stored_trials = stored.get("trials")
+        if isinstance(stored_trials, int) and stored_trials > trials:
+            print(
+                f"{name}: the folder's study has {stored_trials} trials per setting; this run summarises "
+                f"the first {trials} (the files of the others stay, and a resume with --trials "
+                f"{stored_trials} uses them again)",
+                file=sys.stderr,
+            )
     out.mkdir(parents=True, exist_ok=True)
     write_json_atomic(study_path, {**meta, "trials": trials, "wall_seconds": previous_seconds})
 
