@@ -250,8 +250,10 @@ def _experiment(arguments) -> Path:
                 resume=arguments.resume, base_seed=arguments.seed, quick=arguments.quick,
             )  # fmt: skip
     except KeyboardInterrupt:
-        print(f"\noip-drake experiment: interrupted; the finished trials are in {out_dir / 'trials'}, "
-              "continue with --resume", file=sys.stderr)  # fmt: skip
+        trials = out_dir / "trials"
+        stored = sum(1 for _ in trials.glob("*/*.json")) if trials.is_dir() else 0
+        where = f"{stored} finished trial{'s' * (stored != 1)} in {trials}" if stored else "no trial finished"
+        print(f"\noip-drake experiment: interrupted; {where}; continue with --resume", file=sys.stderr)
         raise SystemExit(130) from None
     except SourceChangedError as error:
         raise ValueError(str(error)) from None

@@ -188,6 +188,8 @@ def test_a_terminated_study_stops_its_workers_and_keeps_its_finished_trials(tmp_
     process.send_signal(signal.SIGTERM)
     _, stderr = process.communicate(timeout=120)
     assert process.returncode == 130 and "interrupted" in stderr
+    written = len(list(out.glob("trials/*/*.json")))
+    assert f"interrupted; {written} finished trial{'s' * (written != 1)} in {out / 'trials'};" in stderr
     deadline = time.monotonic() + 30
     while any(Path(f"/proc/{pid}").exists() for pid in workers) and time.monotonic() < deadline:
         time.sleep(0.2)
