@@ -342,7 +342,7 @@ def run(arguments: argparse.Namespace) -> int:
     if output is not None:
         with open(output, "w") as out:
             json.dump(figures, out, indent=2)
-        print(f"\nwrote {output}")
+        print(f"\n{output}")  # the path written, as the other commands print theirs
     return 0
 
 

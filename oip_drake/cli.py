@@ -314,7 +314,12 @@ def _add_replay_parser(commands) -> None:
         help="column map for other layouts, e.g. time=0,x=2,y=3,yaw=7 (header names work too; "
         "default: time,x,y,z,roll,pitch,yaw)",
     )
-    replay.add_argument("--P0", type=float, default=None, help="P0 on the non-goal entries (default: 1e-7)")
+    replay.add_argument(
+        "--P0",
+        type=float,
+        default=None,
+        help="P0 on the entries other than the goal's position entries (default: 1e-7)",
+    )
     replay.add_argument(
         "--P0-goal", type=float, default=None, help="P0 on the goal's position entries (default: 0.01)"
     )
@@ -363,9 +368,9 @@ REPLAY_OPTIONS = {
     "measurement": "--measure", "memory": "--memory", "start_hypothesis_steps": "--start-hypothesis-steps",
     "columns": "--columns", "model": "--model",
 }  # fmt: skip
-#: The study settings run_study names in its errors, by the option that sets them.
 #: A replay that runs longer than this (s) prints a progress line (every 10 s, and at the end).
 REPLAY_PROGRESS_DELAY = 10.0
+#: The study settings run_study names in its errors, by the option that sets them.
 EXPERIMENT_OPTIONS = {"trials": "--trials", "workers": "--workers", "seed": "--seed"}
 
 

@@ -387,9 +387,9 @@ def replay(
                 f"recording: {horizon} steps at dt = {dt:g} s ({horizon * dt:g} s); the default horizon "
                 f"is the whole recording and each update solves the OCP to its end, so the run time "
                 f"grows with the square of the length ({SLOW_REPLAY_EXAMPLE}); "
-                f"replay a part of it with --window, or give --horizon (at most "
-                f"{MAX_DEFAULT_REPLAY_STEPS} steps replay without it), or a larger --dt (are the time "
-                f"stamps in seconds?)"
+                f"replay a part of it (ReplaySettings.window, --window), or give a horizon "
+                f"(ReplaySettings.horizon, --horizon; at most {MAX_DEFAULT_REPLAY_STEPS} steps replay "
+                f"without it), or a larger dt (ReplaySettings.dt, --dt; are the time stamps in seconds?)"
             )
         check_run_memory(model, horizon)  # a long log, or a slow one resampled at a small dt
     horizon = int(horizon)

@@ -274,6 +274,7 @@ def test_bench_json_reports_the_update_figures_and_how_busy_the_machine_was(tmp_
     load = figures["load_average"]
     assert load is None or (len(load) == 3 and all(value >= 0 for value in load))
     assert bench.cpu_share_report(figures["cpu_share"], load) in out
+    assert out.splitlines()[-1] == str(path)  # the path written ends stdout, as for every command
 
 
 def test_bench_checks_its_json_destination_before_it_runs(tmp_path, monkeypatch, capsys):

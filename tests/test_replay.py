@@ -310,6 +310,8 @@ def test_a_long_log_or_one_in_milliseconds_needs_an_explicit_horizon(tmp_path, c
     assert re.search(r"error: recording: 1000\d\d steps at dt = 0.1 s \(1000\d s\)", err)
     assert "--window" in err and "--horizon" in err and "in seconds?" in err
     assert not (tmp_path / "o" / "results.json").exists()
+    with pytest.raises(ValueError, match=r"ReplaySettings.window, --window\).*ReplaySettings.horizon"):
+        replay(in_ms, "ground-robot")  # from Python the message names the settings as well
     assert cli.main(["replay", str(path), "--model", "quadrotr", "--out", str(tmp_path / "o")]) == 2
     assert "error: --model: unknown model 'quadrotr'" in capsys.readouterr().err
     # An explicit horizon replays the start of a longer log, reporting each step.
