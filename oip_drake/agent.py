@@ -24,6 +24,12 @@ AGENT_SOLVER_OPTIONS = NewtonOptions(
 )
 
 
+class AgentPlanError(ValueError):
+    """The agent's OCP did not converge: it has no optimal plan to act on (a ValueError, since
+    the cause is nearly always the scenario: a horizon over which the cost is unbounded below,
+    a goal out of reach)."""
+
+
 def normalise_goal_schedule(model: ControlModel, schedule: Sequence) -> list[tuple[int, np.ndarray]]:
     """[(step, goal), ...] sorted, each goal expanded to the full goal vector of ``model``.
 
@@ -151,7 +157,22 @@ def next_plan(
             raise ValueError(f"step {step}: the agent has no plan and no goal to plan to")
         return AgentPlan(step, current.plan_start, current.controls, current.goal)
     initial = current.controls[step - current.plan_start :] if warm_start and current is not None else None
-    solution = plan(solver, true_theta, goal, state, horizon - step, initial_controls=initial)
+    remaining = horizon - step
+    solution = plan(solver, true_theta, goal, state, remaining, initial_controls=initial)
+    if not solution.converged:
+        model = solver.model
+        limit = model.max_horizon_seconds
+        cause = (
+            f"{model.name}'s cost is bounded below only over horizons up to about {limit:g} s"
+            if limit is not None and remaining * solver.dt > limit
+            else "a cost that is unbounded below over this horizon does this"
+        )
+        raise AgentPlanError(
+            f"the agent's plan at step {step} ({remaining} steps of {solver.dt:g} s to the final time, goal "
+            f"{np.array2string(np.asarray(goal), precision=4)}) did not converge ({solution.message}, "
+            f"{solution.iterations} iterations), so the agent has no optimal plan to follow; {cause}: "
+            f"try a shorter horizon"
+        )
     return AgentPlan(step, step, solution.controls, goal)
 
 

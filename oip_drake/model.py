@@ -118,6 +118,10 @@ class ControlModel(abc.ABC):
     #: length needs an absurd number of steps, above ``high`` the forward-Euler step no longer
     #: approximates the continuous dynamics. Models override it.
     dt_range: tuple[float, float] = (1e-3, 1.0)
+    #: The longest horizon (s) over which the OCP of the model's default theta has a solution,
+    #: when that is limited: beyond it the cost is unbounded below (the solver then fails,
+    #: slowly). None: no limit known. The agent's error and the replay's horizon check use it.
+    max_horizon_seconds: float | None = None
     #: The unit of the position entries (figure labels; e.g. "rad" for joint angles).
     position_unit: str = "m"
     #: The name of the input vector: the plant's input port and the agent's output port are named

@@ -12,6 +12,7 @@ distance of the goal estimate to the last recorded position.
 from __future__ import annotations
 
 import json
+import math
 import numbers
 import os
 from collections.abc import Callable, Sequence
@@ -42,7 +43,9 @@ DEFAULT_DT = 0.1
 #: are not in seconds resamples to far more steps than meant.
 MAX_DEFAULT_REPLAY_STEPS = 500
 #: The measurement the error message above quotes.
-SLOW_REPLAY_EXAMPLE = "a 30 s log at dt 0.1 s, 300 steps, ran over 15 min on a shared 2-core machine"
+SLOW_REPLAY_EXAMPLE = (
+    "the ground robot's 10 s log replays in 0.7 s, its 30 s log in 13 s on a shared 2-core machine"
+)
 DEFAULT_MEMORY = 10
 DEFAULT_P0 = 1e-7
 DEFAULT_P0_GOAL_POSITION = 0.01
@@ -393,6 +396,16 @@ def replay(
             )
         check_run_memory(model, horizon)  # a long log, or a slow one resampled at a small dt
     horizon = int(horizon)
+    limit = model.max_horizon_seconds
+    if limit is not None and horizon * dt > limit * (1 + 1e-9):
+        field = "recording" if settings.horizon is None else "horizon"
+        longest = math.floor(limit / dt * (1 + 1e-9))
+        raise ValueError(
+            f"{field}: a horizon of {horizon} steps at dt = {dt:g} s ({horizon * dt:g} s) is longer than the "
+            f"{limit:g} s over which {model.name}'s OCP has a solution (beyond, its cost is unbounded below "
+            f"and every update fails); replay a part of the recording (ReplaySettings.window, --window) "
+            f"or give a horizon of at most {longest} steps (ReplaySettings.horizon, --horizon)"
+        )
     steps = min(available, horizon)
     if steps < 2:
         raise ValueError(f"recording: a replay needs at least 2 samples at dt = {dt:g} s, got {steps}")

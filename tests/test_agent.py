@@ -3,7 +3,14 @@
 import numpy as np
 import pytest
 
-from oip_drake.agent import AGENT_SOLVER_OPTIONS, AgentPlan, next_plan, simulate_agent, step_agent
+from oip_drake.agent import (
+    AGENT_SOLVER_OPTIONS,
+    AgentPlan,
+    AgentPlanError,
+    next_plan,
+    simulate_agent,
+    step_agent,
+)
 from oip_drake.models import get_model
 from oip_drake.ocp import NewtonOCPSolver
 
@@ -62,3 +69,22 @@ def test_simulate_agent_follows_its_plans(point_mass):
     np.testing.assert_array_equal(inputs[5:], second.controls)
     plan = AgentPlan(HORIZON - 1, 5, second.controls, second.goal)
     np.testing.assert_array_equal(step_agent(solver, theta, states[-2], plan), states[-1])
+
+
+def test_an_agent_whose_plan_does_not_converge_raises_instead_of_playing_it():
+    """The agent used to follow an unsolved plan: quadrotor-hardware over a horizon beyond the
+    15 s over which its cost is bounded below flew to 1e6 m, and the run reported only skipped
+    updates. The error names the step, the horizon and the likely cause."""
+    model = get_model("quadrotor-hardware")
+    strong_repulsion = model.default_theta()
+    strong_repulsion[list(model.parameter_layout.labels).index("w_d")] = 5.0  # unbounded within 3 s
+    with pytest.raises(
+        AgentPlanError, match=r"plan at step 0 \(30 steps of 0.1 s.*did not converge"
+    ) as error:
+        simulate_agent(model, 0.1, 30, strong_repulsion, [(0, (2.5, 1.5, 0.6))])
+    assert "a cost that is unbounded below over this horizon" in str(error.value)
+    # Beyond the model's known limit the message says so (16 s here; 15 s converges).
+    with pytest.raises(AgentPlanError, match="bounded below only over horizons up to about 15 s"):
+        simulate_agent(model, 0.15, 106, model.default_theta(), [(0, (2.5, 1.5, 0.6))])
+    states, _ = simulate_agent(model, 0.15, 100, model.default_theta(), [(0, (2.5, 1.5, 0.6))])
+    assert np.abs(states[-1, :3] - (2.5, 1.5, 0.6)).max() < 0.05

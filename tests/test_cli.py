@@ -314,3 +314,24 @@ def test_bench_says_when_other_processes_took_its_cpu():
     assert busy.startswith("the estimator runs had a CPU for 94.9 % of their wall time\n")
     assert "other processes took the CPU for part of the time" in busy
     assert "\n" not in cpu_share_report(BUSY_CPU_SHARE, None)
+
+
+def test_a_scenario_whose_agent_has_no_plan_fails_with_the_agents_error(tmp_path, capsys):
+    """The Drake agent raises at its first plan when the OCP does not converge (here a repulsion
+    weight that makes quadrotor-hardware's cost unbounded below within 3 s), instead of flying
+    an unsolved plan while every estimator update is skipped."""
+    from oip_drake.models import get_model
+
+    model = get_model("quadrotor-hardware")
+    theta = model.default_theta()
+    theta[list(model.parameter_layout.labels).index("w_d")] = 5.0
+    scenario = {
+        "model": "quadrotor-hardware", "dt": 0.1, "horizon": 30, "memory": 10, "true_theta": theta.tolist(),
+        "goal_schedule": [{"step": 0, "goal": [2.5, 1.5, 0.6]}],
+    }  # fmt: skip
+    path = tmp_path / "unbounded.json"
+    path.write_text(json.dumps(scenario))
+    assert main(["simulate", str(path), "--out", str(tmp_path / "out"), "--no-plots"]) == 2
+    error = capsys.readouterr().err.strip().splitlines()[-1]
+    assert error.startswith("oip-drake simulate: error: the agent's plan at step 0 (30 steps of 0.1 s")
+    assert "unbounded below over this horizon" in error and not (tmp_path / "out" / "results.json").exists()

@@ -389,3 +389,22 @@ def test_replay_shares_plain_and_the_hardware_quadrotor_checks_its_constant():
     for bad in (0.0, -0.02, float("nan"), float("inf"), True, "0.02", None):
         with pytest.raises(ValueError, match=r"^torque_coefficient: expected a positive number"):
             QuadrotorHardware(bad)
+
+
+def test_quadrotor_hardware_refuses_a_horizon_beyond_the_one_its_cost_is_bounded_over(tmp_path):
+    """quadrotor-hardware's repulsion term makes its cost unbounded below beyond 15 s: a replay of
+    a 30 s log ran over 15 min with every update failing. Such a horizon is refused at once,
+    by the field that set it; 15 s itself is accepted (dt 0.1: 150 steps)."""
+    times = np.arange(0.0, 16.0 + 1e-9, 0.01)
+    positions = np.column_stack([0.1 * times, 0.05 * times, np.full(times.size, 0.6)])
+    path = write_recording(tmp_path / "long.csv", times, positions, np.zeros((times.size, 3)))
+    refused = (
+        r"^recording: a horizon of 160 steps at dt = 0.1 s \(16 s\) is longer than the 15 s over which "
+        r"quadrotor-hardware's OCP has a solution.*at most 150 steps"
+    )
+    with pytest.raises(ValueError, match=refused):
+        replay(path, "quadrotor-hardware")
+    with pytest.raises(ValueError, match=r"^horizon: a horizon of 151 steps"):
+        replay(path, "quadrotor-hardware", ReplaySettings(window=(0.0, 2.0), horizon=151))
+    short = replay(path, "quadrotor-hardware", ReplaySettings(window=(0.0, 2.0), horizon=150))
+    assert short.horizon == 150 and short.steps == 21 and set(short.status[1:]) == {"updated"}

@@ -30,6 +30,12 @@ class QuadrotorHardware(Quadrotor):
     w_r ||r - r_g||^2 + w_v ||v||^2 + w_q (3 - trace R(q)) + w_w ||w||^2.
     theta (13) = [Jx, Jy, Jz, mass, l, w_d, w_r, w_v, w_q, w_w, r_g (3)].
 
+    The repulsion term rewards distance without bound, so over a long horizon the cost is
+    unbounded below: with the default w_d = 4e-4 the OCP has a solution up to a horizon of 15 s
+    (measured from hover at the origin to (2.5, 1.5, 0.6): converged at 15.0 s with dt 0.05,
+    0.1 and 0.15; the solver drives the position to 1e6 m at 15.5, 16 and 15.9 s). A larger
+    w_d shortens that (:attr:`max_horizon_seconds`).
+
     Args:
         torque_coefficient: the rotor torque coefficient c, fixed (default 0.02).
     """
@@ -49,6 +55,7 @@ class QuadrotorHardware(Quadrotor):
     #: The sample period and horizon of the hardware experiment.
     default_dt = 0.1
     default_horizon = 100
+    max_horizon_seconds = 15.0
 
     def __init__(self, torque_coefficient: float = TORQUE_COEFFICIENT):
         super().__init__(gravity=HARDWARE_GRAVITY)
