@@ -29,7 +29,7 @@ import numpy as np
 from oip_drake.adaptive_memory import AdaptiveMemory, DetectorState, detect, matched_inflation, window_start
 from oip_drake.ekf import FilterUpdate, apply_floor, kalman_update
 from oip_drake.measurement import measurement_indices, on_measured_entries
-from oip_drake.model import ControlModel, check_model
+from oip_drake.model import UNMEASURED_START_VARIANCE, ControlModel, check_model
 from oip_drake.ocp import NewtonOCPSolver, NewtonOptions, OCPSolution
 from oip_drake.pdp import PDPError, SolutionPass, predicted_solution, solution_sensitivity
 from oip_drake.validation import finite_vector, float_vector, is_count, is_real, positive_number
@@ -123,7 +123,11 @@ class FilterSettings:
             that the filter drives to the absolute floor (1e-8) makes the OCP so stiff that no
             solver converges, and every later update is skipped (OCIL with +-25 % guesses).
         unmeasured_start_variance: with an estimated start state, the prior variance of xi's
-            entries that the observation does not measure (filled by the fill rules).
+            entries that the observation does not measure (filled by the fill rules): one
+            number for every such entry, or one per state entry (n; the measured ones' are
+            not used). None: the model's (:meth:`ControlModel.unmeasured_start_variance`: 1,
+            the quadrotors 0.01 on their attitude and body rates). Resolved to the n-vector
+            when the estimator is built.
         start_noise_covariance: the noise covariance of the observation as a measurement of the
             agent's state (measured entries, square): xi's prior, the default Q_xi and the
             re-anchoring use it. None: R. Close to 0, the estimated start state reduces to the
@@ -153,7 +157,7 @@ class FilterSettings:
     measurement_covariance: np.ndarray
     process_covariance: np.ndarray | None = None
     floor: float = 1e-8
-    unmeasured_start_variance: float = 1.0
+    unmeasured_start_variance: float | np.ndarray | None = None
     start_noise_covariance: np.ndarray | None = None
     start_process_covariance: np.ndarray | None = None
     reanchor_inflation: float | None = 2.0
@@ -523,8 +527,9 @@ class ShiftingHorizonEstimator:
         s = model.parameter_size
         self.initial_theta = finite_vector(initial_theta, s, "initial_theta")
         settings = _validated_filter(
-            filter_settings, s, self.measurement_size, model.state_size, list(self.measurement)
-        )
+            filter_settings, s, self.measurement_size, model.state_size, list(self.measurement),
+            model.unmeasured_start_variance(),
+        )  # fmt: skip
         settings = replace(
             settings, relative_floor=resolved_relative_floor(settings.relative_floor, residual_convention)
         )
@@ -1369,6 +1374,23 @@ def _log_likelihood(update: FilterUpdate) -> float:
     return -0.5 * (update.normalised_innovation + log_determinant + S.shape[0] * np.log(2 * np.pi))
 
 
+def resolved_unmeasured_variance(value, size: int, model_default: np.ndarray | None) -> np.ndarray:
+    """``unmeasured_start_variance`` as the (size,) vector of positive variances it sets (None:
+    ``model_default``, else 1 everywhere); a ValueError names it otherwise."""
+    name = "unmeasured_start_variance"
+    if value is None:
+        value = np.full(size, UNMEASURED_START_VARIANCE) if model_default is None else model_default
+    if is_real(value):
+        value = np.full(size, float(value))
+    try:
+        vector = np.array(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}: expected a positive number or {size} of them, got {value!r}") from None
+    if vector.shape != (size,) or not (np.isfinite(vector).all() and (vector > 0).all()):
+        raise ValueError(f"{name}: expected a positive number or {size} of them, got {value!r}")
+    return vector
+
+
 def _is_finite(array: np.ndarray) -> bool:
     return bool(np.all(np.isfinite(array)))
 
@@ -1407,6 +1429,7 @@ def _validated_filter(
     measurement_size: int,
     start_size: int | None = None,
     measured: Sequence[int] | None = None,
+    model_unmeasured_variance: np.ndarray | None = None,
 ) -> FilterSettings:
     if not isinstance(settings, FilterSettings):
         raise TypeError(f"filter_settings: expected FilterSettings, got {type(settings).__name__}")
@@ -1443,9 +1466,7 @@ def _validated_filter(
         isinstance(inflation, (int, float)) and np.isfinite(inflation) and inflation >= 1
     ):
         raise ValueError(f"reanchor_inflation: expected None or a number >= 1, got {inflation!r}")
-    variance = settings.unmeasured_start_variance
-    if not (isinstance(variance, (int, float)) and np.isfinite(variance) and variance > 0):
-        raise ValueError(f"unmeasured_start_variance: expected a positive number, got {variance!r}")
+    variance = resolved_unmeasured_variance(settings.unmeasured_start_variance, n, model_unmeasured_variance)
     hypothesis_steps = settings.start_hypothesis_steps
     if not (
         isinstance(hypothesis_steps, (int, np.integer))
@@ -1462,7 +1483,7 @@ def _validated_filter(
         if Q is None
         else _psd_matrix(Q, s, "process_covariance (Q)", positive_definite=False),
         floor=float(floor),
-        unmeasured_start_variance=float(variance),
+        unmeasured_start_variance=variance,
         reanchor_inflation=None if inflation is None else float(inflation),
         start_process_covariance=_psd_matrix(Q_xi, n, "start_process_covariance", positive_definite=False),
         start_noise_covariance=start_noise,

@@ -67,11 +67,11 @@ def selection_matrix(indices: Sequence[int], state_size: int) -> np.ndarray:
 
 
 def on_measured_entries(
-    block: np.ndarray, indices: Sequence[int], size: int, unmeasured_variance: float = 0.0
+    block: np.ndarray, indices: Sequence[int], size: int, unmeasured_variance: float | np.ndarray = 0.0
 ) -> np.ndarray:
     """The ``size`` x ``size`` covariance of the state that holds ``block`` (a covariance of the
-    measured entries ``indices``) on those rows and columns, ``unmeasured_variance`` on the other
-    diagonal entries and 0 elsewhere."""
-    matrix = np.diag(np.full(size, float(unmeasured_variance)))
+    measured entries ``indices``) on those rows and columns, ``unmeasured_variance`` (one number,
+    or one per state entry) on the other diagonal entries and 0 elsewhere."""
+    matrix = np.diag(np.broadcast_to(np.asarray(unmeasured_variance, dtype=float), (size,)).copy())
     matrix[np.ix_(indices, indices)] = block
     return matrix

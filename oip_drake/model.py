@@ -91,6 +91,11 @@ class ParameterLayout:
         return mask
 
 
+#: The default prior variance of an unmeasured entry of the estimated start state
+#: (:meth:`ControlModel.unmeasured_start_variance`).
+UNMEASURED_START_VARIANCE = 1.0
+
+
 class ControlModel(abc.ABC):
     """An optimal-control model of an agent.
 
@@ -218,6 +223,14 @@ class ControlModel(abc.ABC):
     @abc.abstractmethod
     def default_initial_state(self) -> np.ndarray:
         """The start state of the reference scenarios."""
+
+    def unmeasured_start_variance(self) -> np.ndarray:
+        """The prior variance of each state entry (n,) of the estimated start state where the
+        observation does not measure it (the fill rules give its value); default
+        :data:`UNMEASURED_START_VARIANCE` everywhere, a wide prior. A model that knows the scale
+        of some entries (a quadrotor's attitude and body rates) narrows them: an entry that no
+        observation measures otherwise absorbs the innovations of the measured ones."""
+        return np.full(self.state_size, UNMEASURED_START_VARIANCE)
 
     def normalised_state(self, x: np.ndarray) -> np.ndarray:
         """``x`` projected onto the model's state manifold (e.g. a unit quaternion); default: x."""

@@ -50,7 +50,7 @@ def test_the_readme_example_runs_and_prints_the_final_goal_error(tmp_path):
 def test_replay_csv_writes_a_recording_and_finds_its_goal(tmp_path):
     lines = _run("replay_csv.py", cwd=tmp_path)
     assert lines[-1].startswith("final distance to the true goal ")
-    assert float(lines[-1].split()[-2]) < 0.1  # m (0.0041 measured; 0.036 with the observed start state)
+    assert float(lines[-1].split()[-2]) < 0.1  # m (0.0046 measured; 0.036 with the observed start state)
     assert (tmp_path / "out" / "replay-example" / "flight.csv").exists()
     assert (tmp_path / "out" / "replay-example" / "results.json").exists()
 

@@ -32,9 +32,10 @@ QUADROTOR_GOAL = (2.5, 1.5, 0.6)
 ROBOT_GOAL = (1.0, -4.0)
 
 
-def make_recording(path, name, goal, seed=0, gap=None, rate=RATE):
+def make_recording(path, name, goal, seed=0, gap=None, rate=RATE, noise=NOISE):
     """The agent's optimal run to ``goal`` at dt = 0.1, sampled at ``rate`` (100 Hz) with timing
-    jitter and noise, written in the 7-column format; ``gap`` (t0, t1) drops the samples in between."""
+    jitter and ``noise`` (m and rad), written in the 7-column format; ``gap`` (t0, t1) drops the
+    samples in between."""
     model = get_model(name)
     states, _ = simulate_agent(model, DT, STEPS, model.default_theta(), [(0, goal)])
     step_times = DT * np.arange(STEPS + 1)
@@ -53,7 +54,7 @@ def make_recording(path, name, goal, seed=0, gap=None, rate=RATE):
 
     def sampled(columns):
         values = np.column_stack([np.interp(times, step_times, column) for column in columns.T])
-        return values + NOISE * rng.normal(size=values.shape)
+        return values + noise * rng.normal(size=values.shape)
 
     positions, angles = sampled(positions), sampled(angles)
     keep = np.ones(times.size, dtype=bool) if gap is None else ~((times > gap[0]) & (times < gap[1]))
@@ -408,3 +409,16 @@ def test_quadrotor_hardware_refuses_a_horizon_beyond_the_one_its_cost_is_bounded
         replay(path, "quadrotor-hardware", ReplaySettings(window=(0.0, 2.0), horizon=151))
     short = replay(path, "quadrotor-hardware", ReplaySettings(window=(0.0, 2.0), horizon=150))
     assert short.horizon == 150 and short.steps == 21 and set(short.status[1:]) == {"updated"}
+
+
+def test_a_noisier_quadrotor_log_replays_to_its_goal_with_the_models_attitude_prior(tmp_path):
+    """With x, y measured only, the estimated start state's unmeasured attitude and body rates
+    had the generic prior variance 1: on a log with 30 mm noise (R its variance) they absorbed
+    the innovations and the goal estimate ended 8.7 m away (0.10-8.7 m over four seeds). The
+    quadrotors' own prior (0.01) ends within 0.03 m; the generic one is still a setting away."""
+    path = make_recording(tmp_path / "noisy.csv", "quadrotor-hardware", QUADROTOR_GOAL, noise=0.03)
+    settings = ReplaySettings(measurement="xy", true_goal=QUADROTOR_GOAL, R=0.03**2)
+    results = replay(read_recording(path), "quadrotor-hardware", settings)
+    assert set(results.status[1:]) == {"updated"} and results.goal_distance()[-1] < 0.03
+    model = get_model("quadrotor-hardware")
+    assert model.unmeasured_start_variance().tolist() == [1.0] * 6 + [0.01] * 7

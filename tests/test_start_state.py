@@ -329,3 +329,34 @@ def test_a_skipped_observation_keeps_the_start_state_estimate_when_the_window_mo
     # Before the fix, a skip re-anchored xi at the next window start's raw observation, with its
     # prior covariance and no correlation with theta: 3-12x the exact posterior's goal error.
     _batch_posterior_check(4, skipped, gate)
+
+
+def test_unmeasured_start_variance_defaults_to_the_models_and_takes_a_number_or_a_vector(
+    quadrotor, point_mass
+):
+    """None (the default) takes the model's prior for the entries the observation does not
+    measure (the quadrotors: 0.01 on attitude and rates, 1 elsewhere; other models 1); a number
+    sets every such entry, a vector each; the measured entries keep R."""
+
+    def prior(model, settings, measurement="position"):
+        estimator = ShiftingHorizonEstimator(
+            model, dt=0.15, horizon=20, memory=5, initial_theta=model.default_theta(),
+            filter_settings=settings, measurement=measurement,
+        )  # fmt: skip
+        return np.diag(estimator._start_prior())
+
+    settings = FilterSettings.from_scalars(quadrotor, R=1e-4, measurement_size=3)
+    np.testing.assert_array_equal(prior(quadrotor, settings), [1e-4] * 3 + [1.0] * 3 + [0.01] * 7)
+    np.testing.assert_array_equal(
+        prior(quadrotor, replace(settings, unmeasured_start_variance=0.5)), [1e-4] * 3 + [0.5] * 10
+    )
+    per_entry = np.arange(1.0, 14.0)
+    np.testing.assert_array_equal(
+        prior(quadrotor, replace(settings, unmeasured_start_variance=per_entry)),
+        [1e-4] * 3 + list(per_entry[3:]),
+    )
+    generic = FilterSettings.from_scalars(point_mass, R=1e-4, measurement_size=2)
+    assert set(prior(point_mass, generic)[2:]) == {1.0}
+    for bad in (0.0, -1.0, float("nan"), np.ones(12), "wide", True):
+        with pytest.raises(ValueError, match="unmeasured_start_variance: expected a positive number or 13"):
+            prior(quadrotor, replace(settings, unmeasured_start_variance=bad))

@@ -95,6 +95,7 @@ def estimator_settings(scenario: Scenario) -> dict:
         FAILED_SOLVE_RETRIES,
         HYPOTHESIS_LOG_LIKELIHOOD_MARGIN,
         resolved_relative_floor,
+        resolved_unmeasured_variance,
     )
 
     memory = scenario.memory
@@ -111,7 +112,9 @@ def estimator_settings(scenario: Scenario) -> dict:
             "hypothesis_margin": HYPOTHESIS_LOG_LIKELIHOOD_MARGIN,
             "half_turn_variance": getattr(model, "HALF_TURN_VARIANCE", None),
             "reanchor_inflation": settings.reanchor_inflation,
-            "unmeasured_start_variance": settings.unmeasured_start_variance,
+            "unmeasured_start_variance": resolved_unmeasured_variance(
+                settings.unmeasured_start_variance, model.state_size, model.unmeasured_start_variance()
+            ).tolist(),
         },
         "code": code_fingerprint(),
     })  # fmt: skip
