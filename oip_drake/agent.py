@@ -161,17 +161,18 @@ def next_plan(
     solution = plan(solver, true_theta, goal, state, remaining, initial_controls=initial)
     if not solution.converged:
         model = solver.model
-        limit = model.max_horizon_seconds
         cause = (
-            f"{model.name}'s cost is bounded below only over horizons up to about {limit:g} s"
-            if limit is not None and remaining * solver.dt > limit
-            else "a cost that is unbounded below over this horizon does this"
+            f"{model.name}'s cost is bounded below only over horizons up to about "
+            f"{model.max_horizon_seconds:g} s: try a shorter horizon"
+            if model.exceeds_max_horizon(remaining, solver.dt)
+            else "possibly a cost that is unbounded below over this horizon (try a shorter one) or a "
+            "goal out of reach"
         )
         raise AgentPlanError(
             f"the agent's plan at step {step} ({remaining} steps of {solver.dt:g} s to the final time, goal "
-            f"{np.array2string(np.asarray(goal), precision=4)}) did not converge ({solution.message}, "
-            f"{solution.iterations} iterations), so the agent has no optimal plan to follow; {cause}: "
-            f"try a shorter horizon"
+            f"{np.array2string(np.asarray(goal), precision=4)}) did not converge "
+            f"({solution.message or 'no reason given'}, {solution.iterations} iterations), so the agent "
+            f"has no optimal plan to follow; {cause}"
         )
     return AgentPlan(step, step, solution.controls, goal)
 

@@ -250,8 +250,10 @@ def _experiment(arguments) -> Path:
                 resume=arguments.resume, base_seed=arguments.seed, quick=arguments.quick,
             )  # fmt: skip
     except KeyboardInterrupt:
+        from oip_drake.experiments.runner import finished_trial_files
+
         trials = out_dir / "trials"
-        stored = sum(1 for _ in trials.glob("*/*.json")) if trials.is_dir() else 0
+        stored = len(finished_trial_files(out_dir))
         where = f"{stored} finished trial{'s' * (stored != 1)} in {trials}" if stored else "no trial finished"
         print(f"\noip-drake experiment: interrupted; {where}; continue with --resume", file=sys.stderr)
         raise SystemExit(130) from None
@@ -368,7 +370,8 @@ REPLAY_OPTIONS = {
     "measurement": "--measure", "memory": "--memory", "start_hypothesis_steps": "--start-hypothesis-steps",
     "columns": "--columns", "model": "--model",
 }  # fmt: skip
-#: A replay that runs longer than this (s) prints a progress line (every 10 s, and at the end).
+#: A replay that runs longer than this (s) prints a progress line (rewritten in place on a
+#: terminal, else every 10 s and at the end).
 REPLAY_PROGRESS_DELAY = 10.0
 #: The study settings run_study names in its errors, by the option that sets them.
 EXPERIMENT_OPTIONS = {"trials": "--trials", "workers": "--workers", "seed": "--seed"}
@@ -418,10 +421,14 @@ def _replayed(arguments) -> Path:
         start_hypothesis_steps=arguments.start_hypothesis_steps,
         **filter_values,
     )
-    results = replay.replay(
-        recording, arguments.model, settings, every_prediction=bool(arguments.meshcat_html),
-        progress=Progress("replay", 0, "steps", delay=REPLAY_PROGRESS_DELAY).update,
-    )  # fmt: skip
+    meter = Progress("replay", 0, "steps", delay=REPLAY_PROGRESS_DELAY)
+    try:
+        results = replay.replay(
+            recording, arguments.model, settings, every_prediction=bool(arguments.meshcat_html),
+            progress=meter.update,
+        )  # fmt: skip
+    finally:
+        meter.finish()  # ends a terminal line before an error is printed
     # The timing of the recording (its --window), with the gap rule of the resampling (as in
     # results.json); the line below says when the horizon replays only part of it.
     print(f"replayed {arguments.csv}, recorded: {results.sampled.timing.summary()}", file=sys.stderr)

@@ -32,7 +32,14 @@ from oip_drake.measurement import measurement_indices, on_measured_entries
 from oip_drake.model import UNMEASURED_START_VARIANCE, ControlModel, check_model
 from oip_drake.ocp import NewtonOCPSolver, NewtonOptions, OCPSolution
 from oip_drake.pdp import PDPError, SolutionPass, predicted_solution, solution_sensitivity
-from oip_drake.validation import finite_vector, float_vector, is_count, is_real, positive_number
+from oip_drake.validation import (
+    finite_vector,
+    float_vector,
+    is_count,
+    is_real,
+    positive_number,
+    positive_numbers,
+)
 
 RESIDUAL_CONVENTIONS = ("paper", "reference-code")
 #: Where each OCP starts: "estimated", the filter's estimate of the agent's state at the window
@@ -265,21 +272,7 @@ class FilterSettings:
 def _noise_levels(sigma, size: int) -> np.ndarray:
     """``sigma`` (one positive number, or one per measured entry) as ``size`` numbers; else
     ValueError naming it."""
-    expected = f"sigma: expected a positive number or {size} positive numbers (one per measured entry)"
-    if is_real(sigma):
-        sigmas = np.full(size, float(sigma))
-    else:
-        try:
-            sigmas = np.array(sigma, dtype=float)
-        except (TypeError, ValueError):
-            raise ValueError(f"{expected}, got {sigma!r}") from None
-        if sigmas.size == 1 and sigmas.ndim <= 1 and not isinstance(sigma, str):
-            sigmas = np.full(size, float(sigmas.reshape(-1)[0]))  # one number, also as [sigma]
-        if isinstance(sigma, str) or sigmas.shape != (size,):
-            raise ValueError(f"{expected}, got {sigma!r}")
-    if not (np.all(np.isfinite(sigmas)) and np.all(sigmas > 0)):
-        raise ValueError(f"{expected}, got {sigma!r}")
-    return sigmas
+    return positive_numbers(sigma, size, "sigma", "measured entry")
 
 
 @dataclass
@@ -1375,20 +1368,13 @@ def _log_likelihood(update: FilterUpdate) -> float:
 
 
 def resolved_unmeasured_variance(value, size: int, model_default: np.ndarray | None) -> np.ndarray:
-    """``unmeasured_start_variance`` as the (size,) vector of positive variances it sets (None:
-    ``model_default``, else 1 everywhere); a ValueError names it otherwise."""
-    name = "unmeasured_start_variance"
+    """The (size,) prior variances that :attr:`FilterSettings.unmeasured_start_variance`
+    ``value`` sets (None: ``model_default``, the model's; without one
+    :data:`~oip_drake.model.UNMEASURED_START_VARIANCE` everywhere); a ValueError names the
+    field otherwise."""
     if value is None:
-        value = np.full(size, UNMEASURED_START_VARIANCE) if model_default is None else model_default
-    if is_real(value):
-        value = np.full(size, float(value))
-    try:
-        vector = np.array(value, dtype=float)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name}: expected a positive number or {size} of them, got {value!r}") from None
-    if vector.shape != (size,) or not (np.isfinite(vector).all() and (vector > 0).all()):
-        raise ValueError(f"{name}: expected a positive number or {size} of them, got {value!r}")
-    return vector
+        return np.full(size, UNMEASURED_START_VARIANCE) if model_default is None else np.array(model_default)
+    return positive_numbers(value, size, "unmeasured_start_variance", "state entry")
 
 
 def _is_finite(array: np.ndarray) -> bool:

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from oip_drake.validation import finite_vector
+from oip_drake.validation import finite_vector, is_real
 
 BLOCK_KINDS = ("dynamics", "running_weights", "final_weights", "goal")
 
@@ -224,6 +224,12 @@ class ControlModel(abc.ABC):
     def default_initial_state(self) -> np.ndarray:
         """The start state of the reference scenarios."""
 
+    def exceeds_max_horizon(self, steps: int, dt: float) -> bool:
+        """Whether ``steps`` of ``dt`` seconds are longer than :attr:`max_horizon_seconds` (up to
+        rounding: 100 steps of 0.15 s are 15 s); False when the model knows no limit."""
+        limit = self.max_horizon_seconds
+        return limit is not None and steps * dt > limit * (1 + 1e-9)
+
     def unmeasured_start_variance(self) -> np.ndarray:
         """The prior variance of each state entry (n,) of the estimated start state where the
         observation does not measure it (the fill rules give its value); default
@@ -328,7 +334,9 @@ def check_model(model: ControlModel, dt: float | None = None) -> None:
 
     Checked: the sizes of the names, the parameter layout and the index attributes; the sizes and
     finiteness of the defaults; with the default weighted-sum costs, one feature per weight;
-    and, with ``dt``, that ``discrete_dynamics`` returns n finite numbers at the defaults. The
+    the prior variances of :meth:`ControlModel.unmeasured_start_variance` and
+    ``max_horizon_seconds``; and, with ``dt``, that ``discrete_dynamics`` returns n finite
+    numbers at the defaults. The
     solvers, the estimator, the agent and the plant call it, so a mistake in a user's model is
     reported by name before anything is derived from it.
     """
@@ -371,6 +379,19 @@ def check_model(model: ControlModel, dt: float | None = None) -> None:
     x = _finite_numbers(model.default_initial_state(), n, f"model {name!r}: default_initial_state()")
     u = _finite_numbers(model.nominal_input(theta), m, f"model {name!r}: nominal_input()")
     _finite_numbers(model.default_goal_guess(), model.goal_size, f"model {name!r}: default_goal_guess()")
+    variance = _finite_numbers(
+        model.unmeasured_start_variance(), n, f"model {name!r}: unmeasured_start_variance()"
+    )
+    if not np.all(variance > 0):
+        raise ValueError(
+            f"model {name!r}: unmeasured_start_variance(): expected positive variances, "
+            f"got {variance.tolist()}"
+        )
+    limit = getattr(model, "max_horizon_seconds", None)
+    if limit is not None and not (is_real(limit) and np.isfinite(limit) and limit > 0):
+        raise ValueError(
+            f"model {name!r}: max_horizon_seconds: expected None or a positive number, got {limit!r}"
+        )
     _, w_r, w_f, goal = model.parameter_layout.split(theta)
     checks = (
         ("running_cost", "running_features", lambda: model.running_features(x, u, goal), w_r),

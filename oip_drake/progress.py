@@ -71,20 +71,20 @@ class Progress:
         if now - self.start < self.delay:
             return
         finished = self.done >= self.total
-        if self.tty:
-            print("\r" + self.line(), end="\n" if finished else "", file=self.stream, flush=True)
+        if self.tty:  # "\x1b[K" clears what a longer line before left at its end
+            print("\r" + self.line() + "\x1b[K", end="\n" if finished else "", file=self.stream, flush=True)
             self.open, self.printed = not finished, True
         elif now - self.last >= self.every or (finished and self.printed):
             print(self.line(), file=self.stream, flush=True)
             self.last, self.printed = now, True
 
     def finish(self) -> None:
-        """Ends a terminal line left open (a run stopped early), or reports a run with nothing
-        left to do."""
+        """Ends a terminal line left open (a run that stopped early or failed), or reports a run
+        that had nothing to do (``total`` 0, no ``delay``); call it however the run ends."""
         if self.open:
             print(file=self.stream, flush=True)
             self.open = False
-        elif not self.done:
+        elif self.total == 0 and not self.delay:
             print(self.line(), file=self.stream, flush=True)
 
 

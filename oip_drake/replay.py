@@ -69,13 +69,13 @@ class ReplaySettings:
         horizon: T in steps, or None.
         memory: T_m in steps, None for the full horizon, or adaptive memory ("adaptive" or an
             ``AdaptiveMemory``).
-        P0: the initial variance of the non-goal entries of theta.
+        P0: the initial variance of the entries of theta other than the goal's position entries.
         P0_goal_position: the initial variance of the goal's position entries.
         R: the measurement variance (R I).
         Q_start: the start state's random-walk variance per window shift (Q_xi = Q_start I),
             or None for the estimator's default (R on the measured entries). The default 0 suits
             a recording with one goal: on the simulated 100 Hz flight of examples/replay_csv.py,
-            measured in x, y, the goal estimate ends 0.0041 m from the goal with 0, 0.046 m with R.
+            measured in x, y, the goal estimate ends 0.0046 m from the goal with 0, 2.7 m with R.
         initial_goal: the initial goal guess (position entries or the full goal), or None for the
             model's default.
         true_goal: the known goal (position entries or the full goal), or None.
@@ -385,6 +385,7 @@ def replay(
                 f"time), got {available}"
             )
         horizon = available - 1  # the final time at the last step: the agent arrives there
+        _check_model_horizon(model, horizon, dt, "recording")  # before the generic length check
         if horizon > MAX_DEFAULT_REPLAY_STEPS:
             raise ValueError(
                 f"recording: {horizon} steps at dt = {dt:g} s ({horizon * dt:g} s); the default horizon "
@@ -396,16 +397,7 @@ def replay(
             )
         check_run_memory(model, horizon)  # a long log, or a slow one resampled at a small dt
     horizon = int(horizon)
-    limit = model.max_horizon_seconds
-    if limit is not None and horizon * dt > limit * (1 + 1e-9):
-        field = "recording" if settings.horizon is None else "horizon"
-        longest = math.floor(limit / dt * (1 + 1e-9))
-        raise ValueError(
-            f"{field}: a horizon of {horizon} steps at dt = {dt:g} s ({horizon * dt:g} s) is longer than the "
-            f"{limit:g} s over which {model.name}'s OCP has a solution (beyond, its cost is unbounded below "
-            f"and every update fails); replay a part of the recording (ReplaySettings.window, --window) "
-            f"or give a horizon of at most {longest} steps (ReplaySettings.horizon, --horizon)"
-        )
+    _check_model_horizon(model, horizon, dt, "recording" if settings.horizon is None else "horizon")
     steps = min(available, horizon)
     if steps < 2:
         raise ValueError(f"recording: a replay needs at least 2 samples at dt = {dt:g} s, got {steps}")
@@ -468,6 +460,21 @@ def snapshot_steps(steps: int) -> tuple[int, ...]:
 
 def _goal_position(model: ControlModel, goal: Sequence[float], name: str) -> np.ndarray:
     return _full_goal(model, goal, name)[list(model.goal_position_indices)]
+
+
+def _check_model_horizon(model: ControlModel, horizon: int, dt: float, field: str) -> None:
+    """ValueError naming ``field`` when ``horizon`` steps of ``dt`` are longer than the model's
+    :attr:`~oip_drake.model.ControlModel.max_horizon_seconds` (its OCP has no solution there)."""
+    if not model.exceeds_max_horizon(horizon, dt):
+        return
+    limit = model.max_horizon_seconds
+    longest = math.floor(limit / dt * (1 + 1e-9))
+    raise ValueError(
+        f"{field}: a horizon of {horizon} steps at dt = {dt:g} s ({horizon * dt:g} s) is longer than the "
+        f"{limit:g} s over which {model.name}'s OCP has a solution (beyond, its cost is unbounded below "
+        f"and every update fails); replay a part of the recording (ReplaySettings.window, --window) "
+        f"or give a horizon of at most {longest} steps (ReplaySettings.horizon, --horizon)"
+    )
 
 
 def _full_goal(model: ControlModel, goal: Sequence[float], name: str) -> np.ndarray:

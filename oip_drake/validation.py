@@ -39,6 +39,25 @@ def positive_number(value, name: str, allow_zero: bool = False) -> float:
     return number
 
 
+def positive_numbers(value, size: int, name: str, entry: str = "entry") -> np.ndarray:
+    """``value`` (one positive number, also as a one-element list, or ``size`` of them) as
+    ``size`` finite floats > 0, else a ValueError naming ``name``; ``entry`` says what each of
+    the ``size`` numbers belongs to (the message's "one per ...")."""
+    expected = (
+        f"{name}: expected a positive number or {size} positive numbers (one per {entry}), got {value!r}"
+    )
+    if is_real(value):
+        numbers = np.full(size, float(value))
+    else:
+        array = np.asarray(value) if isinstance(value, (list, tuple, np.ndarray)) else None
+        if array is None or array.dtype.kind not in "iuf" or array.ndim != 1 or array.size not in (1, size):
+            raise ValueError(expected)
+        numbers = np.full(size, float(array[0])) if array.size == 1 else array.astype(float)
+    if not (np.all(np.isfinite(numbers)) and np.all(numbers > 0)):
+        raise ValueError(expected)
+    return numbers
+
+
 def check_seed(seed, name: str = "seed") -> None:
     """ValueError naming ``name`` unless ``seed`` is an integer in [0, :data:`SEED_LIMIT`)."""
     if not (isinstance(seed, (int, np.integer)) and not isinstance(seed, bool) and 0 <= seed < SEED_LIMIT):

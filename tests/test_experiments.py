@@ -118,7 +118,12 @@ def test_resume_after_an_interruption_computes_only_the_missing_trials(tmp_path,
         "three-switches", 1, out, executor=CountingExecutor(), resume=True, quick=True, progress=False
     )
     assert fewer.computed == 0 and {len(records) for records in fewer.records.values()} == {1}
-    assert "has 2 trials per setting; this run summarises the first 1" in capsys.readouterr().err
+    said = "holds 2 stored trials beyond the first 1 per setting; this run summarises the first 1"
+    err = capsys.readouterr().err
+    assert said in err and "a resume with --trials 2 uses them again" in err
+    (out / "study.json").unlink()  # the files say so, also without the study's record (and again)
+    run_study("three-switches", 1, out, executor=CountingExecutor(), resume=True, quick=True, progress=False)
+    assert said in capsys.readouterr().err
     again = run_study(
         "three-switches", 2, out, executor=CountingExecutor(), resume=True, quick=True, progress=False
     )

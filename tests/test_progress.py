@@ -68,7 +68,8 @@ def test_a_terminal_line_is_rewritten_in_place_and_ended_once():
     assert (
         text.count("\r") == 3
         and text.count("\n") == 1
-        and text.endswith("3/3 trials, 1.00 trials/s, elapsed 0m03s, ETA 0m00s\n")
+        and text.count("\x1b[K") == 3
+        and text.endswith("3/3 trials, 1.00 trials/s, elapsed 0m03s, ETA 0m00s\x1b[K\n")
     )
 
     stopped = Terminal()
@@ -77,7 +78,11 @@ def test_a_terminal_line_is_rewritten_in_place_and_ended_once():
     meter.update()
     assert not stopped.getvalue().endswith("\n")
     meter.finish()  # an interrupted study: the open line is ended
-    assert stopped.getvalue().endswith("ETA 0m02s\n")
+    assert stopped.getvalue().endswith("ETA 0m02s\x1b[K\n")
+    silent = io.StringIO()
+    failed = Progress("replay", 0, "steps", stream=silent, delay=10.0, clock=clock)
+    failed.finish()  # a replay that failed before its first step prints nothing
+    assert silent.getvalue() == ""
 
 
 def test_a_run_with_nothing_to_do_still_reports_and_an_unknown_eta_is_a_question_mark():

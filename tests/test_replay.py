@@ -407,6 +407,13 @@ def test_quadrotor_hardware_refuses_a_horizon_beyond_the_one_its_cost_is_bounded
         replay(path, "quadrotor-hardware")
     with pytest.raises(ValueError, match=r"^horizon: a horizon of 151 steps"):
         replay(path, "quadrotor-hardware", ReplaySettings(window=(0.0, 2.0), horizon=151))
+    # A log too long for the default horizon as well: the model's limit is named first (the
+    # generic advice, a horizon of up to 500 steps, would be refused next).
+    minute = np.arange(0.0, 60.0 + 1e-9, 0.01)
+    flat = np.column_stack([0.01 * minute, 0.0 * minute, np.full(minute.size, 0.6)])
+    long_path = write_recording(tmp_path / "minute.csv", minute, flat, np.zeros((minute.size, 3)))
+    with pytest.raises(ValueError, match=r"^recording: a horizon of 600 steps .* at most 150 steps"):
+        replay(long_path, "quadrotor-hardware")
     short = replay(path, "quadrotor-hardware", ReplaySettings(window=(0.0, 2.0), horizon=150))
     assert short.horizon == 150 and short.steps == 21 and set(short.status[1:]) == {"updated"}
 

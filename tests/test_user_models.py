@@ -50,6 +50,17 @@ MISTAKES = [
     ("name", dict(name=""), "name"),
     ("state names", dict(state_names=()), "state_names"),
     ("port name", dict(input_port_name=None), "input_port_name"),
+    (
+        "unmeasured variance size",
+        dict(unmeasured_start_variance=lambda self: np.ones(2)),
+        "unmeasured_start_variance(): expected 4 numbers",
+    ),
+    (
+        "unmeasured variance sign",
+        dict(unmeasured_start_variance=lambda self: np.array([1.0, 1.0, 0.0, 1.0])),
+        "unmeasured_start_variance(): expected positive variances",
+    ),
+    ("horizon limit", dict(max_horizon_seconds=0.0), "max_horizon_seconds: expected None or a positive"),
 ]
 
 

@@ -441,12 +441,13 @@ def run_study(
                 f"{stored.get('base_seed')}, quick {stored.get('quick')}); cannot resume it as {meta}"
             )
         previous_seconds = float(stored.get("wall_seconds", 0.0))
-        stored_trials = stored.get("trials")
-        if isinstance(stored_trials, int) and stored_trials > trials:
+        beyond = _trials_beyond(out, experiment.settings(quick), trials)
+        if beyond:
+            count, largest = len(beyond), max(beyond) + 1
             print(
-                f"{name}: the folder's study has {stored_trials} trials per setting; this run summarises "
-                f"the first {trials} (the files of the others stay, and a resume with --trials "
-                f"{stored_trials} uses them again)",
+                f"{name}: the folder holds {count} stored trial{'s' * (count > 1)} beyond the first "
+                f"{trials} per setting; this run summarises the first {trials} (the others' files "
+                f"stay, and a resume with --trials {largest} uses them again)",
                 file=sys.stderr,
             )
     out.mkdir(parents=True, exist_ok=True)
@@ -509,6 +510,22 @@ def run_study(
     return StudyResult(out, by_setting, len(pending), resumed, wall, summary, previous_seconds)
 
 
+def finished_trial_files(out_dir: str | os.PathLike) -> list[Path]:
+    """The trial records stored in the study folder ``out_dir`` (``trials/<setting>/<index>.json``;
+    a setting's name may hold "/"), whichever run wrote them."""
+    return sorted((Path(out_dir) / "trials").rglob("*.json"))
+
+
+def _trials_beyond(out: Path, settings: tuple[str, ...], trials: int) -> list[int]:
+    """The indices (>= ``trials``) of the trial records stored in ``out`` for ``settings``."""
+    indices = []
+    for setting in settings:
+        for path in (out / "trials" / setting).glob("*.json"):
+            if path.stem.isdigit() and int(path.stem) >= trials:
+                indices.append(int(path.stem))
+    return indices
+
+
 def _elapsed(start: float, pending: list) -> float:
     """The seconds this run adds to the study's wall time: none when it computed no trial (a
     resume that only redraws the summary), so the summary keeps the time of the computing runs."""
@@ -555,8 +572,9 @@ def _run_pending(executor, pending, out, records, meter, window: int, code: str 
             except (KeyboardInterrupt, SystemExit):
                 continue
         raise
-    if meter is not None:
-        meter.finish()
+    finally:
+        if meter is not None:
+            meter.finish()  # ends a terminal line also when the study stops early
 
 
 def write_summary(

@@ -153,15 +153,15 @@ class Quadrotor(ControlModel):
     #: estimated start state where they are not measured: a quadrotor in normal flight is
     #: within about 10 degrees of level and turns at a few tenths of a rad/s. Measured on
     #: replays measuring x, y only (four 10 s flights, 5 mm noise): final goal distance
-    #: 0.0028-0.0048 m against 0.0042-0.029 m with the generic variance 1; with 30 mm noise
+    #: 0.0027-0.0048 m against 0.0042-0.029 m with the generic variance 1; with 30 mm noise
     #: 0.013-0.022 m against 0.10-8.7 m.
     ATTITUDE_START_VARIANCE = 0.01
 
     def unmeasured_start_variance(self) -> np.ndarray:
         """1 on the position and velocity entries, :attr:`ATTITUDE_START_VARIANCE` on the
-        quaternion and the body rates."""
+        quaternion and the body rates (the entries from the quaternion on)."""
         variance = super().unmeasured_start_variance()
-        variance[6:13] = self.ATTITUDE_START_VARIANCE
+        variance[self.QUATERNION.start :] = self.ATTITUDE_START_VARIANCE
         return variance
 
     def normalised_state_jacobian(self, x: np.ndarray) -> np.ndarray:
