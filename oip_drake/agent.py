@@ -168,9 +168,11 @@ def next_plan(
             else "possibly a cost that is unbounded below over this horizon (try a shorter one) or a "
             "goal out of reach"
         )
+        position = np.asarray(goal, dtype=float)[list(model.goal_position_indices)]
+        position = position if position.size else np.asarray(goal, dtype=float)
         raise AgentPlanError(
             f"the agent's plan at step {step} ({remaining} steps of {solver.dt:g} s to the final time, goal "
-            f"{np.array2string(np.asarray(goal), precision=4)}) did not converge "
+            f"({', '.join(f'{value:.4g}' for value in position)})) did not converge "
             f"({solution.message or 'no reason given'}, {solution.iterations} iterations), so the agent "
             f"has no optimal plan to follow; {cause}"
         )

@@ -1373,7 +1373,9 @@ def resolved_unmeasured_variance(value, size: int, model_default: np.ndarray | N
     :data:`~oip_drake.model.UNMEASURED_START_VARIANCE` everywhere); a ValueError names the
     field otherwise."""
     if value is None:
-        return np.full(size, UNMEASURED_START_VARIANCE) if model_default is None else np.array(model_default)
+        if model_default is None:
+            return np.full(size, UNMEASURED_START_VARIANCE)
+        return np.array(model_default, dtype=float)
     return positive_numbers(value, size, "unmeasured_start_variance", "state entry")
 
 

@@ -123,9 +123,10 @@ class ControlModel(abc.ABC):
     #: length needs an absurd number of steps, above ``high`` the forward-Euler step no longer
     #: approximates the continuous dynamics. Models override it.
     dt_range: tuple[float, float] = (1e-3, 1.0)
-    #: The longest horizon (s) over which the OCP of the model's default theta has a solution,
-    #: when that is limited: beyond it the cost is unbounded below (the solver then fails,
-    #: slowly). None: no limit known. The agent's error and the replay's horizon check use it.
+    #: The longest horizon (s) over which the OCP of the model's default theta has a solution
+    #: for a goal a few metres from the start, when that is limited: beyond it the cost is
+    #: unbounded below (the solver then fails, slowly; a farther goal or larger weights can
+    #: shorten it). None: no limit known. The agent's error and the replay's horizon check use it.
     max_horizon_seconds: float | None = None
     #: The unit of the position entries (figure labels; e.g. "rad" for joint angles).
     position_unit: str = "m"
@@ -379,9 +380,10 @@ def check_model(model: ControlModel, dt: float | None = None) -> None:
     x = _finite_numbers(model.default_initial_state(), n, f"model {name!r}: default_initial_state()")
     u = _finite_numbers(model.nominal_input(theta), m, f"model {name!r}: nominal_input()")
     _finite_numbers(model.default_goal_guess(), model.goal_size, f"model {name!r}: default_goal_guess()")
-    variance = _finite_numbers(
-        model.unmeasured_start_variance(), n, f"model {name!r}: unmeasured_start_variance()"
-    )
+    given = model.unmeasured_start_variance()
+    if np.asarray(given).dtype.kind not in "iuf":
+        raise ValueError(f"model {name!r}: unmeasured_start_variance(): expected {n} numbers, got {given!r}")
+    variance = _finite_numbers(given, n, f"model {name!r}: unmeasured_start_variance()")
     if not np.all(variance > 0):
         raise ValueError(
             f"model {name!r}: unmeasured_start_variance(): expected positive variances, "

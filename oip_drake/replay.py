@@ -26,7 +26,7 @@ from oip_drake.adaptive_memory import AdaptiveMemory, memory_json
 from oip_drake.diagrams import build_replay_diagram, logged
 from oip_drake.estimator import FilterSettings, resolved_relative_floor
 from oip_drake.measurement import measurement_indices
-from oip_drake.model import ControlModel
+from oip_drake.model import ControlModel, check_model
 from oip_drake.models import get_model
 from oip_drake.plain_json import plain, plain_counts
 from oip_drake.recordings import Recording, SampledRecording, read_recording
@@ -343,6 +343,7 @@ def replay(
     """
     settings = ReplaySettings() if settings is None else settings
     model = get_model(model) if isinstance(model, str) else model
+    check_model(model)  # a user's model: its attributes are used before the estimator is built
     if not isinstance(model, ControlModel):
         raise TypeError(f"model: expected a ControlModel or a model name, got {type(model).__name__}")
     horizon = settings.horizon
@@ -364,6 +365,7 @@ def replay(
     dt = model.checked_dt(dt)  # before the file is read
     if isinstance(recording, (str, os.PathLike)):
         recording = read_recording(recording)
+    span = None  # the seconds the (cropped) data covers, when the raw recording is at hand
     if isinstance(recording, SampledRecording):
         if settings.window is not None:
             raise ValueError("window: crop the raw recording, not a resampled one")
@@ -376,6 +378,7 @@ def replay(
         if settings.window is not None:
             recording = recording.crop(*settings.window)
         sampled = recording.resample(dt, settings.interpolation, settings.velocities)
+        span = float(recording.relative_times[-1])
     indices = measurement_indices(model, settings.measurement)
     available = sampled.steps
     if horizon is None:
@@ -385,6 +388,14 @@ def replay(
                 f"time), got {available}"
             )
         horizon = available - 1  # the final time at the last step: the agent arrives there
+        if (
+            span is not None
+            and model.exceeds_max_horizon(horizon, dt)
+            and not model.exceeds_max_horizon(math.floor(span / dt + 1e-9), dt)
+        ):
+            # Only the resampling's last step (up to half a recorded period after the data)
+            # passes the model's limit: the final time is the last step within it.
+            horizon = math.floor(model.max_horizon_seconds / dt * (1 + 1e-9))
         _check_model_horizon(model, horizon, dt, "recording")  # before the generic length check
         if horizon > MAX_DEFAULT_REPLAY_STEPS:
             raise ValueError(
@@ -474,6 +485,7 @@ def _check_model_horizon(model: ControlModel, horizon: int, dt: float, field: st
         f"{limit:g} s over which {model.name}'s OCP has a solution (beyond, its cost is unbounded below "
         f"and every update fails); replay a part of the recording (ReplaySettings.window, --window) "
         f"or give a horizon of at most {longest} steps (ReplaySettings.horizon, --horizon)"
+        + ("; are the time stamps in seconds?" if field == "recording" else "")
     )
 
 

@@ -82,7 +82,9 @@ def test_an_agent_whose_plan_does_not_converge_raises_instead_of_playing_it():
         AgentPlanError, match=r"plan at step 0 \(30 steps of 0.1 s.*did not converge"
     ) as error:
         simulate_agent(model, 0.1, 30, strong_repulsion, [(0, (2.5, 1.5, 0.6))])
-    assert "a cost that is unbounded below over this horizon" in str(error.value)
+    message = str(error.value)
+    assert "a cost that is unbounded below over this horizon" in message
+    assert "goal (2.5, 1.5, 0.6))" in message and "\n" not in message  # the position, on one line
     # Beyond the model's known limit the message says so (16 s here; 15 s converges).
     with pytest.raises(AgentPlanError, match="bounded below only over horizons up to about 15 s"):
         simulate_agent(model, 0.15, 106, model.default_theta(), [(0, (2.5, 1.5, 0.6))])

@@ -306,13 +306,21 @@ def test_a_long_log_or_one_in_milliseconds_needs_an_explicit_horizon(tmp_path, c
     recording = read_recording(path)
     in_ms = tmp_path / "walk_ms.csv"
     write_recording(in_ms, 1000.0 * recording.times, recording.positions, recording.angles)
-    assert cli.main(["replay", str(in_ms), "--model", "ground-robot", "--out", str(tmp_path / "o")]) == 2
+    # A model without a horizon limit (the point mass reads x, y too): the generic length check.
+    assert cli.main(["replay", str(in_ms), "--model", "point-mass", "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err
     assert re.search(r"error: recording: 1000\d\d steps at dt = 0.1 s \(1000\d s\)", err)
     assert "--window" in err and "--horizon" in err and "in seconds?" in err
     assert not (tmp_path / "o" / "results.json").exists()
     with pytest.raises(ValueError, match=r"ReplaySettings.window, --window\).*ReplaySettings.horizon"):
-        replay(in_ms, "ground-robot")  # from Python the message names the settings as well
+        replay(in_ms, "point-mass")  # from Python the message names the settings as well
+    # The ground robot's 60 s limit comes first, and asks about the time stamps as well.
+    assert cli.main(["replay", str(in_ms), "--model", "ground-robot", "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert re.search(
+        r"error: recording: a horizon of 1000\d\d steps at dt = 0.1 s \(1000\d s\) is longer", err
+    )
+    assert "the 60 s over which ground-robot's OCP" in err and "in seconds?" in err
     assert cli.main(["replay", str(path), "--model", "quadrotr", "--out", str(tmp_path / "o")]) == 2
     assert "error: --model: unknown model 'quadrotr'" in capsys.readouterr().err
     # An explicit horizon replays the start of a longer log, reporting each step.
@@ -429,3 +437,27 @@ def test_a_noisier_quadrotor_log_replays_to_its_goal_with_the_models_attitude_pr
     assert set(results.status[1:]) == {"updated"} and results.goal_distance()[-1] < 0.03
     model = get_model("quadrotor-hardware")
     assert model.unmeasured_start_variance().tolist() == [1.0] * 6 + [0.01] * 7
+
+
+def test_a_models_horizon_limit_allows_the_resampling_overhang_and_checks_a_users_model(tmp_path):
+    """The resampled steps may reach half a recorded period past the data: a log of exactly the
+    model's limit replayed at a small dt kept one step too many and was refused; its final time
+    is now the last step within the limit. A user's model is checked before its limit is used."""
+    from oip_drake.models.point_mass import PlanarPointMass
+
+    class ShortLived(PlanarPointMass):
+        max_horizon_seconds = 2.0
+
+    times = np.arange(0.0, 2.0 + 1e-9, 0.1)  # 10 Hz, 2 s
+    positions = np.column_stack([0.5 * times, -0.25 * times, np.zeros(times.size)])
+    path = write_recording(tmp_path / "short.csv", times, positions, np.zeros((times.size, 3)))
+    results = replay(path, ShortLived(), ReplaySettings(dt=0.05))
+    assert results.horizon == 40 and results.steps == 40
+    with pytest.raises(ValueError, match=r"^horizon: a horizon of 41 steps"):
+        replay(path, ShortLived(), ReplaySettings(dt=0.05, horizon=41))
+
+    class Broken(PlanarPointMass):
+        max_horizon_seconds = "15"
+
+    with pytest.raises(ValueError, match="max_horizon_seconds: expected None or a positive number"):
+        replay(path, Broken(), ReplaySettings(dt=0.05))

@@ -60,6 +60,11 @@ MISTAKES = [
         dict(unmeasured_start_variance=lambda self: np.array([1.0, 1.0, 0.0, 1.0])),
         "unmeasured_start_variance(): expected positive variances",
     ),
+    (
+        "unmeasured variance type",
+        dict(unmeasured_start_variance=lambda self: ["1"] * 4),
+        "unmeasured_start_variance(): expected 4 numbers",
+    ),
     ("horizon limit", dict(max_horizon_seconds=0.0), "max_horizon_seconds: expected None or a positive"),
 ]
 

@@ -16,6 +16,11 @@ class GroundRobot(ControlModel):
     wu1 u1^2 + wu2 u2^2 + wu3 u3^2 - w_d ||(x, y) - (0, -2.5)||^2, final cost
     w_x ||(x, y) - goal||^2. theta (7) = [w_d, wu1, wu2, wu3, w_x, x_g, y_g]; no dynamics
     parameters.
+
+    As the hardware quadrotor's, the repulsion term rewards distance without bound: with the
+    default theta and goal (1, -4) the plan ends within 0.06 m of the goal over 60 s (dt 0.05,
+    0.1, 0.2), 0.8-4.7 m off over 70 s, and does not converge over 75 s (dt 0.2), hence
+    :attr:`max_horizon_seconds`.
     """
 
     name = "ground-robot"
@@ -35,6 +40,7 @@ class GroundRobot(ControlModel):
     #: The sample period and horizon of the recorded walk.
     default_dt = 0.1
     default_horizon = 100
+    max_horizon_seconds = 60.0
 
     def continuous_dynamics(self, x, u, p):
         psi = x[2]

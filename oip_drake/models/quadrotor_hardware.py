@@ -34,7 +34,8 @@ class QuadrotorHardware(Quadrotor):
     unbounded below: with the default w_d = 4e-4 the OCP has a solution up to a horizon of 15 s
     (measured from hover at the origin to (2.5, 1.5, 0.6): converged at 15.0 s with dt 0.05,
     0.1 and 0.15; the solver drives the position to 1e6 m at 15.5, 16 and 15.9 s). A larger
-    w_d shortens that (:attr:`max_horizon_seconds`).
+    w_d or a farther goal shortens that (:attr:`max_horizon_seconds`; at dt 0.1 goals 28 and
+    40 m away fail over 15 s and converge over 10 and 13 s).
 
     Args:
         torque_coefficient: the rotor torque coefficient c, fixed (default 0.02).
