@@ -29,7 +29,7 @@ import numpy as np
 from oip_drake.adaptive_memory import AdaptiveMemory, DetectorState, detect, matched_inflation, window_start
 from oip_drake.ekf import FilterUpdate, apply_floor, kalman_update
 from oip_drake.measurement import measurement_indices, on_measured_entries
-from oip_drake.model import UNMEASURED_START_VARIANCE, ControlModel, check_model
+from oip_drake.model import ControlModel, check_model
 from oip_drake.ocp import NewtonOCPSolver, NewtonOptions, OCPSolution
 from oip_drake.pdp import PDPError, SolutionPass, predicted_solution, solution_sensitivity
 from oip_drake.validation import (
@@ -521,7 +521,7 @@ class ShiftingHorizonEstimator:
         self.initial_theta = finite_vector(initial_theta, s, "initial_theta")
         settings = _validated_filter(
             filter_settings, s, self.measurement_size, model.state_size, list(self.measurement),
-            model.unmeasured_start_variance(),
+            model_unmeasured_variance=model.unmeasured_start_variance(),
         )  # fmt: skip
         settings = replace(
             settings, relative_floor=resolved_relative_floor(settings.relative_floor, residual_convention)
@@ -1367,16 +1367,15 @@ def _log_likelihood(update: FilterUpdate) -> float:
     return -0.5 * (update.normalised_innovation + log_determinant + S.shape[0] * np.log(2 * np.pi))
 
 
-def resolved_unmeasured_variance(value, size: int, model_default: np.ndarray | None) -> np.ndarray:
-    """The (size,) prior variances that :attr:`FilterSettings.unmeasured_start_variance`
-    ``value`` sets (None: ``model_default``, the model's; without one
-    :data:`~oip_drake.model.UNMEASURED_START_VARIANCE` everywhere); a ValueError names the
-    field otherwise."""
+def resolved_unmeasured_variance(value, model_default: np.ndarray) -> np.ndarray:
+    """The prior variances (one per state entry) that
+    :attr:`FilterSettings.unmeasured_start_variance` ``value`` sets; None takes
+    ``model_default``, the model's (:meth:`ControlModel.unmeasured_start_variance`). A
+    ValueError names the field otherwise."""
+    model_default = np.array(model_default, dtype=float)
     if value is None:
-        if model_default is None:
-            return np.full(size, UNMEASURED_START_VARIANCE)
-        return np.array(model_default, dtype=float)
-    return positive_numbers(value, size, "unmeasured_start_variance", "state entry")
+        return model_default
+    return positive_numbers(value, model_default.size, "unmeasured_start_variance", "state entry")
 
 
 def _is_finite(array: np.ndarray) -> bool:
@@ -1417,7 +1416,8 @@ def _validated_filter(
     measurement_size: int,
     start_size: int | None = None,
     measured: Sequence[int] | None = None,
-    model_unmeasured_variance: np.ndarray | None = None,
+    *,
+    model_unmeasured_variance: np.ndarray,
 ) -> FilterSettings:
     if not isinstance(settings, FilterSettings):
         raise TypeError(f"filter_settings: expected FilterSettings, got {type(settings).__name__}")
@@ -1454,7 +1454,7 @@ def _validated_filter(
         isinstance(inflation, (int, float)) and np.isfinite(inflation) and inflation >= 1
     ):
         raise ValueError(f"reanchor_inflation: expected None or a number >= 1, got {inflation!r}")
-    variance = resolved_unmeasured_variance(settings.unmeasured_start_variance, n, model_unmeasured_variance)
+    variance = resolved_unmeasured_variance(settings.unmeasured_start_variance, model_unmeasured_variance)
     hypothesis_steps = settings.start_hypothesis_steps
     if not (
         isinstance(hypothesis_steps, (int, np.integer))

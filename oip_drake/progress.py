@@ -45,8 +45,7 @@ class Progress:
         self.every, self.delay, self.clock = every, delay, clock
         self.start = clock()
         self.done = 0
-        self.last = -math.inf  # when the last line was printed (not a terminal)
-        self.printed = False
+        self.last = -math.inf  # when the last line was printed (not a terminal; -inf: none yet)
         self.open = False  # a terminal line without its newline yet
         self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
 
@@ -73,10 +72,10 @@ class Progress:
         finished = self.done >= self.total
         if self.tty:  # "\x1b[K" clears what a longer line before left at its end
             print("\r" + self.line() + "\x1b[K", end="\n" if finished else "", file=self.stream, flush=True)
-            self.open, self.printed = not finished, True
-        elif now - self.last >= self.every or (finished and self.printed):
+            self.open = not finished
+        elif now - self.last >= self.every or (finished and math.isfinite(self.last)):
             print(self.line(), file=self.stream, flush=True)
-            self.last, self.printed = now, True
+            self.last = now
 
     def finish(self) -> None:
         """Ends a terminal line left open (a run that stopped early or failed), or reports a run

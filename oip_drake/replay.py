@@ -343,9 +343,9 @@ def replay(
     """
     settings = ReplaySettings() if settings is None else settings
     model = get_model(model) if isinstance(model, str) else model
-    check_model(model)  # a user's model: its attributes are used before the estimator is built
     if not isinstance(model, ControlModel):
         raise TypeError(f"model: expected a ControlModel or a model name, got {type(model).__name__}")
+    check_model(model)  # a user's model: its attributes are used before the estimator is built
     horizon = settings.horizon
     if horizon is not None and (
         isinstance(horizon, bool) or not isinstance(horizon, numbers.Integral) or horizon < 2
@@ -381,7 +381,8 @@ def replay(
         span = float(recording.relative_times[-1])
     indices = measurement_indices(model, settings.measurement)
     available = sampled.steps
-    if horizon is None:
+    default_horizon = horizon is None
+    if default_horizon:
         if available < 3:
             raise ValueError(
                 f"recording: a replay needs at least 3 steps at dt = {dt:g} s (2 updates and the final "
@@ -396,7 +397,11 @@ def replay(
             # Only the resampling's last step (up to half a recorded period after the data)
             # passes the model's limit: the final time is the last step within it.
             horizon = math.floor(model.max_horizon_seconds / dt * (1 + 1e-9))
-        _check_model_horizon(model, horizon, dt, "recording")  # before the generic length check
+    horizon = int(horizon)
+    # The model's limit first: a default horizon it refuses would otherwise be told to pass the
+    # generic length check with a horizon of up to MAX_DEFAULT_REPLAY_STEPS.
+    _check_model_horizon(model, horizon, dt, "recording" if default_horizon else "horizon")
+    if default_horizon:
         if horizon > MAX_DEFAULT_REPLAY_STEPS:
             raise ValueError(
                 f"recording: {horizon} steps at dt = {dt:g} s ({horizon * dt:g} s); the default horizon "
@@ -407,8 +412,6 @@ def replay(
                 f"without it), or a larger dt (ReplaySettings.dt, --dt; are the time stamps in seconds?)"
             )
         check_run_memory(model, horizon)  # a long log, or a slow one resampled at a small dt
-    horizon = int(horizon)
-    _check_model_horizon(model, horizon, dt, "recording" if settings.horizon is None else "horizon")
     steps = min(available, horizon)
     if steps < 2:
         raise ValueError(f"recording: a replay needs at least 2 samples at dt = {dt:g} s, got {steps}")

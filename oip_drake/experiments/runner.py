@@ -113,7 +113,7 @@ def estimator_settings(scenario: Scenario) -> dict:
             "half_turn_variance": getattr(model, "HALF_TURN_VARIANCE", None),
             "reanchor_inflation": settings.reanchor_inflation,
             "unmeasured_start_variance": resolved_unmeasured_variance(
-                settings.unmeasured_start_variance, model.state_size, model.unmeasured_start_variance()
+                settings.unmeasured_start_variance, model.unmeasured_start_variance()
             ).tolist(),
         },
         "code": code_fingerprint(),
@@ -328,7 +328,7 @@ def _stored_study(out: Path, study_path: Path) -> dict | None:
         pass
     identities = set()
     keys = ("experiment", "base_seed", "quick")
-    for path in sorted((out / "trials").rglob("*.json")):
+    for path in finished_trial_files(out):
         try:
             record = json.loads(path.read_text(encoding="utf-8"))
         except (OSError, ValueError):

@@ -196,14 +196,13 @@ class GoalSwitchingAgent(LeafSystem):
     def _initialize(self, context, state):
         step = self._step_at(context.get_time())
         current = self.get_plan(context)
-        if 0 < step == current.step and current.made_with == self._inputs(context):
+        inputs = self._inputs(context)
+        if 0 < step == current.step and current.made_with == inputs:
             return  # initialized again mid-run with the same inputs: the plan in force is kept
         goal = goal_in_force(self.get_goal_schedule(context), step)
         state_now = self._state(context, step)
         plan = next_plan(self._solver, self.get_true_theta(context), self.horizon, step, state_now, goal)
-        state.get_mutable_abstract_state(self._plan_index).set_value(
-            replace(plan, made_with=self._inputs(context))
-        )
+        state.get_mutable_abstract_state(self._plan_index).set_value(replace(plan, made_with=inputs))
 
     def _advance(self, context, state):
         current = self.get_plan(context)
