@@ -442,16 +442,18 @@ _CACHE_LOCK = threading.Lock()
 
 
 def model_cache_key(model: ControlModel) -> tuple:
-    """Identifies a model's equations: its class and its constructor attributes.
+    """Identifies a model's equations: its class object and its constructor attributes.
 
+    The key holds the class itself, not its name: a class defined again under the same name
+    (a notebook cell run after an edit) is a new class, so its equations are derived afresh.
     A model whose attributes do not describe its equations by value (e.g. one holding a Drake
     system, whose repr is an address) gives its own key through ``derivatives_cache_key()``.
     """
     custom = getattr(model, "derivatives_cache_key", None)
     if custom is not None:
-        return (type(model).__module__, type(model).__qualname__, custom())
+        return (type(model), custom())
     attributes = tuple(sorted((key, repr(value)) for key, value in vars(model).items()))
-    return (type(model).__module__, type(model).__qualname__, attributes)
+    return (type(model), attributes)
 
 
 def derivatives_for(model: ControlModel, dt: float) -> ModelDerivatives:

@@ -91,3 +91,28 @@ def test_derivations_are_cached_per_model_and_dt():
     model = get_model("point-mass")
     assert derivatives_for(model, 0.1) is derivatives_for(get_model("point-mass"), 0.1)
     assert derivatives_for(model, 0.1) is not derivatives_for(model, 0.2)
+
+
+def test_a_class_defined_again_under_the_same_name_is_derived_afresh():
+    """A notebook cell run again after an edit makes a new class with the old name and module."""
+    from oip_drake.models.point_mass import PlanarPointMass
+
+    def defined(drag_sign):
+        class EditedModel(PlanarPointMass):
+            def continuous_dynamics(self, x, u, p):
+                mass, drag = p
+                velocity = x[2:4]
+                return np.concatenate([velocity, (u + drag_sign * drag * velocity) / mass])
+
+        return EditedModel()
+
+    before, after = defined(-1.0), defined(+1.0)
+    assert (type(before).__module__, type(before).__qualname__) == (
+        type(after).__module__,
+        type(after).__qualname__,
+    )
+    x, u, theta = np.array([0.0, 0.0, 1.0, 0.0]), np.zeros(2), before.default_theta()
+    for model in (before, after):
+        np.testing.assert_allclose(
+            derivatives_for(model, 0.1).step(x, u, theta), model.discrete_dynamics(x, u, theta, 0.1)
+        )

@@ -430,3 +430,20 @@ def test_skipped_updates_leave_out_step_0_and_steps_past_the_horizon():
 
     record = {"status": ["initial", "updated", "skipped-solver-failure", "updated", STATUS_HORIZON_ENDED]}
     assert skipped_updates([record, record]) == (2, 6)
+
+
+def test_a_trial_whose_agent_cannot_plan_is_named_in_the_error(monkeypatch):
+    import oip_drake.diagrams
+    from oip_drake.agent import AgentPlanError
+
+    def failing_agent(*args, **kwargs):
+        raise AgentPlanError("the agent's plan at step 0 did not converge")
+
+    monkeypatch.setattr(oip_drake.diagrams, "simulate", failing_agent)
+    setting = get_experiment("three-switches").settings(True)[0]
+    spec = TrialSpec("three-switches", setting, 7, 3, True)
+    with pytest.raises(AgentPlanError) as error:
+        run_trial(spec, reuse_diagram=False)
+    assert str(error.value) == (
+        f"three-switches trial {setting}/7 (base seed 3, quick): the agent's plan at step 0 did not converge"
+    )

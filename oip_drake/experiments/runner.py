@@ -197,6 +197,7 @@ def run_trial(spec: TrialSpec, reuse_diagram: bool = True, code: str | None = No
     (the source was edited after the study started) raises :class:`SourceChangedError` rather
     than store results of one version under the other's fingerprint.
     """
+    from oip_drake.agent import AgentPlanError
     from oip_drake.diagrams import simulate
     from oip_drake.estimator import ESTIMATOR_SOLVER_OPTIONS
 
@@ -211,10 +212,17 @@ def run_trial(spec: TrialSpec, reuse_diagram: bool = True, code: str | None = No
     scenario = experiment.scenario(spec)
     keep = spec.index < experiment.trajectory_trials
     snapshots = experiment.snapshot_steps(scenario) if keep else ()
-    if reuse_diagram:
-        results = simulate(scenario, snapshot_steps=snapshots, handles=trial_diagram(scenario))
-    else:
-        results = simulate(scenario, snapshot_steps=snapshots, solver_options=ESTIMATOR_SOLVER_OPTIONS)
+    try:
+        if reuse_diagram:
+            results = simulate(scenario, snapshot_steps=snapshots, handles=trial_diagram(scenario))
+        else:
+            results = simulate(scenario, snapshot_steps=snapshots, solver_options=ESTIMATOR_SOLVER_OPTIONS)
+    except AgentPlanError as error:
+        # The agent's failure says the step and goal, not which of the study's cases it was.
+        raise AgentPlanError(
+            f"{spec.experiment} trial {spec.setting}/{spec.index} (base seed {spec.base_seed}"
+            f"{', quick' if spec.quick else ''}): {error}"
+        ) from error
     record = compact_record(spec, results, trajectory=keep)
     record["timing"]["wall_seconds"] = time.perf_counter() - start
     return record
