@@ -21,10 +21,13 @@ Every error is a ``ValueError`` naming the problem and the 1-based file line of 
 
 from __future__ import annotations
 
+import io
+import itertools
 import math
 import numbers
 import os
-from collections.abc import Mapping, Sequence
+from array import array
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -518,6 +521,9 @@ def read_recording(
 ) -> Recording:
     """Reads a motion-capture log (default layout :data:`CHANNELS`, header optional).
 
+    The file is read line by line into the channels' numbers, so a long log needs about as
+    much memory as its size, not many times that.
+
     Args:
         path: the CSV file.
         columns: channel name -> 0-based column number or header name, for other layouts; None
@@ -531,10 +537,11 @@ def read_recording(
     """
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8-sig")  # Excel's "CSV UTF-8" starts with a byte-order mark
+        # Excel's "CSV UTF-8" starts with a byte-order mark, which utf-8-sig drops.
+        with path.open(encoding="utf-8-sig", newline="") as lines:
+            return _parse_lines(lines, columns, delimiter, str(path))
     except (OSError, UnicodeDecodeError) as error:
         raise ValueError(f"{path}: cannot read the recording: {error}") from None
-    return parse_recording(text, columns, delimiter, source=str(path))
 
 
 def parse_recording(
@@ -545,31 +552,43 @@ def parse_recording(
 ) -> Recording:
     """The :class:`Recording` in ``text``; ``columns`` and ``delimiter`` are those of
     :func:`read_recording`, and ``source`` names the text in error messages."""
-    rows = []
-    for number, line in enumerate(text.splitlines(), start=1):
-        stripped = line.strip()
-        if stripped and not stripped.startswith("#"):
-            rows.append((number, _split(stripped, delimiter)))
-    if not rows:
+    return _parse_lines(io.StringIO(text, newline=None), columns, delimiter, source)
+
+
+def _parse_lines(
+    lines: Iterable[str], columns: Mapping[str, int | str] | None, delimiter: str | None, source: str
+) -> Recording:
+    """Parses the rows of ``lines`` as they come: only the numbers of the mapped channels are kept."""
+    rows = ((number, line.strip()) for number, line in enumerate(_text_lines(lines), start=1))
+    rows = ((number, line) for number, line in rows if line and not line.startswith("#"))
+    first = next(rows, None)
+    if first is None:
         raise ValueError(f"{source}: empty recording: no data rows")
+    first_number, first_items = first[0], _split(first[1], delimiter)
     header = None
-    if _is_header(rows[0][1], columns):
-        header_line, header = rows.pop(0)
-    if not rows:
-        raise ValueError(f"{source}: empty recording: a header (line {header_line}) but no data rows")
+    if _is_header(first_items, columns):
+        header_line, header = first_number, first_items
+        first = next(rows, None)
+        if first is None:
+            raise ValueError(f"{source}: empty recording: a header (line {header_line}) but no data rows")
+        first_number, first_items = first[0], _split(first[1], delimiter)
     column_of = _column_map(columns, header, source)
     needed = max(column_of.values()) + 1
     names = sorted(column_of, key=column_of.get)
-    data = np.full((len(rows), len(CHANNELS)), np.nan)
-    lines = np.empty(len(rows), dtype=int)
-    first_is_data = header is None and not all(parses_as_float(item) for item in rows[0][1])
-    for r, (number, items) in enumerate(rows):
+    targets = [(channel, column, CHANNELS.index(channel)) for channel, column in column_of.items()]
+    first_is_data = header is None and not all(parses_as_float(item) for item in first_items)
+    values = array("d")  # len(CHANNELS) numbers per row, NaN where a channel is not mapped
+    numbers_of_lines = array("q")
+    row = [math.nan] * len(CHANNELS)
+    for r, (number, items) in enumerate(
+        itertools.chain([(first_number, first_items)], ((n, _split(line, delimiter)) for n, line in rows))
+    ):
         if len(items) < needed:
             raise ValueError(
                 f"{source}: line {number}: missing columns: expected at least {needed} "
                 f"({', '.join(names)}), got {len(items)}"
             )
-        for channel, column in column_of.items():
+        for channel, column, index in targets:
             item = items[column]
             try:
                 value = float(item)
@@ -587,26 +606,37 @@ def parse_recording(
                 raise ValueError(
                     f"{source}: line {number}: NaN or infinite value in column {column + 1} ({channel})"
                 )
-            data[r, CHANNELS.index(channel)] = value
-        lines[r] = number
+            row[index] = value
+        values.extend(row)
+        numbers_of_lines.append(number)
+    data = np.frombuffer(values, dtype=float).reshape(-1, len(CHANNELS)).copy()
+    del values
+    lines_of_rows = np.frombuffer(numbers_of_lines, dtype=np.int64).astype(int)
     times = data[:, 0]
     periods = np.diff(times)
     for i in np.flatnonzero(periods <= 0):
         kind = "duplicate time stamp" if periods[i] == 0 else "time stamps not increasing:"
         raise ValueError(
-            f"{source}: line {lines[i + 1]}: {kind} {times[i + 1]:.9g} s "
-            f"after {times[i]:.9g} s (line {lines[i]})"
+            f"{source}: line {lines_of_rows[i + 1]}: {kind} {times[i + 1]:.9g} s "
+            f"after {times[i]:.9g} s (line {lines_of_rows[i]})"
         )
     if times.size < 2:
-        raise ValueError(f"{source}: line {lines[0]}: a recording needs at least 2 samples, got 1")
+        raise ValueError(f"{source}: line {lines_of_rows[0]}: a recording needs at least 2 samples, got 1")
     return Recording(
         times=times,
         positions=data[:, 1:4],
         angles=data[:, 4:7],
-        lines=lines,
+        lines=lines_of_rows,
         channels=tuple(channel for channel in CHANNELS if channel in column_of),
         source=source,
     )
+
+
+def _text_lines(lines: Iterable[str]) -> Iterator[str]:
+    """The lines of ``lines`` split as ``str.splitlines`` splits them (a file read with
+    ``newline=""`` keeps a lone carriage return, the line end of old Mac exports, inside a line)."""
+    for chunk in lines:
+        yield from chunk.splitlines() or [""]  # a blank line is a line: the numbers stay the file's
 
 
 def _split(line: str, delimiter: str | None) -> list[str]:

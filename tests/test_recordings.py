@@ -330,3 +330,31 @@ def test_channel_values_compute_the_quaternions_once(monkeypatch):
     original = recordings.quaternion_from_euler
     monkeypatch.setattr(recordings, "quaternion_from_euler", lambda *a: calls.append(1) or original(*a))
     assert {"qw", "wz"} <= set(sampled.channel_values()) and len(calls) == 1
+
+
+@pytest.mark.parametrize("ending", ["\n", "\r\n", "\r"], ids=["lf", "crlf", "cr"])
+def test_a_file_read_line_by_line_equals_its_text_parsed_whole(tmp_path, ending):
+    """read_recording streams the file; its rows, line numbers and errors are those of the text."""
+    lines = [
+        "# exported",
+        HEADER,
+        "",
+        "0,0,0,1,0,0,0",
+        "# pause",
+        "",
+        "0.01,0.1,0.2,1,0,0,0.1",
+        "0.02,0.2,0.4,1,0,0,0.2",
+    ]
+    text = ending.join(lines) + ending
+    path = tmp_path / "flight.csv"
+    path.write_bytes(b"\xef\xbb\xbf" + text.encode())  # with Excel's byte-order mark
+    streamed, whole = read_recording(path), parse_recording(text)
+    np.testing.assert_array_equal(streamed.lines, [4, 7, 8])
+    np.testing.assert_array_equal(streamed.lines, whole.lines)
+    for name in ("times", "positions", "angles"):
+        np.testing.assert_array_equal(getattr(streamed, name), getattr(whole, name))
+    path.write_bytes((text + "0.02,0.3,0.6,1,0,0,0.3" + ending).encode())
+    with pytest.raises(
+        ValueError, match=r"flight.csv: line 9: duplicate time stamp 0.02 s after 0.02 s \(line 8\)"
+    ):
+        read_recording(path)
