@@ -58,11 +58,14 @@ def normalise_goal_schedule(model: ControlModel, schedule: Sequence) -> list[tup
         if not np.all(np.isfinite(goal)):
             raise ValueError(f"goal_schedule[{position}].goal: expected finite numbers")
         entries.append((int(step), goal))
-    if not entries or entries[0][0] != 0:
-        raise ValueError("goal_schedule: expected a first entry at step 0")
     steps = [step for step, _ in entries]
-    if steps != sorted(set(steps)):
-        raise ValueError(f"goal_schedule: expected strictly increasing steps, got {steps}")
+    if steps and steps != sorted(set(steps)):
+        raise ValueError(f"goal_schedule: expected strictly increasing steps from 0, got {steps}")
+    if not entries or entries[0][0] != 0:
+        raise ValueError(
+            f"goal_schedule: expected a first entry at step 0 (the goal the agent starts with), "
+            f"got steps {steps}"
+        )
     return entries
 
 

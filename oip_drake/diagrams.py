@@ -94,9 +94,16 @@ class SimulationDiagram:
         if scenario is None:
             return context
         if self.scenario is not None and structure_key(scenario) != structure_key(self.scenario):
+            differences = "; ".join(
+                f"{field} {theirs!r} against {ours!r}"
+                for field, theirs, ours in zip(
+                    STRUCTURE_FIELDS, structure_key(scenario), structure_key(self.scenario), strict=True
+                )
+                if theirs != ours
+            )
             raise ValueError(
-                f"scenario {scenario.name!r}: its structure differs from the diagram's "
-                f"({self.scenario.name!r}); build a diagram for it"
+                f"scenario {scenario.name!r}: its structure differs from that of the scenario the "
+                f"diagram was built for ({differences}); build a diagram for it"
             )
         model = self.model
         true_theta = scenario.true_theta_array(model)
@@ -119,6 +126,14 @@ class SimulationDiagram:
                 estimator_context, scenario.filter_settings(model).initial_covariance
             )
         return context
+
+
+#: What each entry of :func:`structure_key` is, for messages.
+STRUCTURE_FIELDS = (
+    "model", "dt", "horizon", "memory", "noise.kind", "noise.sigma", "noise.first_step", "filter.R",
+    "filter.Q", "filter.floor", "filter.R_start", "filter.Q_start", "filter.start_hypothesis_steps",
+    "relative floor", "residual_convention", "measurement", "number of goals", "start_state",
+)  # fmt: skip
 
 
 def structure_key(scenario: Scenario) -> tuple:

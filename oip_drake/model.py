@@ -283,6 +283,12 @@ class ControlModel(abc.ABC):
         """A copy of ``theta`` (as floats) with its goal block replaced by the full goal vector ``goal``:
         the theta an agent plans with when it heads for ``goal``."""
         out = _finite_numbers(theta, self.parameter_size, "theta")
+        size = np.size(goal) if isinstance(goal, (Sequence, np.ndarray)) else None
+        if size == len(self.goal_position_indices) and size != self.goal_size:
+            raise ValueError(
+                f"goal: expected the full goal vector ({self.goal_size} numbers), got its "
+                f"{size} position entries; goal_from_position() makes the full vector"
+            )
         out[self.parameter_layout.goal_slice] = _finite_numbers(goal, self.goal_size, "goal")
         return out
 

@@ -90,3 +90,27 @@ def test_an_agent_whose_plan_does_not_converge_raises_instead_of_playing_it():
         simulate_agent(model, 0.15, 106, model.default_theta(), [(0, (2.5, 1.5, 0.6))])
     states, _ = simulate_agent(model, 0.15, 100, model.default_theta(), [(0, (2.5, 1.5, 0.6))])
     assert np.abs(states[-1, :3] - (2.5, 1.5, 0.6)).max() < 0.05
+
+
+def test_a_goal_schedule_out_of_order_or_without_a_start_goal_says_so(point_mass):
+    from oip_drake.agent import normalise_goal_schedule
+
+    model, _ = point_mass
+    with pytest.raises(ValueError, match=r"strictly increasing steps from 0, got \[20, 0\]"):
+        normalise_goal_schedule(model, [(20, (1.0, 1.0)), (0, (0.0, 0.0))])
+    with pytest.raises(
+        ValueError, match=r"a first entry at step 0 \(the goal the agent starts with\), got steps \[5\]"
+    ):
+        normalise_goal_schedule(model, [(5, (1.0, 1.0))])
+    with pytest.raises(ValueError, match=r"got steps \[\]"):
+        normalise_goal_schedule(model, [])
+
+
+def test_theta_with_goal_given_only_the_position_points_to_goal_from_position(point_mass):
+    model, _ = point_mass
+    with pytest.raises(
+        ValueError, match=r"full goal vector \(4 numbers\), got its 2 position entries; goal_from_position"
+    ):
+        model.theta_with_goal(model.default_theta(), (1.0, 2.0))
+    full = model.theta_with_goal(model.default_theta(), model.goal_from_position((1.0, 2.0)))
+    np.testing.assert_array_equal(full[model.parameter_layout.goal_slice][:2], (1.0, 2.0))

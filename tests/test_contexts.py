@@ -6,7 +6,14 @@ import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
 
-from oip_drake.diagrams import build_intention_prediction_diagram, logged, run_to_end, simulate
+from oip_drake.diagrams import (
+    STRUCTURE_FIELDS,
+    build_intention_prediction_diagram,
+    logged,
+    run_to_end,
+    simulate,
+    structure_key,
+)
 from oip_drake.estimator import ShiftingHorizonEstimator
 from oip_drake.scenarios import reference_scenario
 from oip_drake.systems import STATUS_CODES, IntentionEstimator
@@ -214,8 +221,14 @@ def test_initial_guess_is_a_context_parameter():
 
 def test_a_scenario_of_another_structure_is_refused():
     handles = build_intention_prediction_diagram(SHORT)
-    with pytest.raises(ValueError, match="structure"):
+    with pytest.raises(ValueError, match=r"structure differs .*\(memory 5 against 10\); build a diagram"):
         handles.create_context(scenario=SHORT.with_overrides(memory=5))
+    with pytest.raises(
+        ValueError, match=r"\(dt 0.1 against 0.15; start_state 'observed' against 'estimated'\)"
+    ):
+        handles.create_context(scenario=SHORT.with_overrides(dt=0.1, start_state="observed"))
+    # The names of the key's entries stay in step with the key.
+    assert len(STRUCTURE_FIELDS) == len(structure_key(SHORT))
 
 
 def test_status_codes_cover_the_status_before_the_first_observation():
@@ -246,3 +259,20 @@ def test_both_estimators_take_the_same_keyword_only_arguments():
     assert all(p.kind == inspect.Parameter.KEYWORD_ONLY for p in core[1:] + leaf[1:])
     with pytest.raises(TypeError):
         ShiftingHorizonEstimator(SHORT.model_instance(), 0.15, 100, 10)
+
+
+def test_set_random_context_returns_every_parameter_to_the_built_scenarios():
+    """What drake-systems.md says of SetRandomContext (and so of RandomSimulation)."""
+    from pydrake.common import RandomGenerator
+
+    noisy = SHORT.with_overrides(noise={"kind": "normal", "sigma": 0.05, "seed": 3})
+    handles = build_intention_prediction_diagram(noisy)
+    other = noisy.with_overrides(goal_schedule=[(0, (1.0, 1.0, 1.0)), (6, (3.0, 3.0, 1.0))])
+    context = handles.create_context(seed=5, scenario=other)
+    agent_context = handles.agent.GetMyContextFromRoot(context)
+    assert handles.noise.get_seed(handles.noise.GetMyContextFromRoot(context)) == 5
+    np.testing.assert_array_equal(handles.agent.get_goal_schedule(agent_context)[0][1][:3], (1, 1, 1))
+    handles.diagram.SetRandomContext(context, RandomGenerator(7))
+    assert handles.noise.get_seed(handles.noise.GetMyContextFromRoot(context)) == 3
+    agent_context = handles.agent.GetMyContextFromRoot(context)
+    np.testing.assert_array_equal(handles.agent.get_goal_schedule(agent_context)[0][1][:3], (2, 10, 1))

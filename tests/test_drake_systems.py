@@ -160,7 +160,9 @@ class PythonPendulum(LeafSystem):
 def test_a_system_without_symbolic_conversion_is_refused_with_its_name_and_the_reason():
     system = PythonPendulum()
     system.set_name("my_pendulum")
-    with pytest.raises(DrakeSystemError, match=r"'my_pendulum' \(PythonPendulum\).*ToSymbolic"):
+    with pytest.raises(
+        DrakeSystemError, match=r"'my_pendulum' \(PythonPendulum\).*ToSymbolic.*TemplateSystem"
+    ):
         from_drake_system(system, name="pendulum", goal_state_indices=(0,), final_blocks={"w": ((0,), 1.0)})
     # The conversion is checked first: a port name the adapter cannot guess is not the problem.
     with pytest.raises(DrakeSystemError, match="ToSymbolic"):
@@ -267,6 +269,38 @@ def test_what_the_manipulator_equations_leave_out_is_refused():
     with pytest.raises(DrakeSystemError, match=r"discrete MultibodyPlant \(time_step 0\.05\).*time_step=0"):
         from_drake_system(_arm_plant(0.05), **arm)
     from_drake_system(_arm_plant(), **arm)
+
+
+def test_contact_and_a_diagram_around_a_multibody_plant_are_refused_with_what_to_do():
+    from pydrake.multibody.parsing import Parser
+    from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
+    from pydrake.systems.framework import DiagramBuilder
+
+    arm = dict(name="a", goal_state_indices=(0, 1), final_blocks={"w_q": ((0, 1), 10.0)})
+    box = '<geometry><box size="0.05 0.05 1"/></geometry>'
+
+    def registered(element):
+        """The arm registered with a SceneGraph, with ``element`` on its lower link."""
+        urdf = ARM["ARM_URDF"].replace('<link name="lower">', f'<link name="lower">\n    {element}')
+        assert urdf != ARM["ARM_URDF"]
+        builder = DiagramBuilder()
+        plant, _ = AddMultibodyPlantSceneGraph(builder, 0.0)
+        Parser(plant).AddModelsFromString(urdf, "urdf")
+        plant.Finalize()
+        return builder, plant
+
+    _, plant = registered(f"<collision>{box}</collision>")
+    with pytest.raises(DrakeSystemError, match=r"collision geometry \(1 element\); contact forces.*visual"):
+        from_drake_system(plant, **arm)
+    builder, plant = registered(f"<visual>{box}</visual>")
+    from_drake_system(plant, **arm)  # visual geometry changes no equation
+    builder.ExportInput(plant.get_actuation_input_port(), "actuation")
+    builder.ExportOutput(plant.get_state_output_port(), "state")
+    diagram = builder.Build()
+    with pytest.raises(
+        DrakeSystemError, match="is a Diagram holding a MultibodyPlant 'plant'; pass the plant itself"
+    ):
+        from_drake_system(diagram, **arm)
 
 
 def test_a_discrete_update_with_an_offset_is_refused():

@@ -198,6 +198,15 @@ class DrakeSystemModel(ControlModel):
         self._system = system
         self._description = _describe(system)
         self._multibody = _is_multibody_plant(system)
+        if not self._multibody and hasattr(system, "GetSystems"):
+            plants = [sub.get_name() for sub in system.GetSystems() if _is_multibody_plant(sub)]
+            if plants:
+                named = "" if "@" in plants[0] else f" {plants[0]!r}"  # "@": Drake's default name
+                raise DrakeSystemError(
+                    f"from_drake_system: system {self._description} is a Diagram holding a "
+                    f"MultibodyPlant{named}; pass the plant itself (the adapter uses its "
+                    "manipulator equations, which a diagram does not expose)"
+                )
         if self._multibody and not system.is_finalized():
             raise DrakeSystemError(
                 f"from_drake_system: system {self._description} is not finalized; call Finalize() first"
@@ -206,9 +215,15 @@ class DrakeSystemModel(ControlModel):
         try:
             symbolic = system.ToSymbolic()
         except Exception as error:
+            hint = (
+                "; a Python LeafSystem converts when it is written as a TemplateSystem whose "
+                "constructor takes a converter (see pydrake.systems.scalar_conversion)"
+                if "scalar conversion" in str(error)
+                else ""
+            )
             raise DrakeSystemError(
                 f"from_drake_system: system {self._description} cannot be converted to symbolic "
-                f"(ToSymbolic): {error}"
+                f"(ToSymbolic): {error}{hint}"
             ) from None
         if self._multibody:
             self._check_multibody(system)
@@ -322,8 +337,8 @@ class DrakeSystemModel(ControlModel):
         return bool(np.allclose(value, state, rtol=1e-12, atol=0.0))
 
     def _check_multibody(self, plant) -> None:
-        """Refuses what the manipulator equations leave out: a discrete plant, joint damping and
-        force elements other than gravity."""
+        """Refuses what the manipulator equations leave out: a discrete plant, joint damping,
+        force elements other than gravity and collision geometry (contact)."""
         if plant.time_step() > 0:
             raise DrakeSystemError(
                 f"from_drake_system: system {self._description} is a discrete MultibodyPlant (time_step "
@@ -339,6 +354,14 @@ class DrakeSystemModel(ControlModel):
             raise DrakeSystemError(
                 f"from_drake_system: system {self._description} has joint damping on {damped}, which its "
                 "manipulator equations leave out; set the damping to 0"
+            )
+        collisions = plant.num_collision_geometries()
+        if collisions:
+            raise DrakeSystemError(
+                f"from_drake_system: system {self._description} has collision geometry ({collisions} "
+                f"element{'s' if collisions != 1 else ''}); contact forces are not in "
+                "its manipulator equations (and the plant the adapter simulates has no SceneGraph): "
+                "remove the collision elements (visual geometry is fine)"
             )
         forces = [
             type(plant.get_force_element(ForceElementIndex(i))).__name__
