@@ -132,7 +132,8 @@ class SimulationDiagram:
 STRUCTURE_FIELDS = (
     "model", "dt", "horizon", "memory", "noise.kind", "noise.sigma", "noise.first_step", "filter.R",
     "filter.Q", "filter.floor", "filter.R_start", "filter.Q_start", "filter.start_hypothesis_steps",
-    "relative floor", "residual_convention", "measurement", "number of goals", "start_state",
+    "filter.start_process_boost", "relative floor", "residual_convention", "measurement",
+    "number of goals", "start_state",
 )  # fmt: skip
 
 
@@ -146,7 +147,7 @@ def structure_key(scenario: Scenario) -> tuple:
     return (
         scenario.model, scenario.dt, scenario.horizon, scenario.memory, scenario.noise.kind,
         scenario.noise.sigma, scenario.noise.first_step, settings.R, settings.Q, settings.floor,
-        settings.R_start, settings.Q_start, settings.start_hypothesis_steps,
+        settings.R_start, settings.Q_start, settings.start_hypothesis_steps, settings.start_process_boost,
         resolved_relative_floor(settings.relative_floor, scenario.residual_convention),
         scenario.residual_convention, scenario.measurement,
         len(scenario.goal_schedule), scenario.start_state,
@@ -388,6 +389,8 @@ class SimulationResults:
             no update).
         detections: the goal switches adaptive memory detected, ``[{"step",
             "statistic", "inflation"}, ...]``.
+        boost_detections: the steps at which the start-state drift boost detected a change of
+            course (``filter.start_process_boost``); empty without it.
     """
 
     scenario: Scenario
@@ -411,6 +414,7 @@ class SimulationResults:
     memory: np.ndarray | None = None
     detections: list[dict] = field(default_factory=list)
     start_hypotheses: np.ndarray | None = None
+    boost_detections: list[int] = field(default_factory=list)
 
     def to_json_dict(self) -> dict:
         """Plain JSON (non-finite numbers as null), with extra keys for plotting."""
@@ -442,6 +446,7 @@ class SimulationResults:
             **self._state_estimate_json(),
             "memory_in_use": None if self.memory is None else plain(self.memory),
             "detections": list(self.detections),
+            "boost_detections": list(self.boost_detections),
             **{name: plain(values) for name, values in self.timings.items()},
         }
 
@@ -545,4 +550,5 @@ def results_from_logs(handles: SimulationDiagram, context, steps: int, predicted
         .diagonal(axis1=1, axis2=2),
         memory=status.memory,
         detections=status.detections,
+        boost_detections=status.boost_detections,
     )

@@ -32,6 +32,7 @@ from oip_drake.measurement import measurement_indices, on_measured_entries
 from oip_drake.model import ControlModel, check_model
 from oip_drake.ocp import NewtonOCPSolver, NewtonOptions, OCPSolution
 from oip_drake.pdp import PDPError, SolutionPass, predicted_solution, solution_sensitivity
+from oip_drake.start_boost import BoostState, StartProcessBoost, boosted, observe_innovation
 from oip_drake.validation import (
     finite_vector,
     float_vector,
@@ -158,6 +159,12 @@ class FilterSettings:
             with normal noise 0.5 on a quadrotor's quaternion, 9 of the 41 full-horizon trials
             whose first observation was over 90 degrees off the true attitude diverged from it
             (err3 above 1000).
+        start_process_boost: with an estimated start state, a
+            :class:`~oip_drake.start_boost.StartProcessBoost`: after an abrupt change of the
+            innovations (an agent that changed course) the window shifts of the next few steps
+            add a larger Q_xi (a multiple of the start noise) instead of
+            ``start_process_covariance``, so that Q_xi can be small while the goal holds. None
+            (the default): Q_xi is always ``start_process_covariance``.
     """
 
     initial_covariance: np.ndarray
@@ -170,6 +177,7 @@ class FilterSettings:
     reanchor_inflation: float | None = 2.0
     relative_floor: float | None = None
     start_hypothesis_steps: int = 10
+    start_process_boost: StartProcessBoost | None = None
 
     @classmethod
     def from_scalars(
@@ -338,6 +346,8 @@ class EstimatorState:
             same window re-anchors xi there, so a hypothesis once kept is not replaced by the
             observation. None otherwise.
         anchor_window: the window start ``start_anchor`` belongs to (-1: none).
+        boost: with ``FilterSettings.start_process_boost``, its detector's state (None
+            otherwise).
     """
 
     step: int
@@ -357,6 +367,7 @@ class EstimatorState:
     hypothesis_steps: int = 0
     start_anchor: np.ndarray | None = None
     anchor_window: int = -1
+    boost: BoostState | None = None
 
 
 @dataclass
@@ -393,6 +404,9 @@ class UpdateReport:
         start_hypotheses: the start-state hypotheses run at this update (1 without a
             comparison); the other fields are those of the most likely one, ``timings`` and
             ``solver_iterations`` the sums over all of them.
+        start_boosted: whether this update's window shift added the boosted Q_xi
+            (``FilterSettings.start_process_boost``).
+        boost_detection: whether this update's innovation started (or extended) a boost.
         timings: wall time (s) of the OCP solve, PDP, the filter and the whole step.
     """
 
@@ -415,6 +429,8 @@ class UpdateReport:
     detector_statistic: float = float("nan")
     goal_inflation: float = float("nan")
     start_hypotheses: int = 1
+    start_boosted: bool = False
+    boost_detection: bool = False
     timings: dict[str, float] = field(default_factory=lambda: dict(ocp=0.0, pdp=0.0, filter=0.0, total=0.0))
 
     @property
@@ -544,6 +560,23 @@ class ShiftingHorizonEstimator:
             memory.resolved_threshold(self.measurement_size) if isinstance(memory, AdaptiveMemory) else None
         )
         self._non_goal = model.parameter_layout.non_goal_mask
+        # The boost acts on the window shifts of an estimated start state only (none with the
+        # full horizon, whose window never moves).
+        boost = self.filter_settings.start_process_boost
+        shifts = self.adaptive or (self.memory is not None and self.memory < self.horizon - 1)
+        self._boost = boost if self.estimates_start_state and shifts else None
+        self._boosted_start_process = None
+        if self._boost is not None:
+            self._boosted_start_process = boost.scale * on_measured_entries(
+                self.filter_settings.start_noise_covariance, self.measurement, model.state_size
+            )
+            excess = self._boosted_start_process - self.filter_settings.start_process_covariance
+            if np.linalg.eigvalsh(0.5 * (excess + excess.T)).min() < -1e-12 * np.abs(excess).max():
+                raise ValueError(
+                    "start_process_boost.scale: the boosted drift (scale times the start noise, on the "
+                    "measured entries) is below start_process_covariance somewhere; a boost must raise "
+                    "Q_xi: raise the scale or lower Q_xi"
+                )
         self.state = self.initial_state()
 
     @property
@@ -563,6 +596,7 @@ class ShiftingHorizonEstimator:
             detector=DetectorState() if self.adaptive else None,
             initial_covariance=self.filter_settings.initial_covariance.copy(),
             initial_theta=self.initial_theta.copy(),
+            boost=BoostState() if self._boost is not None else None,
         )
 
     def floored(self, theta: np.ndarray, initial_theta: np.ndarray) -> np.ndarray:
@@ -760,6 +794,8 @@ class ShiftingHorizonEstimator:
             start_state = state.start_estimate
         else:
             start_state = self.observed_start_state(state, observations, window_start, step)
+        # The Q_xi of this update's window shift, by the boost's state before this update.
+        start_process = self._start_process(state, step)
         theta = state.theta
         s = self.model.parameter_size
 
@@ -835,11 +871,13 @@ class ShiftingHorizonEstimator:
             an update)."""
             covariance = state.covariance if process is None else drifted(state.covariance)
             if not self._held_start(
-                new_state, solution, sensitivity, window_start, step, detector, covariance
+                new_state, solution, sensitivity, window_start, step, detector, covariance, start_process
             ):
                 new_state.covariance = covariance  # xi did not move: P with the step's Q, unmoved
-            elif added_variance is not None:
-                new_state.covariance = self._inflated_goal(new_state.covariance, state, added_variance)
+            else:
+                solved["start_boosted"] = start_process is not None
+                if added_variance is not None:
+                    new_state.covariance = self._inflated_goal(new_state.covariance, state, added_variance)
             return finish(status, **solved)
 
         if missing:
@@ -906,6 +944,11 @@ class ShiftingHorizonEstimator:
                         part: report.timings[part] + timings[part] for part in ("ocp", "pdp", "filter")
                     } | {"total": time.perf_counter() - started}
                     return second_state, report
+        if self._boost is not None and state.boost is not None:
+            # Like adaptive memory's detector, the boost's sees every innovation, also a gated one.
+            new_state.boost, solved["boost_detection"] = observe_innovation(
+                self._boost, state.boost, step, innovation
+            )
         if self.innovation_gate is not None and not update.normalised_innovation <= self.innovation_gate:
             # A rejected observation is also no start state for later windows.
             new_state.observations[step] = np.nan
@@ -928,9 +971,11 @@ class ShiftingHorizonEstimator:
             change = np.concatenate([new_theta - theta, new_start - start_state])
             state_estimate = solution.states[index] + derivative @ change
             if shift:
+                solved["start_boosted"] = start_process is not None
                 new_start, covariance = self._shifted_start(
-                    solution, sensitivity, shift, change, covariance, new_theta, observations[next_start]
-                )
+                    solution, sensitivity, shift, change, covariance, new_theta, observations[next_start],
+                    start_process,
+                )  # fmt: skip
             new_state.start_estimate = new_start
             new_state.start_window = next_start
         else:
@@ -974,10 +1019,11 @@ class ShiftingHorizonEstimator:
 
     def _shifted_start(
         self, solution: OCPSolution, sensitivity, shift: int, change: np.ndarray, covariance: np.ndarray,
-        theta: np.ndarray, anchor: np.ndarray,
+        theta: np.ndarray, anchor: np.ndarray, start_process: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
         """xi and the filter's covariance moved ``shift`` steps along ``solution``, corrected to
         first order by ``change`` (of [theta; xi], this update's; zero after a skipped one).
+        ``start_process`` is the Q_xi to add (default: the settings').
 
         The observation at the new window start was the update's target at that step, so it is
         not fused again, except by the re-anchoring at ``anchor`` (when finite and re-anchoring
@@ -985,6 +1031,8 @@ class ShiftingHorizonEstimator:
         projection onto the state manifold.
         """
         settings = self.filter_settings
+        if start_process is None:
+            start_process = settings.start_process_covariance
         s = self.model.parameter_size
         jump = np.concatenate([sensitivity.state[shift], sensitivity.initial_state[shift]], axis=1)
         moved = solution.states[shift] + jump @ change
@@ -993,21 +1041,21 @@ class ShiftingHorizonEstimator:
         J[s:] = self.model.normalised_state_jacobian(moved) @ jump
         covariance = J @ covariance @ J.T
         tangent = self.model.normalised_state_jacobian(new_start)
-        covariance[s:, s:] += tangent @ settings.start_process_covariance @ tangent.T
+        covariance[s:, s:] += tangent @ start_process @ tangent.T
         if settings.reanchor_inflation is not None and np.isfinite(anchor).all():
             new_start, covariance = self._reanchor(new_start, theta, covariance, anchor)
         return new_start, covariance
 
     def _held_start(
         self, new_state: EstimatorState, solution: OCPSolution, sensitivity, window_start: int, step: int,
-        detector, covariance: np.ndarray,
+        detector, covariance: np.ndarray, start_process: np.ndarray | None = None,
     ) -> bool:  # fmt: skip
         """After a skipped update (a missing or gated observation, an invalid filter update) whose
         solve converged: when the window moves at the next step, xi and ``covariance`` (the
         window's, before any detection's inflation) move along the solution into ``new_state``
         with no correction (theta held), so that what the filter knows of xi, and its
-        correlation with theta, is kept rather than re-anchored at one observation. Returns
-        whether xi moved."""
+        correlation with theta, is kept rather than re-anchored at one observation.
+        ``start_process`` is the shift's Q_xi (None: the settings'). Returns whether xi moved."""
         if not self.estimates_start_state or step + 1 >= self.horizon:
             return False
         next_start = self.window(step + 1, replace(new_state, detector=detector))[0]
@@ -1023,9 +1071,17 @@ class ShiftingHorizonEstimator:
             covariance,
             new_state.theta,
             new_state.observations[next_start],
+            start_process,
         )
         new_state.start_window = next_start
         return True
+
+    def _start_process(self, state: EstimatorState, step: int) -> np.ndarray | None:
+        """The Q_xi of the window shift made at ``step`` from ``state``: the boosted one during
+        a boost (:mod:`oip_drake.start_boost`), else None (the settings')."""
+        if self._boost is not None and state.boost is not None and boosted(self._boost, state.boost, step):
+            return self._boosted_start_process
+        return None
 
     def observed_start_state(
         self, state: EstimatorState, observations: np.ndarray, window_start: int, step: int
@@ -1462,6 +1518,11 @@ def _validated_filter(
         and hypothesis_steps >= 0
     ):
         raise ValueError(f"start_hypothesis_steps: expected an integer >= 0, got {hypothesis_steps!r}")
+    boost = settings.start_process_boost
+    if boost is not None and not isinstance(boost, StartProcessBoost):
+        raise ValueError(
+            f"start_process_boost: expected None or a StartProcessBoost, got {type(boost).__name__}"
+        )
     return FilterSettings(
         initial_covariance=_psd_matrix(
             settings.initial_covariance, s, "initial_covariance (P0)", positive_definite=False
@@ -1477,4 +1538,5 @@ def _validated_filter(
         start_noise_covariance=start_noise,
         relative_floor=None if relative_floor is None else float(relative_floor),
         start_hypothesis_steps=int(hypothesis_steps),
+        start_process_boost=boost,
     )

@@ -490,12 +490,15 @@ def plot_band_panels(
         dt: the sample period (s), for the step axis label.
 
     Returns:
-        ``path``.
+        ``path``. A label has the same colour in every panel, also where another panel has
+        more series.
     """
     colours = plt.get_cmap("tab10")
+    labels = list(dict.fromkeys(series["label"] for panel in panels for series in panel["series"]))
     with _png_panels(path, len(panels), ncols, (5.0, 3.2)) as (fig, axes):
         for ax, panel in zip(axes, panels, strict=True):
-            for i, series in enumerate(panel["series"]):
+            for series in panel["series"]:
+                i = labels.index(series["label"])
                 steps = np.asarray(series["steps"], dtype=float)
                 centre = np.clip(np.asarray(series["center"], dtype=float), LOG_FLOOR, None)
                 ax.plot(steps, centre, color=colours(i), linewidth=1.4, label=series["label"])

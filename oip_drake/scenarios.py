@@ -36,6 +36,7 @@ from oip_drake.estimator import RESIDUAL_CONVENTIONS, START_STATES, FilterSettin
 from oip_drake.measurement import MEASUREMENT_NAMES, measurement_indices, on_measured_entries
 from oip_drake.model import ControlModel
 from oip_drake.models import get_model
+from oip_drake.start_boost import MAX_FACTOR, StartProcessBoost
 from oip_drake.validation import SEED_LIMIT
 
 NOISE_KINDS = ("normal", "uniform")
@@ -322,7 +323,10 @@ class FilterSpec:
     the diagonal (>= 0; 0 on the entries not measured); None (the default) means ``R_start``.
     ``start_hypothesis_steps`` is the number of steps over which the model's other start-state
     hypotheses run beside the observed one (``FilterSettings.start_hypothesis_steps``; 0: none);
-    None (the default) means the estimator's default, 10.
+    None (the default) means the estimator's default, 10. ``start_process_boost`` raises Q_xi
+    for a few steps after the agent changes course (``FilterSettings.start_process_boost``): in a
+    file ``true`` (the default settings) or an object with some of ``threshold``, ``history``,
+    ``scale`` and ``steps``; None or ``false`` (the default): no boost.
     """
 
     P0: float | tuple[float, ...] = DEFAULT_P0
@@ -334,10 +338,11 @@ class FilterSpec:
     relative_floor: float | None = None
     Q_start: float | tuple[float, ...] | None = None
     start_hypothesis_steps: int | None = None
+    start_process_boost: StartProcessBoost | None = None
 
     KEYS = (
         "P0", "P0_goal_position", "R", "Q", "floor", "R_start", "relative_floor", "Q_start",
-        "start_hypothesis_steps",
+        "start_hypothesis_steps", "start_process_boost",
     )  # fmt: skip
 
     def __post_init__(self) -> None:
@@ -366,6 +371,7 @@ class FilterSpec:
         if self.start_hypothesis_steps is not None:
             steps = _integer(self.start_hypothesis_steps, "filter.start_hypothesis_steps", minimum=0)
             _set(self, "start_hypothesis_steps", steps)
+        _set(self, "start_process_boost", _start_process_boost(self.start_process_boost))
 
     @classmethod
     def from_dict(cls, data: Any) -> FilterSpec:
@@ -396,7 +402,28 @@ class FilterSpec:
             result["Q_start"] = plain(self.Q_start)
         if self.start_hypothesis_steps is not None:
             result["start_hypothesis_steps"] = self.start_hypothesis_steps
+        if self.start_process_boost is not None:
+            result["start_process_boost"] = self.start_process_boost.to_dict()
         return result
+
+
+def _start_process_boost(value: Any) -> StartProcessBoost | None:
+    """A scenario's ``filter.start_process_boost`` (None, a bool, an object or the settings)."""
+    path = "filter.start_process_boost"
+    if value is None or isinstance(value, StartProcessBoost):
+        return value
+    if isinstance(value, (bool, np.bool_)):
+        return StartProcessBoost() if value else None
+    fields = ("threshold", "history", "scale", "steps")
+    data = _mapping(value, path, fields)
+    checked = {}
+    for name in ("threshold", "scale"):
+        if name in data:
+            checked[name] = _number(data[name], f"{path}.{name}", positive=True, largest=MAX_FACTOR)
+    for name, least in (("history", 2), ("steps", 1)):
+        if name in data:
+            checked[name] = _integer(data[name], f"{path}.{name}", minimum=least)
+    return StartProcessBoost(**checked)
 
 
 def _part(value: Any, cls: type, path: str):
@@ -705,6 +732,8 @@ class Scenario:
             settings = dataclasses.replace(settings, start_process_covariance=start_process)
         if spec.start_hypothesis_steps is not None:
             settings = dataclasses.replace(settings, start_hypothesis_steps=spec.start_hypothesis_steps)
+        if spec.start_process_boost is not None:
+            settings = dataclasses.replace(settings, start_process_boost=spec.start_process_boost)
         return settings
 
 

@@ -225,3 +225,32 @@ def test_study_figures_meet_the_standards(checked, tmp_path):
     split = {"shifting": {"ocp": 7.0, "pdp": 3.0}, "OCIL": {"ocp": 40.0, "pdp": 4.0}}
     plotting.plot_timing(samples, per_step, 0.15, tmp_path / "timing.png", split)
     assert len(checked) == 4
+
+
+def test_a_series_keeps_its_colour_in_every_band_panel(tmp_path, monkeypatch):
+    """A panel with fewer series (a variant run at one noise level only) must not recolour the rest."""
+    import matplotlib.axes
+
+    steps = np.arange(5)
+
+    def line(label):
+        return {"label": label, "steps": steps, "center": np.ones(5), "low": None, "high": None}
+
+    panels = [
+        {"title": "noise 0", "series": [line("estimated"), line("observed"), line("tight"), line("boost")]},
+        {"title": "noise 0.05", "series": [line("estimated"), line("observed"), line("boost")]},
+    ]
+    colours = []
+    original = matplotlib.axes.Axes.plot
+
+    def plot(self, *args, **kwargs):
+        colours.append((kwargs.get("label"), kwargs.get("color")))
+        return original(self, *args, **kwargs)
+
+    monkeypatch.setattr(matplotlib.axes.Axes, "plot", plot)
+    plotting.plot_band_panels(panels, tmp_path / "band.png", "err13", dt=0.15)
+    by_label = {}
+    for label, colour in colours:
+        by_label.setdefault(label, set()).add(tuple(colour))
+    assert all(len(found) == 1 for found in by_label.values())
+    assert len({found.pop() for found in by_label.values()}) == 4

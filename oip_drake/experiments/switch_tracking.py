@@ -2,9 +2,11 @@
 
 The estimated start state (the default) against the observed one, on the two-switches schedule and
 on switch-interval cases with Delta = 20 and 30, at noise 0 and with normal noise 0.05 on every
-observed entry; the shifting horizon (T_m = 10) throughout. Each pair of runs shares its case:
-goals, initial guess and noise. The figure of merit is the mean err13 over the 10 steps after
-each switch.
+observed entry; the shifting horizon (T_m = 10) throughout. Two variants of the estimated start
+state run beside them: at noise 0 ``estimated-tight`` (R_start = R / 1000), and at both levels
+``estimated-boost`` (Q_start = R / 50 with the start-state drift boost). The runs of a trial
+index share their case: goals, initial guess and noise. The figure of merit is the mean err13
+over the 10 steps after each switch.
 """
 
 from __future__ import annotations
@@ -29,10 +31,15 @@ START_METHODS = ("estimated", "observed")
 #: observation is nearly trusted as the state, as it is exact there.
 TIGHT_START = "estimated-tight"
 TIGHT_START_FACTOR = 1e-3
+#: At every noise level also the estimated start state with a small drift, Q_xi = R / 50, and
+#: the drift boost after a change of course (``filter.start_process_boost`` at its defaults).
+BOOSTED_START = "estimated-boost"
+BOOSTED_DRIFT_FACTOR = 0.02
 
 
 def _start_methods(noise: str) -> tuple[str, ...]:
-    return (*START_METHODS, TIGHT_START) if noise == "normal-0" else START_METHODS
+    tight = (TIGHT_START,) if noise == "normal-0" else ()
+    return (*START_METHODS, *tight, BOOSTED_START)
 
 
 #: Steps after each switch over which err13 is averaged.
@@ -46,7 +53,8 @@ class SwitchTrackingExperiment(Experiment):
     description = (
         "estimated vs observed start state after goal switches: two-switches and switch-interval "
         "(Delta = 20, 30), shifting horizon T_m = 10, noise 0 and normal 0.05 on all entries; at noise 0 "
-        "also the estimated start state with R_start = R / 1000"
+        "also the estimated start state with R_start = R / 1000; at both the estimated start state with "
+        "Q_start = R / 50 and the drift boost"
     )
     trajectory_trials = 0
 
@@ -82,6 +90,14 @@ class SwitchTrackingExperiment(Experiment):
             overrides["filter"] = noise_filter("normal", sigma)
         if start == TIGHT_START:
             overrides["filter"] = {**base.filter.to_dict(), "R_start": TIGHT_START_FACTOR * base.filter.R}
+        if start == BOOSTED_START:
+            filter_spec = overrides.get("filter", base.filter.to_dict())
+            R = filter_spec["R"]
+            overrides["filter"] = {
+                **filter_spec,
+                "Q_start": BOOSTED_DRIFT_FACTOR * R,
+                "start_process_boost": True,
+            }
         return base.with_overrides(**overrides)
 
     def summarize(self, records: dict[str, list[dict]], out_dir: Path, quick: bool) -> Summary:
@@ -126,8 +142,9 @@ class SwitchTrackingExperiment(Experiment):
                 }
                 entry["ratio"] = ratios["estimated"]
                 entry["better_than_observed_fraction"] = wins["estimated"]
-                if TIGHT_START in ratios:
-                    entry[f"ratio_{TIGHT_START}"] = ratios[TIGHT_START]
+                for method in (TIGHT_START, BOOSTED_START):
+                    if method in ratios:
+                        entry[f"ratio_{method}"] = ratios[method]
                 summary.numbers[f"{case}/{noise}"] = entry
                 for start in methods:
                     values = entry[start]
@@ -160,7 +177,10 @@ class SwitchTrackingExperiment(Experiment):
             "Shifting horizon T_m = 10; the cases of two-switches and switch-interval (+-25 % non-goal "
             "guesses). Noise 0: the switching-run filter (R 1e-7); noise 0.05: R = 0.0025 (the true "
             "variance), P0 1e-4 and 10 on the goal position. Every start state sees the same noise. "
-            f"{TIGHT_START} (noise 0 only): the estimated start state with R_start = R / 1000."
+            f"{TIGHT_START} (noise 0 only): the estimated start state with R_start = R / 1000. "
+            f"{BOOSTED_START}: the estimated start state with Q_start = R / 50 and the start-state drift "
+            "boost (filter.start_process_boost at its defaults: Q_xi = 10 R_start for 20 steps after the "
+            "innovation's step-to-step change jumps above 5x its median over the last 10 updates)."
         )
         summary.figures.append(
             plotting.plot_band_panels(

@@ -20,7 +20,7 @@ from oip_drake.systems.lifetime import weak_method
 #: see :class:`UpdateProfile`.)
 STATUS_FIELDS = (
     "code", "step", "converged", "solver_iterations", "normalised_innovation", "window_start", "detection",
-    "detector_statistic", "goal_inflation", "start_hypotheses",
+    "detector_statistic", "goal_inflation", "start_hypotheses", "boost_detection",
 )  # fmt: skip
 #: The status before the first observation (the ``status`` output until the update at step 0).
 STATUS_WAITING = "waiting-for-first-observation"
@@ -65,7 +65,7 @@ def status_vector(report: UpdateReport | None) -> np.ndarray:
     statistic or goal inflation (no innovation computed, a fixed memory, no detection) is
     written as 0."""
     if report is None:
-        return np.array([STATUS_CODES[STATUS_WAITING], -1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0])
+        return np.array([STATUS_CODES[STATUS_WAITING], -1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0])
 
     def finite(value: float) -> float:
         return value if np.isfinite(value) else 0.0
@@ -82,6 +82,7 @@ def status_vector(report: UpdateReport | None) -> np.ndarray:
             finite(report.detector_statistic),
             finite(report.goal_inflation),
             report.start_hypotheses,
+            float(report.boost_detection),
         ]
     )
 
@@ -98,6 +99,8 @@ class StatusLog:
             made no update).
         detections: the detections of adaptive memory, ``[{"step": k, "statistic": g,
             "inflation": v}, ...]``.
+        boost_detections: the steps whose innovation started or extended a start-state drift
+            boost (``FilterSettings.start_process_boost``).
     """
 
     names: list[str]
@@ -105,6 +108,7 @@ class StatusLog:
     start_hypotheses: np.ndarray
     memory: np.ndarray
     detections: list[dict]
+    boost_detections: list[int]
 
 
 def read_status_log(status: np.ndarray) -> StatusLog:
@@ -126,6 +130,7 @@ def read_status_log(status: np.ndarray) -> StatusLog:
             {"step": int(k), "statistic": float(statistic[k]), "inflation": float(inflation[k])}
             for k in np.flatnonzero(column("detection") > 0.5)
         ],
+        boost_detections=[int(k) for k in np.flatnonzero(column("boost_detection") > 0.5)],
     )
 
 

@@ -1,0 +1,169 @@
+"""The start-state drift boost: its detector on made-up innovations, its settings, and its effect
+in the estimator (a goal switch found at once; nothing changes while it never fires)."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from oip_drake.diagrams import simulate
+from oip_drake.scenarios import FilterSpec, ScenarioError, reference_scenario
+from oip_drake.start_boost import BoostState, StartProcessBoost, boosted, observe_innovation
+
+
+def _run(boost, innovations):
+    state, detections = BoostState(), []
+    for step, innovation in enumerate(innovations, start=1):
+        state, detected = observe_innovation(boost, state, step, innovation)
+        if detected:
+            detections.append(step)
+    return state, detections
+
+
+def test_a_jump_of_the_innovations_change_is_detected_and_smooth_growth_is_not():
+    boost = StartProcessBoost(threshold=5.0, history=4, steps=3)
+    # Innovations that grow steadily (a wrong model): each change is 1, 1.1, 1.2, ...
+    smooth = [np.array([0.5 * k + 0.05 * k * (k - 1) / 2, 0.0]) for k in range(12)]
+    _, detections = _run(boost, smooth)
+    assert detections == []
+    # The same with a sudden change of 6 at step 9 (more than 5x the median change, about 1.4).
+    jumped = [e + (np.array([0.0, 6.0]) if k >= 8 else 0.0) for k, e in enumerate(smooth)]
+    state, detections = _run(boost, jumped)
+    assert detections == [9] and state.detections == (9,) and state.detection == 9
+    assert len(state.changes) == 4
+    # The boost covers the window shifts of the 3 steps after the detection, not its own.
+    assert [step for step in range(7, 15) if boosted(boost, state, step)] == [10, 11, 12]
+    assert not boosted(boost, BoostState(), 0)
+
+
+def test_the_detector_needs_half_its_history_and_skips_non_finite_innovations():
+    boost = StartProcessBoost(threshold=2.0, history=6)
+    # Two changes of 1, then a change of 100: too little history (3 needed) to judge it.
+    _, detections = _run(boost, [np.zeros(1), np.ones(1), np.full(1, 2.0), np.full(1, 102.0)])
+    assert detections == []
+    # Three changes of 1 first: now it is judged, and found.
+    innovations = [np.zeros(1), np.ones(1), np.full(1, 2.0), np.full(1, 3.0), np.full(1, 103.0)]
+    _, detections = _run(boost, innovations)
+    assert detections == [5]
+    # A NaN innovation is not observed: the next change is taken from the last finite one.
+    state, _ = _run(boost, [np.zeros(1), np.full(1, np.nan), np.ones(1)])
+    assert state.changes == (1.0,)
+
+
+@pytest.mark.parametrize(
+    "fields, message",
+    [
+        (dict(threshold=0.0), "threshold: expected a positive number"),
+        (dict(scale=-1.0), "scale: expected a positive number"),
+        (dict(history=1), r"history: expected an integer >= 2, got 1"),
+        (dict(steps=0), r"steps: expected an integer >= 1, got 0"),
+        (dict(steps=2.5), r"steps: expected an integer >= 1, got 2.5"),
+    ],
+)
+def test_bad_boost_settings_are_named(fields, message):
+    with pytest.raises(ValueError, match=message):
+        StartProcessBoost(**fields)
+
+
+def test_a_scenario_files_boost_round_trips_and_bad_entries_are_named():
+    assert FilterSpec.from_dict({"start_process_boost": True}).start_process_boost == StartProcessBoost()
+    assert FilterSpec.from_dict({"start_process_boost": False}).start_process_boost is None
+    spec = FilterSpec.from_dict({"start_process_boost": {"threshold": 8, "steps": 30}})
+    assert spec.start_process_boost == StartProcessBoost(threshold=8, steps=30)
+    assert FilterSpec.from_dict(spec.to_dict()) == spec
+    with pytest.raises(ScenarioError, match=r"filter.start_process_boost: unknown key 'window'"):
+        FilterSpec.from_dict({"start_process_boost": {"window": 20}})
+    with pytest.raises(ScenarioError, match=r"filter.start_process_boost.history: expected an integer >= 2"):
+        FilterSpec.from_dict({"start_process_boost": {"history": 1}})
+    with pytest.raises(ScenarioError, match=r"filter.start_process_boost: expected a JSON object"):
+        FilterSpec.from_dict({"start_process_boost": "yes"})
+
+
+R2 = reference_scenario("r2")
+R4 = reference_scenario("r4")  # the two-switches schedule: switches at 50 and 80, T = 120
+
+
+def _with_boost(scenario, boost, Q_start=None):
+    return scenario.with_overrides(
+        filter=dataclasses.replace(scenario.filter, start_process_boost=boost, Q_start=Q_start)
+    )
+
+
+def test_a_boost_that_never_fires_changes_nothing():
+    never = simulate(_with_boost(R2, StartProcessBoost(threshold=1e6)))
+    plain = simulate(R2)
+    assert never.boost_detections == []
+    np.testing.assert_array_equal(never.theta, plain.theta)
+    np.testing.assert_array_equal(never.parameter_covariance, plain.parameter_covariance)
+
+
+def test_the_boost_finds_r4s_switches_and_follows_them_where_the_small_drift_alone_does_not():
+    """R4 at noise 0 with Q_xi = R / 50: with the boost the window follows the second switch and
+    ends at the goal; without it xi stays on the old plan (the same drift, the same first goal)."""
+    small = R4.filter.R / 50
+    boosted_run = simulate(_with_boost(R4, StartProcessBoost(), Q_start=small))
+    alone = simulate(_with_boost(R4, None, Q_start=small))
+    assert boosted_run.boost_detections[0] == 51  # the first update that sees the new plan
+    assert any(80 < step <= 83 for step in boosted_run.boost_detections)
+    assert set(boosted_run.status[1:]) == {"updated"}
+    np.testing.assert_array_equal(boosted_run.goal_error[:52], alone.goal_error[:52])  # no boost yet
+    assert np.mean(boosted_run.goal_error[80:90]) < 0.5 * np.mean(alone.goal_error[80:90])
+    assert boosted_run.goal_error[-1] < 0.2 * alone.goal_error[-1]
+    assert boosted_run.to_json_dict()["boost_detections"] == boosted_run.boost_detections
+
+
+def test_the_core_estimator_reports_where_the_boost_acts_as_the_drake_system_does():
+    """Fed the simulation's observations, the framework-free estimator detects at the same steps
+    as the LeafSystem, and exactly the window shifts of the 20 steps after each detection (not
+    the detection's own) take the boosted Q_xi."""
+    from oip_drake.estimator import ShiftingHorizonEstimator
+
+    scenario = _with_boost(R4, StartProcessBoost(), Q_start=R4.filter.R / 50)
+    run = simulate(scenario)
+    model = scenario.model_instance()
+    estimator = ShiftingHorizonEstimator(
+        model, dt=scenario.dt, horizon=scenario.horizon, memory=scenario.memory,
+        initial_theta=scenario.initial_theta(model), filter_settings=scenario.filter_settings(model),
+    )  # fmt: skip
+    reports = [estimator.update(observation) for observation in run.observation]
+    detections = [report.step for report in reports if report.boost_detection]
+    assert detections == run.boost_detections
+    boosted_steps = [report.step for report in reports if report.start_boosted]
+    expected = sorted(
+        {k for d in detections for k in range(d + 1, d + 21)}
+        & set(range(scenario.memory + 1, scenario.horizon - 1))
+    )
+    assert boosted_steps == expected
+    np.testing.assert_array_equal(reports[-1].theta, run.theta[-1])
+
+
+def test_a_boost_below_the_drift_and_one_without_moving_windows_are_handled():
+    from oip_drake.estimator import FilterSettings, ShiftingHorizonEstimator
+
+    model = R2.model_instance()
+    settings = FilterSettings.from_scalars(model, Q_start=1e-5)  # Q_xi 1e-5, the boost 10 R = 1e-6
+    with pytest.raises(ValueError, match=r"boosted drift .* is below start_process_covariance"):
+        ShiftingHorizonEstimator(
+            model, dt=0.15, horizon=20, memory=5, initial_theta=model.default_theta(),
+            filter_settings=dataclasses.replace(settings, start_process_boost=StartProcessBoost()),
+        )  # fmt: skip
+    # The full horizon never shifts its window: the boost has nothing to act on and stays off.
+    full = simulate(_with_boost(reference_scenario("r3"), StartProcessBoost(), Q_start=R2.filter.R / 50))
+    assert full.boost_detections == []
+
+
+def test_a_gated_innovation_is_seen_by_the_detector():
+    """As adaptive memory's detector does: a switch's innovations are the ones a gate rejects."""
+    from oip_drake.estimator import STATUS_SKIPPED_GATE, ShiftingHorizonEstimator
+
+    scenario = _with_boost(R4, StartProcessBoost(), Q_start=R4.filter.R / 50)
+    observations = simulate(scenario).observation
+    model = scenario.model_instance()
+    estimator = ShiftingHorizonEstimator(
+        model, dt=scenario.dt, horizon=scenario.horizon, memory=scenario.memory,
+        initial_theta=scenario.initial_theta(model), filter_settings=scenario.filter_settings(model),
+        innovation_gate=5e4,  # at noise 0 the normalised innovation is about 1e4; the second switch's more
+    )  # fmt: skip
+    reports = [estimator.update(observation) for observation in observations[:80]]
+    assert reports[77].status == STATUS_SKIPPED_GATE and reports[77].boost_detection
+    assert reports[78].status == STATUS_SKIPPED_GATE and reports[78].start_boosted  # a held shift, boosted
