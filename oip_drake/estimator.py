@@ -32,7 +32,7 @@ from oip_drake.measurement import measurement_indices, on_measured_entries
 from oip_drake.model import ControlModel, check_model
 from oip_drake.ocp import NewtonOCPSolver, NewtonOptions, OCPSolution
 from oip_drake.pdp import PDPError, SolutionPass, predicted_solution, solution_sensitivity
-from oip_drake.start_boost import BoostState, StartProcessBoost, boosted, observe_innovation
+from oip_drake.start_boost import BoostState, StartProcessBoost, boosted, observe_innovation, smooth
 from oip_drake.validation import (
     finite_vector,
     float_vector,
@@ -106,6 +106,12 @@ STATUS_SKIPPED_UPDATE = "skipped-invalid-update"
 STATUS_SKIPPED_GATE = "skipped-innovation-gate"
 STATUS_HORIZON_ENDED = "skipped-horizon-ended"
 
+#: Which Q_xi a window shift added (``UpdateReport.start_drift``): the settings', the boosted
+#: one, or the one reduced while the innovations are smooth (:mod:`oip_drake.start_boost`).
+START_DRIFT_SETTINGS = "settings"
+START_DRIFT_BOOSTED = "boosted"
+START_DRIFT_REDUCED = "reduced"
+
 #: A start-state hypothesis whose log-likelihood falls this far below the best one's (a
 #: likelihood ratio of e^20, 5e8) is dropped before the comparison ends. Measured on the 400
 #: noise-study trials at normal 0.5 and uniform 1.0: every trial record the same as without the
@@ -163,7 +169,8 @@ class FilterSettings:
             :class:`~oip_drake.start_boost.StartProcessBoost`: after an abrupt change of the
             innovations (an agent that changed course) the window shifts of the next few steps
             add a larger Q_xi (a multiple of the start noise) instead of
-            ``start_process_covariance``, so that Q_xi can be small while the goal holds. None
+            ``start_process_covariance``, and while the innovations are smooth (a model error,
+            not noise) a smaller one, so that Q_xi can be small while the goal holds. None
             (the default): Q_xi is always ``start_process_covariance``.
     """
 
@@ -404,8 +411,10 @@ class UpdateReport:
         start_hypotheses: the start-state hypotheses run at this update (1 without a
             comparison); the other fields are those of the most likely one, ``timings`` and
             ``solver_iterations`` the sums over all of them.
-        start_boosted: whether this update's window shift added the boosted Q_xi
-            (``FilterSettings.start_process_boost``).
+        start_drift: with an estimated start state, which Q_xi this update's window shift added
+            (``FilterSettings.start_process_boost``): ``"settings"`` (``start_process_covariance``),
+            ``"boosted"`` (during a boost) or ``"reduced"`` (smooth innovations); ``""`` when the
+            window did not move.
         boost_detection: whether this update's innovation started (or extended) a boost.
         timings: wall time (s) of the OCP solve, PDP, the filter and the whole step.
     """
@@ -429,9 +438,14 @@ class UpdateReport:
     detector_statistic: float = float("nan")
     goal_inflation: float = float("nan")
     start_hypotheses: int = 1
-    start_boosted: bool = False
+    start_drift: str = ""
     boost_detection: bool = False
     timings: dict[str, float] = field(default_factory=lambda: dict(ocp=0.0, pdp=0.0, filter=0.0, total=0.0))
+
+    @property
+    def start_boosted(self) -> bool:
+        """Whether this update's window shift added the boosted Q_xi."""
+        return self.start_drift == START_DRIFT_BOOSTED
 
     @property
     def skipped(self) -> bool:
@@ -565,7 +579,9 @@ class ShiftingHorizonEstimator:
         boost = self.filter_settings.start_process_boost
         shifts = self.adaptive or (self.memory is not None and self.memory < self.horizon - 1)
         self._boost = boost if self.estimates_start_state and shifts else None
-        self._boosted_start_process = None
+        self._boosted_start_process = self._smooth_start_process = None
+        if self._boost is not None and boost.smooth_scale is not None:
+            self._smooth_start_process = boost.smooth_scale * self.filter_settings.start_process_covariance
         if self._boost is not None:
             self._boosted_start_process = boost.scale * on_measured_entries(
                 self.filter_settings.start_noise_covariance, self.measurement, model.state_size
@@ -795,7 +811,7 @@ class ShiftingHorizonEstimator:
         else:
             start_state = self.observed_start_state(state, observations, window_start, step)
         # The Q_xi of this update's window shift, by the boost's state before this update.
-        start_process = self._start_process(state, step)
+        start_process, start_drift = self._start_process(state, step)
         theta = state.theta
         s = self.model.parameter_size
 
@@ -875,7 +891,7 @@ class ShiftingHorizonEstimator:
             ):
                 new_state.covariance = covariance  # xi did not move: P with the step's Q, unmoved
             else:
-                solved["start_boosted"] = start_process is not None
+                solved["start_drift"] = start_drift
                 if added_variance is not None:
                     new_state.covariance = self._inflated_goal(new_state.covariance, state, added_variance)
             return finish(status, **solved)
@@ -971,7 +987,7 @@ class ShiftingHorizonEstimator:
             change = np.concatenate([new_theta - theta, new_start - start_state])
             state_estimate = solution.states[index] + derivative @ change
             if shift:
-                solved["start_boosted"] = start_process is not None
+                solved["start_drift"] = start_drift
                 new_start, covariance = self._shifted_start(
                     solution, sensitivity, shift, change, covariance, new_theta, observations[next_start],
                     start_process,
@@ -1076,12 +1092,17 @@ class ShiftingHorizonEstimator:
         new_state.start_window = next_start
         return True
 
-    def _start_process(self, state: EstimatorState, step: int) -> np.ndarray | None:
-        """The Q_xi of the window shift made at ``step`` from ``state``: the boosted one during
-        a boost (:mod:`oip_drake.start_boost`), else None (the settings')."""
-        if self._boost is not None and state.boost is not None and boosted(self._boost, state.boost, step):
-            return self._boosted_start_process
-        return None
+    def _start_process(self, state: EstimatorState, step: int) -> tuple[np.ndarray | None, str]:
+        """The Q_xi of the window shift made at ``step`` from ``state`` and which it is
+        (:mod:`oip_drake.start_boost`): the boosted one during a boost, the reduced one while
+        the innovations are smooth, else None (the settings')."""
+        if self._boost is None or state.boost is None:
+            return None, START_DRIFT_SETTINGS
+        if boosted(self._boost, state.boost, step):
+            return self._boosted_start_process, START_DRIFT_BOOSTED
+        if smooth(self._boost, state.boost):
+            return self._smooth_start_process, START_DRIFT_REDUCED
+        return None, START_DRIFT_SETTINGS
 
     def observed_start_state(
         self, state: EstimatorState, observations: np.ndarray, window_start: int, step: int

@@ -326,7 +326,8 @@ class FilterSpec:
     None (the default) means the estimator's default, 10. ``start_process_boost`` raises Q_xi
     for a few steps after the agent changes course (``FilterSettings.start_process_boost``): in a
     file ``true`` (the default settings) or an object with some of ``threshold``, ``history``,
-    ``scale`` and ``steps``; None or ``false`` (the default): no boost.
+    ``scale``, ``steps``, ``smooth_scale`` (null: Q_xi not reduced while the innovations are
+    smooth) and ``smooth_ratio``; None or ``false`` (the default): no boost.
     """
 
     P0: float | tuple[float, ...] = DEFAULT_P0
@@ -414,12 +415,20 @@ def _start_process_boost(value: Any) -> StartProcessBoost | None:
         return value
     if isinstance(value, (bool, np.bool_)):
         return StartProcessBoost() if value else None
-    fields = ("threshold", "history", "scale", "steps")
+    fields = ("threshold", "history", "scale", "steps", "smooth_scale", "smooth_ratio")
     data = _mapping(value, path, fields)
     checked = {}
-    for name in ("threshold", "scale"):
+    for name in ("threshold", "scale", "smooth_ratio"):
         if name in data:
             checked[name] = _number(data[name], f"{path}.{name}", positive=True, largest=MAX_FACTOR)
+    if "smooth_scale" in data:
+        smooth_scale = data["smooth_scale"]
+        if smooth_scale is not None:
+            smooth_scale = _number(smooth_scale, f"{path}.smooth_scale", positive=True)
+            if smooth_scale > 1:
+                expected = f"expected null or a number in (0, 1], got {smooth_scale:g}"
+                raise _fail(f"{path}.smooth_scale", expected)
+        checked["smooth_scale"] = smooth_scale
     for name, least in (("history", 2), ("steps", 1)):
         if name in data:
             checked[name] = _integer(data[name], f"{path}.{name}", minimum=least)

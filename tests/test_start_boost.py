@@ -1,14 +1,16 @@
-"""The start-state drift boost: its detector on made-up innovations, its settings, and its effect
-in the estimator (a goal switch found at once; nothing changes while it never fires)."""
+"""The start-state drift boost: its detector and its smoothness test on made-up innovations, its
+settings, and its effect in the estimator (a goal switch found at once; nothing changes while it
+never fires; the reduced drift where the innovations are smooth, not under noise)."""
 
 import dataclasses
+import itertools
 
 import numpy as np
 import pytest
 
 from oip_drake.diagrams import simulate
 from oip_drake.scenarios import FilterSpec, ScenarioError, reference_scenario
-from oip_drake.start_boost import BoostState, StartProcessBoost, boosted, observe_innovation
+from oip_drake.start_boost import BoostState, StartProcessBoost, boosted, observe_innovation, smooth
 
 
 def _run(boost, innovations):
@@ -50,9 +52,35 @@ def test_the_detector_needs_half_its_history_and_skips_non_finite_innovations():
     assert state.changes == (1.0,)
 
 
+def test_smooth_innovations_are_told_from_white_noise():
+    boost = StartProcessBoost(history=10)
+    rng = np.random.default_rng(3)
+    # A slowly turning innovation of size about 1 (a model error): changes about 0.05.
+    drift = [np.array([np.cos(0.05 * k), np.sin(0.05 * k), 0.2]) for k in range(30)]
+    noise = [rng.normal(size=3) for _ in range(30)]
+    states = {}
+    for name, innovations in (("drift", drift), ("noise", noise)):
+        state = BoostState()
+        for step, innovation in enumerate(innovations, start=1):
+            state, _ = observe_innovation(boost, state, step, innovation)
+            if step == 5:
+                assert smooth(boost, state)  # 4 changes: too few to judge (5 needed), so smooth
+        states[name] = state
+        assert len(state.sizes) == 10 and len(state.changes) == 10
+    assert smooth(boost, states["drift"]) and not smooth(boost, states["noise"])
+    ratio = np.median(states["noise"].changes) / np.median(states["noise"].sizes)
+    assert 0.8 < ratio < 2.5  # white noise: about sqrt(2)
+    # A threshold above the noise's ratio counts the noise as smooth too; None never reduces.
+    assert smooth(StartProcessBoost(smooth_ratio=5.0), states["noise"])
+    assert not smooth(StartProcessBoost(smooth_scale=None), states["drift"])
+
+
 @pytest.mark.parametrize(
     "fields, message",
     [
+        (dict(smooth_scale=0.0), "smooth_scale: expected a positive number"),
+        (dict(smooth_scale=1.5), r"smooth_scale: expected None or a number in \(0, 1\]"),
+        (dict(smooth_ratio=-1.0), "smooth_ratio: expected a positive number"),
         (dict(threshold=0.0), "threshold: expected a positive number"),
         (dict(scale=-1.0), "scale: expected a positive number"),
         (dict(history=1), r"history: expected an integer >= 2, got 1"),
@@ -71,6 +99,11 @@ def test_a_scenario_files_boost_round_trips_and_bad_entries_are_named():
     spec = FilterSpec.from_dict({"start_process_boost": {"threshold": 8, "steps": 30}})
     assert spec.start_process_boost == StartProcessBoost(threshold=8, steps=30)
     assert FilterSpec.from_dict(spec.to_dict()) == spec
+    fixed = FilterSpec.from_dict({"start_process_boost": {"smooth_scale": None, "smooth_ratio": 0.8}})
+    assert fixed.start_process_boost == StartProcessBoost(smooth_scale=None, smooth_ratio=0.8)
+    assert FilterSpec.from_dict(fixed.to_dict()) == fixed
+    with pytest.raises(ScenarioError, match=r"start_process_boost.smooth_scale: expected null or a number"):
+        FilterSpec.from_dict({"start_process_boost": {"smooth_scale": 2}})
     with pytest.raises(ScenarioError, match=r"filter.start_process_boost: unknown key 'window'"):
         FilterSpec.from_dict({"start_process_boost": {"window": 20}})
     with pytest.raises(ScenarioError, match=r"filter.start_process_boost.history: expected an integer >= 2"):
@@ -83,6 +116,10 @@ R2 = reference_scenario("r2")
 R4 = reference_scenario("r4")  # the two-switches schedule: switches at 50 and 80, T = 120
 
 
+#: The boost alone, with a fixed small drift in between (no reduction while smooth).
+FIXED = StartProcessBoost(smooth_scale=None)
+
+
 def _with_boost(scenario, boost, Q_start=None):
     return scenario.with_overrides(
         filter=dataclasses.replace(scenario.filter, start_process_boost=boost, Q_start=Q_start)
@@ -90,7 +127,7 @@ def _with_boost(scenario, boost, Q_start=None):
 
 
 def test_a_boost_that_never_fires_changes_nothing():
-    never = simulate(_with_boost(R2, StartProcessBoost(threshold=1e6)))
+    never = simulate(_with_boost(R2, StartProcessBoost(threshold=1e6, smooth_scale=None)))
     plain = simulate(R2)
     assert never.boost_detections == []
     np.testing.assert_array_equal(never.theta, plain.theta)
@@ -101,7 +138,7 @@ def test_the_boost_finds_r4s_switches_and_follows_them_where_the_small_drift_alo
     """R4 at noise 0 with Q_xi = R / 50: with the boost the window follows the second switch and
     ends at the goal; without it xi stays on the old plan (the same drift, the same first goal)."""
     small = R4.filter.R / 50
-    boosted_run = simulate(_with_boost(R4, StartProcessBoost(), Q_start=small))
+    boosted_run = simulate(_with_boost(R4, FIXED, Q_start=small))
     alone = simulate(_with_boost(R4, None, Q_start=small))
     assert boosted_run.boost_detections[0] == 51  # the first update that sees the new plan
     assert any(80 < step <= 83 for step in boosted_run.boost_detections)
@@ -114,11 +151,13 @@ def test_the_boost_finds_r4s_switches_and_follows_them_where_the_small_drift_alo
 
 def test_the_core_estimator_reports_where_the_boost_acts_as_the_drake_system_does():
     """Fed the simulation's observations, the framework-free estimator detects at the same steps
-    as the LeafSystem, and exactly the window shifts of the 20 steps after each detection (not
-    the detection's own) take the boosted Q_xi."""
+    as the LeafSystem; exactly the window shifts of the 20 steps after each detection (not the
+    detection's own) take the boosted Q_xi, and the others the reduced one exactly where the
+    innovations reported so far are smooth (recomputed here from the reports; with a smoothness
+    ratio of 0.1, at noise 0 some are, some are not)."""
     from oip_drake.estimator import ShiftingHorizonEstimator
 
-    scenario = _with_boost(R4, StartProcessBoost(), Q_start=R4.filter.R / 50)
+    scenario = _with_boost(R4, StartProcessBoost(smooth_ratio=0.1))
     run = simulate(scenario)
     model = scenario.model_instance()
     estimator = ShiftingHorizonEstimator(
@@ -135,6 +174,44 @@ def test_the_core_estimator_reports_where_the_boost_acts_as_the_drake_system_doe
     )
     assert boosted_steps == expected
     np.testing.assert_array_equal(reports[-1].theta, run.theta[-1])
+    innovations, reduced = [], []
+    for previous, report in itertools.pairwise(reports):
+        if previous.innovation is not None and np.isfinite(previous.innovation).all():
+            innovations.append(previous.innovation)
+        sizes = [np.linalg.norm(e) for e in innovations]
+        changes = [np.linalg.norm(b - a) for a, b in itertools.pairwise(innovations)]
+        if report.start_drift and not report.start_boosted:
+            is_smooth = len(changes) < 5 or np.median(changes[-10:]) <= 0.1 * np.median(sizes[-10:])
+            assert report.start_drift == ("reduced" if is_smooth else "settings"), report.step
+            reduced.append(is_smooth)
+    assert len(reduced) > 15 and 0 < np.mean(reduced) < 1  # both kinds of shift are checked
+    shifted = [r.step for r in reports if r.start_drift]
+    assert shifted == list(range(scenario.memory, scenario.horizon - 1))  # the first at k = T_m
+
+
+def test_the_drift_is_reduced_on_exact_data_and_not_under_noise():
+    """R2 at noise 0 (a model error: smooth innovations) and R2 through normal noise 0.05 (white
+    ones): outside the boosts the reduced Q_xi acts on every window shift of the first and on
+    none of the second, whose goal then ends about where the plain estimator's does."""
+    from oip_drake.estimator import ShiftingHorizonEstimator
+
+    fractions = {}
+    for name in ("r2", "r2-noisy"):
+        scenario = _with_boost(reference_scenario(name), StartProcessBoost())
+        run = simulate(scenario)
+        model = scenario.model_instance()
+        estimator = ShiftingHorizonEstimator(
+            model, dt=scenario.dt, horizon=scenario.horizon, memory=scenario.memory,
+            initial_theta=scenario.initial_theta(model), filter_settings=scenario.filter_settings(model),
+        )  # fmt: skip
+        drifts = [estimator.update(observation).start_drift for observation in run.observation]
+        unboosted = [drift for drift in drifts if drift in ("reduced", "settings")]
+        assert len(unboosted) > 40
+        fractions[name] = np.mean([drift == "reduced" for drift in unboosted])
+        if name == "r2-noisy":
+            plain = simulate(reference_scenario(name))
+            assert run.goal_error[-1] < 1.2 * plain.goal_error[-1]
+    assert fractions == {"r2": 1.0, "r2-noisy": 0.0}
 
 
 def test_a_boost_below_the_drift_and_one_without_moving_windows_are_handled():
@@ -148,7 +225,7 @@ def test_a_boost_below_the_drift_and_one_without_moving_windows_are_handled():
             filter_settings=dataclasses.replace(settings, start_process_boost=StartProcessBoost()),
         )  # fmt: skip
     # The full horizon never shifts its window: the boost has nothing to act on and stays off.
-    full = simulate(_with_boost(reference_scenario("r3"), StartProcessBoost(), Q_start=R2.filter.R / 50))
+    full = simulate(_with_boost(reference_scenario("r3"), StartProcessBoost()))
     assert full.boost_detections == []
 
 
@@ -156,7 +233,7 @@ def test_a_gated_innovation_is_seen_by_the_detector():
     """As adaptive memory's detector does: a switch's innovations are the ones a gate rejects."""
     from oip_drake.estimator import STATUS_SKIPPED_GATE, ShiftingHorizonEstimator
 
-    scenario = _with_boost(R4, StartProcessBoost(), Q_start=R4.filter.R / 50)
+    scenario = _with_boost(R4, FIXED, Q_start=R4.filter.R / 50)
     observations = simulate(scenario).observation
     model = scenario.model_instance()
     estimator = ShiftingHorizonEstimator(

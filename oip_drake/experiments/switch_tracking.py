@@ -4,7 +4,8 @@ The estimated start state (the default) against the observed one, on the two-swi
 on switch-interval cases with Delta = 20 and 30, at noise 0 and with normal noise 0.05 on every
 observed entry; the shifting horizon (T_m = 10) throughout. Two variants of the estimated start
 state run beside them: at noise 0 ``estimated-tight`` (R_start = R / 1000), and at both levels
-``estimated-boost`` (Q_start = R / 50 with the start-state drift boost). The runs of a trial
+``estimated-boost`` (the start-state drift boost at its defaults: Q_xi raised after a change of
+course, lowered while the innovations are smooth). The runs of a trial
 index share their case: goals, initial guess and noise. The figure of merit is the mean err13
 over the 10 steps after each switch.
 """
@@ -31,10 +32,10 @@ START_METHODS = ("estimated", "observed")
 #: observation is nearly trusted as the state, as it is exact there.
 TIGHT_START = "estimated-tight"
 TIGHT_START_FACTOR = 1e-3
-#: At every noise level also the estimated start state with a small drift, Q_xi = R / 50, and
-#: the drift boost after a change of course (``filter.start_process_boost`` at its defaults).
+#: At every noise level also the estimated start state with the drift boost at its defaults
+#: (``filter.start_process_boost``: Q_xi = 10 R for 20 steps after a change of course, R / 50
+#: while the innovations are smooth).
 BOOSTED_START = "estimated-boost"
-BOOSTED_DRIFT_FACTOR = 0.02
 
 
 def _start_methods(noise: str) -> tuple[str, ...]:
@@ -54,7 +55,7 @@ class SwitchTrackingExperiment(Experiment):
         "estimated vs observed start state after goal switches: two-switches and switch-interval "
         "(Delta = 20, 30), shifting horizon T_m = 10, noise 0 and normal 0.05 on all entries; at noise 0 "
         "also the estimated start state with R_start = R / 1000; at both the estimated start state with "
-        "Q_start = R / 50 and the drift boost"
+        "the drift boost"
     )
     trajectory_trials = 0
 
@@ -92,12 +93,7 @@ class SwitchTrackingExperiment(Experiment):
             overrides["filter"] = {**base.filter.to_dict(), "R_start": TIGHT_START_FACTOR * base.filter.R}
         if start == BOOSTED_START:
             filter_spec = overrides.get("filter", base.filter.to_dict())
-            R = filter_spec["R"]
-            overrides["filter"] = {
-                **filter_spec,
-                "Q_start": BOOSTED_DRIFT_FACTOR * R,
-                "start_process_boost": True,
-            }
+            overrides["filter"] = {**filter_spec, "start_process_boost": True}
         return base.with_overrides(**overrides)
 
     def summarize(self, records: dict[str, list[dict]], out_dir: Path, quick: bool) -> Summary:
@@ -178,9 +174,11 @@ class SwitchTrackingExperiment(Experiment):
             "guesses). Noise 0: the switching-run filter (R 1e-7); noise 0.05: R = 0.0025 (the true "
             "variance), P0 1e-4 and 10 on the goal position. Every start state sees the same noise. "
             f"{TIGHT_START} (noise 0 only): the estimated start state with R_start = R / 1000. "
-            f"{BOOSTED_START}: the estimated start state with Q_start = R / 50 and the start-state drift "
-            "boost (filter.start_process_boost at its defaults: Q_xi = 10 R_start for 20 steps after the "
-            "innovation's step-to-step change jumps above 5x its median over the last 10 updates)."
+            f"{BOOSTED_START}: the estimated start state with the start-state drift boost "
+            "(filter.start_process_boost at its defaults: Q_xi = 10 R_start for 20 steps after the "
+            "innovation's step-to-step change jumps above 5x its median over the last 10 updates, and "
+            "Q_xi / 50 while the median change is at most half the median innovation, i.e. smooth "
+            "innovations of a model error rather than noise's white ones)."
         )
         summary.figures.append(
             plotting.plot_band_panels(
