@@ -391,6 +391,8 @@ class SimulationResults:
             "statistic", "inflation"}, ...]``.
         boost_detections: the steps at which the start-state drift boost detected a change of
             course (``filter.start_process_boost``); empty without it.
+        start_drift: (T,) which Q_xi each step's window shift added (``UpdateReport.start_drift``:
+            "settings", "boosted", "reduced"; "" where the window did not move).
     """
 
     scenario: Scenario
@@ -415,6 +417,7 @@ class SimulationResults:
     detections: list[dict] = field(default_factory=list)
     start_hypotheses: np.ndarray | None = None
     boost_detections: list[int] = field(default_factory=list)
+    start_drift: list[str] = field(default_factory=list)
 
     def to_json_dict(self) -> dict:
         """Plain JSON (non-finite numbers as null), with extra keys for plotting."""
@@ -447,6 +450,7 @@ class SimulationResults:
             "memory_in_use": None if self.memory is None else plain(self.memory),
             "detections": list(self.detections),
             "boost_detections": list(self.boost_detections),
+            "start_drift": list(self.start_drift),
             **{name: plain(values) for name, values in self.timings.items()},
         }
 
@@ -551,4 +555,5 @@ def results_from_logs(handles: SimulationDiagram, context, steps: int, predicted
         memory=status.memory,
         detections=status.detections,
         boost_detections=status.boost_detections,
+        start_drift=status.start_drift,
     )

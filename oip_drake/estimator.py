@@ -111,6 +111,9 @@ STATUS_HORIZON_ENDED = "skipped-horizon-ended"
 START_DRIFT_SETTINGS = "settings"
 START_DRIFT_BOOSTED = "boosted"
 START_DRIFT_REDUCED = "reduced"
+#: ``UpdateReport.start_drift`` of an update whose window did not move (or without a start
+#: state to move).
+START_DRIFT_NONE = ""
 
 #: A start-state hypothesis whose log-likelihood falls this far below the best one's (a
 #: likelihood ratio of e^20, 5e8) is dropped before the comparison ends. Measured on the 400
@@ -438,7 +441,7 @@ class UpdateReport:
     detector_statistic: float = float("nan")
     goal_inflation: float = float("nan")
     start_hypotheses: int = 1
-    start_drift: str = ""
+    start_drift: str = START_DRIFT_NONE
     boost_detection: bool = False
     timings: dict[str, float] = field(default_factory=lambda: dict(ocp=0.0, pdp=0.0, filter=0.0, total=0.0))
 

@@ -326,8 +326,8 @@ class FilterSpec:
     None (the default) means the estimator's default, 10. ``start_process_boost`` raises Q_xi
     for a few steps after the agent changes course (``FilterSettings.start_process_boost``): in a
     file ``true`` (the default settings) or an object with some of ``threshold``, ``history``,
-    ``scale``, ``steps``, ``smooth_scale`` (null: Q_xi not reduced while the innovations are
-    smooth) and ``smooth_ratio``; None or ``false`` (the default): no boost.
+    ``scale``, ``steps``, ``smooth_scale`` (in [0, 1]; null: Q_xi not reduced while the
+    innovations are smooth) and ``smooth_ratio``; None or ``false`` (the default): no boost.
     """
 
     P0: float | tuple[float, ...] = DEFAULT_P0
@@ -423,12 +423,10 @@ def _start_process_boost(value: Any) -> StartProcessBoost | None:
             checked[name] = _number(data[name], f"{path}.{name}", positive=True, largest=MAX_FACTOR)
     if "smooth_scale" in data:
         smooth_scale = data["smooth_scale"]
-        if smooth_scale is not None:
-            smooth_scale = _number(smooth_scale, f"{path}.smooth_scale", positive=True)
-            if smooth_scale > 1:
-                expected = f"expected null or a number in (0, 1], got {smooth_scale:g}"
-                raise _fail(f"{path}.smooth_scale", expected)
-        checked["smooth_scale"] = smooth_scale
+        if smooth_scale is not None and not (_is_number(smooth_scale) and 0 <= smooth_scale <= 1):
+            expected = f"expected null or a number in [0, 1], got {_describe(smooth_scale)}"
+            raise _fail(f"{path}.smooth_scale", expected)
+        checked["smooth_scale"] = None if smooth_scale is None else float(smooth_scale)
     for name, least in (("history", 2), ("steps", 1)):
         if name in data:
             checked[name] = _integer(data[name], f"{path}.{name}", minimum=least)

@@ -27,7 +27,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from oip_drake.validation import is_count, positive_number
+from oip_drake.validation import is_count, is_real, positive_number
 
 #: The largest ``threshold`` and ``scale`` accepted.
 MAX_FACTOR = 1e6
@@ -47,7 +47,7 @@ class StartProcessBoost:
             in place of Q_xi; the estimator refuses a boost below Q_xi.
         steps: a boost covers the window shifts of this many steps after the detection.
         smooth_scale: outside a boost, while the innovations are smooth (see ``smooth_ratio``),
-            the window shifts add this multiple of Q_xi (at most 1); None: Q_xi always. Until
+            the window shifts add this multiple of Q_xi (in [0, 1]); None: Q_xi always. Until
             half the history is there, the innovations count as smooth.
         smooth_ratio: the innovations count as smooth while the median of their last
             ``history`` changes is at most this multiple of the median of their sizes (white
@@ -70,13 +70,12 @@ class StartProcessBoost:
                 )
             object.__setattr__(self, name, value)  # a plain float (a numpy scalar is not JSON)
         if self.smooth_scale is not None:
-            value = positive_number(self.smooth_scale, "start_process_boost.smooth_scale")
-            if value > 1:
+            if not is_real(self.smooth_scale) or not 0 <= self.smooth_scale <= 1:
                 raise ValueError(
-                    "start_process_boost.smooth_scale: expected None or a number in (0, 1] (it lowers "
-                    f"Q_xi), got {value!r}"
+                    "start_process_boost.smooth_scale: expected None or a number in [0, 1] (it lowers "
+                    f"Q_xi), got {self.smooth_scale!r}"
                 )
-            object.__setattr__(self, "smooth_scale", value)
+            object.__setattr__(self, "smooth_scale", float(self.smooth_scale))
         for name in ("history", "steps"):
             value = getattr(self, name)
             if not is_count(value) or (name == "history" and value < 2):

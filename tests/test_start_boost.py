@@ -49,7 +49,7 @@ def test_the_detector_needs_half_its_history_and_skips_non_finite_innovations():
     assert detections == [5]
     # A NaN innovation is not observed: the next change is taken from the last finite one.
     state, _ = _run(boost, [np.zeros(1), np.full(1, np.nan), np.ones(1)])
-    assert state.changes == (1.0,)
+    assert state.changes == (1.0,) and state.sizes == (0.0, 1.0)
 
 
 def test_smooth_innovations_are_told_from_white_noise():
@@ -75,11 +75,24 @@ def test_smooth_innovations_are_told_from_white_noise():
     assert not smooth(StartProcessBoost(smooth_scale=None), states["drift"])
 
 
+def test_the_innovations_are_judged_from_half_the_history_on():
+    """Innovations alternating between +1 and -1 (changes of 2, twice their size: not smooth)
+    count as smooth while fewer than 5 changes are in (history 10), and not from the 5th on."""
+    boost = StartProcessBoost(history=10)
+    state, judged = BoostState(), []
+    for step in range(1, 9):
+        state, _ = observe_innovation(boost, state, step, np.array([(-1.0) ** step]))
+        judged.append((len(state.changes), smooth(boost, state)))
+    assert judged == [(0, True), (1, True), (2, True), (3, True), (4, True)] + [(n, False) for n in (5, 6, 7)]
+
+
 @pytest.mark.parametrize(
     "fields, message",
     [
-        (dict(smooth_scale=0.0), "smooth_scale: expected a positive number"),
-        (dict(smooth_scale=1.5), r"smooth_scale: expected None or a number in \(0, 1\]"),
+        (dict(smooth_scale=-0.1), r"smooth_scale: expected None or a number in \[0, 1\] .*got -0.1"),
+        (dict(smooth_scale=1.5), r"smooth_scale: expected None or a number in \[0, 1\] .*got 1.5"),
+        (dict(smooth_scale="0.1"), r"smooth_scale: expected None or a number in \[0, 1\] .*got '0.1'"),
+        (dict(smooth_scale=True), r"smooth_scale: expected None or a number in \[0, 1\] .*got True"),
         (dict(smooth_ratio=-1.0), "smooth_ratio: expected a positive number"),
         (dict(threshold=0.0), "threshold: expected a positive number"),
         (dict(scale=-1.0), "scale: expected a positive number"),
@@ -102,8 +115,12 @@ def test_a_scenario_files_boost_round_trips_and_bad_entries_are_named():
     fixed = FilterSpec.from_dict({"start_process_boost": {"smooth_scale": None, "smooth_ratio": 0.8}})
     assert fixed.start_process_boost == StartProcessBoost(smooth_scale=None, smooth_ratio=0.8)
     assert FilterSpec.from_dict(fixed.to_dict()) == fixed
-    with pytest.raises(ScenarioError, match=r"start_process_boost.smooth_scale: expected null or a number"):
-        FilterSpec.from_dict({"start_process_boost": {"smooth_scale": 2}})
+    zero = FilterSpec.from_dict({"start_process_boost": {"smooth_scale": 0}})
+    assert zero.start_process_boost.smooth_scale == 0.0
+    for value, shown in ((1.0000001, "1.0000001"), (-0.5, "-0.5"), (True, "true"), ("0.1", "'0.1'")):
+        expected = rf"start_process_boost.smooth_scale: expected null or a number in \[0, 1\], got {shown}$"
+        with pytest.raises(ScenarioError, match=expected):
+            FilterSpec.from_dict({"start_process_boost": {"smooth_scale": value}})
     with pytest.raises(ScenarioError, match=r"filter.start_process_boost: unknown key 'window'"):
         FilterSpec.from_dict({"start_process_boost": {"window": 20}})
     with pytest.raises(ScenarioError, match=r"filter.start_process_boost.history: expected an integer >= 2"):
@@ -124,6 +141,18 @@ def _with_boost(scenario, boost, Q_start=None):
     return scenario.with_overrides(
         filter=dataclasses.replace(scenario.filter, start_process_boost=boost, Q_start=Q_start)
     )
+
+
+def _core_estimator(scenario, **options):
+    """The framework-free estimator of ``scenario`` (as its Drake system builds it)."""
+    from oip_drake.estimator import ShiftingHorizonEstimator
+
+    model = scenario.model_instance()
+    return ShiftingHorizonEstimator(
+        model, dt=scenario.dt, horizon=scenario.horizon, memory=scenario.memory,
+        initial_theta=scenario.initial_theta(model), filter_settings=scenario.filter_settings(model),
+        **options,
+    )  # fmt: skip
 
 
 def test_a_boost_that_never_fires_changes_nothing():
@@ -155,15 +184,9 @@ def test_the_core_estimator_reports_where_the_boost_acts_as_the_drake_system_doe
     detection's own) take the boosted Q_xi, and the others the reduced one exactly where the
     innovations reported so far are smooth (recomputed here from the reports; with a smoothness
     ratio of 0.1, at noise 0 some are, some are not)."""
-    from oip_drake.estimator import ShiftingHorizonEstimator
-
     scenario = _with_boost(R4, StartProcessBoost(smooth_ratio=0.1))
     run = simulate(scenario)
-    model = scenario.model_instance()
-    estimator = ShiftingHorizonEstimator(
-        model, dt=scenario.dt, horizon=scenario.horizon, memory=scenario.memory,
-        initial_theta=scenario.initial_theta(model), filter_settings=scenario.filter_settings(model),
-    )  # fmt: skip
+    estimator = _core_estimator(scenario)
     reports = [estimator.update(observation) for observation in run.observation]
     detections = [report.step for report in reports if report.boost_detection]
     assert detections == run.boost_detections
@@ -187,28 +210,46 @@ def test_the_core_estimator_reports_where_the_boost_acts_as_the_drake_system_doe
     assert len(reduced) > 15 and 0 < np.mean(reduced) < 1  # both kinds of shift are checked
     shifted = [r.step for r in reports if r.start_drift]
     assert shifted == list(range(scenario.memory, scenario.horizon - 1))  # the first at k = T_m
+    assert run.start_drift == [report.start_drift for report in reports]  # the status output's
+
+
+def test_the_reduced_drift_is_smooth_scale_times_q_start():
+    """R4 at noise 0 (every unboosted shift reduced) with the default boost is R4 with the boost
+    alone and Q_start = R / 50 = 0.02 R: the same detections, theta to rounding."""
+    reduced = simulate(_with_boost(R4, StartProcessBoost()))
+    fixed = simulate(_with_boost(R4, FIXED, Q_start=R4.filter.R / 50))
+    assert set(reduced.start_drift) == {"", "reduced", "boosted"}
+    assert set(fixed.start_drift) == {"", "settings", "boosted"}
+    assert reduced.boost_detections == fixed.boost_detections != []
+    np.testing.assert_allclose(reduced.theta, fixed.theta, rtol=1e-10, atol=1e-12)
+    plain = simulate(R4)
+    assert np.abs(plain.theta - fixed.theta).max() > 1e-3  # a drift of R / 50 changes the run
+
+
+@pytest.mark.parametrize("name, start_state", [("r3", "estimated"), ("r2", "observed")])
+def test_no_drift_is_reported_where_no_start_state_moves(name, start_state):
+    """The full horizon (R3) never shifts its window; the observed start state has no xi."""
+    scenario = reference_scenario(name).with_overrides(start_state=start_state)
+    assert set(simulate(_with_boost(scenario, StartProcessBoost())).start_drift) == {""}
 
 
 def test_the_drift_is_reduced_on_exact_data_and_not_under_noise():
     """R2 at noise 0 (a model error: smooth innovations) and R2 through normal noise 0.05 (white
     ones): outside the boosts the reduced Q_xi acts on every window shift of the first and on
-    none of the second, whose goal then ends about where the plain estimator's does."""
-    from oip_drake.estimator import ShiftingHorizonEstimator
-
+    none of the second. With noise the detector fires only just after the first window shifts
+    (k = 10), where the innovations grow at once, and the goal ends about where the plain
+    estimator's does."""
     fractions = {}
     for name in ("r2", "r2-noisy"):
         scenario = _with_boost(reference_scenario(name), StartProcessBoost())
         run = simulate(scenario)
-        model = scenario.model_instance()
-        estimator = ShiftingHorizonEstimator(
-            model, dt=scenario.dt, horizon=scenario.horizon, memory=scenario.memory,
-            initial_theta=scenario.initial_theta(model), filter_settings=scenario.filter_settings(model),
-        )  # fmt: skip
+        estimator = _core_estimator(scenario)
         drifts = [estimator.update(observation).start_drift for observation in run.observation]
         unboosted = [drift for drift in drifts if drift in ("reduced", "settings")]
         assert len(unboosted) > 40
         fractions[name] = np.mean([drift == "reduced" for drift in unboosted])
         if name == "r2-noisy":
+            assert run.boost_detections and max(run.boost_detections) < 20
             plain = simulate(reference_scenario(name))
             assert run.goal_error[-1] < 1.2 * plain.goal_error[-1]
     assert fractions == {"r2": 1.0, "r2-noisy": 0.0}
@@ -231,16 +272,12 @@ def test_a_boost_below_the_drift_and_one_without_moving_windows_are_handled():
 
 def test_a_gated_innovation_is_seen_by_the_detector():
     """As adaptive memory's detector does: a switch's innovations are the ones a gate rejects."""
-    from oip_drake.estimator import STATUS_SKIPPED_GATE, ShiftingHorizonEstimator
+    from oip_drake.estimator import STATUS_SKIPPED_GATE
 
     scenario = _with_boost(R4, FIXED, Q_start=R4.filter.R / 50)
     observations = simulate(scenario).observation
-    model = scenario.model_instance()
-    estimator = ShiftingHorizonEstimator(
-        model, dt=scenario.dt, horizon=scenario.horizon, memory=scenario.memory,
-        initial_theta=scenario.initial_theta(model), filter_settings=scenario.filter_settings(model),
-        innovation_gate=5e4,  # at noise 0 the normalised innovation is about 1e4; the second switch's more
-    )  # fmt: skip
+    # At noise 0 the normalised innovation is about 1e4; the second switch's more.
+    estimator = _core_estimator(scenario, innovation_gate=5e4)
     reports = [estimator.update(observation) for observation in observations[:80]]
     assert reports[77].status == STATUS_SKIPPED_GATE and reports[77].boost_detection
     assert reports[78].status == STATUS_SKIPPED_GATE and reports[78].start_boosted  # a held shift, boosted

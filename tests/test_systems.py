@@ -335,7 +335,9 @@ def test_read_status_log_reads_each_column_of_the_status_rows():
     rows[3, column["detection"]] = 1.0
     rows[3, column["detector_statistic"]] = 12.5
     rows[3, column["goal_inflation"]] = 0.25
+    rows[:, column["start_drift"]] = [0, 1, 2, 3]
     log = read_status_log(rows)
+    assert log.start_drift == ["", "settings", "boosted", "reduced"]
     assert log.names == ["initial", "updated", "skipped-solver-failure", "updated"]
     np.testing.assert_array_equal(log.solver_iterations, [0, 2, 40, 1])
     np.testing.assert_array_equal(log.start_hypotheses, [1, 4, 4, 1])

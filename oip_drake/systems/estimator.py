@@ -20,8 +20,17 @@ from oip_drake.systems.lifetime import weak_method
 #: see :class:`UpdateProfile`.)
 STATUS_FIELDS = (
     "code", "step", "converged", "solver_iterations", "normalised_innovation", "window_start", "detection",
-    "detector_statistic", "goal_inflation", "start_hypotheses", "boost_detection",
+    "detector_statistic", "goal_inflation", "start_hypotheses", "boost_detection", "start_drift",
 )  # fmt: skip
+#: The ``start_drift`` entry of the ``status`` output: which Q_xi the update's window shift added
+#: (``UpdateReport.start_drift``; 0: the window did not move).
+START_DRIFT_CODES = {
+    core.START_DRIFT_NONE: 0,
+    core.START_DRIFT_SETTINGS: 1,
+    core.START_DRIFT_BOOSTED: 2,
+    core.START_DRIFT_REDUCED: 3,
+}
+START_DRIFT_NAMES = {code: name for name, code in START_DRIFT_CODES.items()}
 #: The status before the first observation (the ``status`` output until the update at step 0).
 STATUS_WAITING = "waiting-for-first-observation"
 #: Every ``code`` the ``status`` output can carry.
@@ -65,7 +74,8 @@ def status_vector(report: UpdateReport | None) -> np.ndarray:
     statistic or goal inflation (no innovation computed, a fixed memory, no detection) is
     written as 0."""
     if report is None:
-        return np.array([STATUS_CODES[STATUS_WAITING], -1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0])
+        waiting = {"code": STATUS_CODES[STATUS_WAITING], "step": -1.0, "start_hypotheses": 1.0}
+        return np.array([waiting.get(name, 0.0) for name in STATUS_FIELDS], dtype=float)
 
     def finite(value: float) -> float:
         return value if np.isfinite(value) else 0.0
@@ -83,6 +93,7 @@ def status_vector(report: UpdateReport | None) -> np.ndarray:
             finite(report.goal_inflation),
             report.start_hypotheses,
             float(report.boost_detection),
+            START_DRIFT_CODES[report.start_drift],
         ]
     )
 
@@ -101,6 +112,8 @@ class StatusLog:
             "inflation": v}, ...]``.
         boost_detections: the steps whose innovation started or extended a start-state drift
             boost (``FilterSettings.start_process_boost``).
+        start_drift: each step's ``UpdateReport.start_drift`` (which Q_xi its window shift
+            added; "" where the window did not move).
     """
 
     names: list[str]
@@ -109,6 +122,7 @@ class StatusLog:
     memory: np.ndarray
     detections: list[dict]
     boost_detections: list[int]
+    start_drift: list[str]
 
 
 def read_status_log(status: np.ndarray) -> StatusLog:
@@ -131,6 +145,7 @@ def read_status_log(status: np.ndarray) -> StatusLog:
             for k in np.flatnonzero(column("detection") > 0.5)
         ],
         boost_detections=[int(k) for k in np.flatnonzero(column("boost_detection") > 0.5)],
+        start_drift=[START_DRIFT_NAMES.get(int(code), "unknown") for code in column("start_drift")],
     )
 
 
