@@ -327,6 +327,11 @@ def _add_replay_parser(commands) -> None:
     )
     replay.add_argument("--R", type=float, default=None, help="measurement variance, R = R I (default: 1e-4)")
     replay.add_argument(
+        "--Q-goal", type=float, default=None,
+        help="random-walk variance of the goal's position entries per estimator step, which lets "
+        "the estimate follow a goal switch; 0 suits a recording with one goal (default: 0)",
+    )  # fmt: skip
+    replay.add_argument(
         "--start-state", choices=("estimated", "observed"), default="estimated",
         help="where each window's OCP starts (default: estimated)",
     )  # fmt: skip
@@ -365,7 +370,8 @@ def _number(value) -> str:
 
 #: The replay options by the names of the settings they set (an error names the option).
 REPLAY_OPTIONS = {
-    "P0_goal_position": "--P0-goal", "P0": "--P0", "R": "--R", "true_goal": "--true-goal",
+    "P0_goal_position": "--P0-goal", "P0": "--P0", "R": "--R", "Q_goal_position": "--Q-goal",
+    "true_goal": "--true-goal",
     "initial_goal": "--initial-goal", "horizon": "--horizon", "dt": "--dt", "window": "--window",
     "measurement": "--measure", "memory": "--memory", "start_hypothesis_steps": "--start-hypothesis-steps",
     "columns": "--columns", "model": "--model",
@@ -402,11 +408,11 @@ def _replayed(arguments) -> Path:
     if arguments.meshcat_html:
         writable_file(arguments.meshcat_html, "--meshcat-html")
     recording = read_recording(arguments.csv, _column_map(arguments.columns))
-    filter_values = {
-        key: value
-        for key, value in (("P0", arguments.P0), ("P0_goal_position", arguments.P0_goal), ("R", arguments.R))
-        if value is not None
-    }
+    filter_options = {
+        "P0": arguments.P0, "P0_goal_position": arguments.P0_goal, "R": arguments.R,
+        "Q_goal_position": arguments.Q_goal,
+    }  # fmt: skip
+    filter_values = {key: value for key, value in filter_options.items() if value is not None}
     settings = replay.ReplaySettings(
         dt=arguments.dt,
         window=None if arguments.window is None else tuple(arguments.window),

@@ -201,8 +201,11 @@ class FilterSettings:
         measurement_size: int | None = None,
         Q_start: float | None = None,
         relative_floor: float | None = None,
+        Q_goal_position: float | None = None,
     ) -> FilterSettings:
-        """P0 = P0 I with ``P0_goal_position`` on the goal's position entries, R = R I, Q = Q I.
+        """P0 = P0 I with ``P0_goal_position`` on the goal's position entries, R = R I, Q = Q I
+        with ``Q_goal_position`` on the goal's position entries (None: Q there too; a random
+        walk of the goal, with which the estimate follows a goal switch).
 
         ``model`` gives the sizes and the goal's position entries; ``floor`` is the lower bound
         of the non-goal entries and ``relative_floor`` the fraction of their initial guesses
@@ -220,6 +223,8 @@ class FilterSettings:
             P0_goal_position = positive_number(P0_goal_position, "P0_goal_position", allow_zero=True)
         R = positive_number(R, "R")
         Q = positive_number(Q, "Q", allow_zero=True)
+        if Q_goal_position is not None:
+            Q_goal_position = positive_number(Q_goal_position, "Q_goal_position", allow_zero=True)
         floor = positive_number(floor, "floor", allow_zero=True)
         if Q_start is not None:
             Q_start = positive_number(Q_start, "Q_start", allow_zero=True)
@@ -227,14 +232,16 @@ class FilterSettings:
             raise ValueError(f"measurement_size: expected an integer >= 1, got {measurement_size!r}")
         s = model.parameter_size
         n = model.state_size if measurement_size is None else int(measurement_size)
-        diagonal = np.full(s, P0)
+        goal_positions = [model.parameter_layout.goal_slice.start + i for i in model.goal_position_indices]
+        diagonal, process = np.full(s, P0), np.full(s, Q)
         if P0_goal_position is not None:
-            goal_start = model.parameter_layout.goal_slice.start
-            diagonal[[goal_start + i for i in model.goal_position_indices]] = P0_goal_position
+            diagonal[goal_positions] = P0_goal_position
+        if Q_goal_position is not None:
+            process[goal_positions] = Q_goal_position
         return cls(
             initial_covariance=np.diag(diagonal),
             measurement_covariance=R * np.eye(n),
-            process_covariance=None if Q == 0.0 else Q * np.eye(s),
+            process_covariance=np.diag(process) if process.any() else None,
             floor=floor,
             start_process_covariance=None if Q_start is None else Q_start * np.eye(model.state_size),
             relative_floor=relative_floor,
@@ -252,12 +259,14 @@ class FilterSettings:
         floor: float = 1e-8,
         relative_floor: float | None = None,
         start_process_scale: float = 1.0,
+        Q_goal_position: float | None = None,
     ) -> FilterSettings:
         """Settings from the noise standard deviation of each measured entry: R = diag(sigma^2).
 
         ``model`` gives the sizes; ``P0_goal_position`` is the prior variance of the goal's
         position entries, ``floor`` and ``relative_floor`` the lower bounds of the non-goal
-        entries (see the class).
+        entries (see the class), ``Q_goal_position`` Q on the goal's position entries (as in
+        :meth:`from_scalars`).
 
         ``sigma`` is one number or one per measured entry (``measurement`` as for the
         estimator). Defaults: P0 = 1e-4 on the dynamics parameters and weights (they are roughly
@@ -276,8 +285,9 @@ class FilterSettings:
         sigmas = _noise_levels(sigma, size)
         start_process_scale = positive_number(start_process_scale, "start_process_scale", allow_zero=True)
         settings = cls.from_scalars(
-            model, P0, P0_goal_position, 1.0, Q, floor, measurement_size=size, relative_floor=relative_floor
-        )
+            model, P0, P0_goal_position, 1.0, Q, floor, measurement_size=size, relative_floor=relative_floor,
+            Q_goal_position=Q_goal_position,
+        )  # fmt: skip
         settings = replace(settings, measurement_covariance=np.diag(sigmas**2))
         if start_process_scale != 1.0:
             start_process = on_measured_entries(

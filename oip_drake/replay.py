@@ -33,7 +33,7 @@ from oip_drake.recordings import Recording, SampledRecording, read_recording
 from oip_drake.scenarios import MAX_MAGNITUDE, check_run_memory
 from oip_drake.systems.estimator import IntentionEstimator, read_status_log
 from oip_drake.systems.lifetime import release
-from oip_drake.validation import is_real
+from oip_drake.validation import is_real, positive_number
 
 #: Defaults of a replay (the filter's are those the replay tests use for a 5 mm noisy recording).
 DEFAULT_DT = 0.1
@@ -76,6 +76,10 @@ class ReplaySettings:
             or None for the estimator's default (R on the measured entries). The default 0 suits
             a recording with one goal: on the simulated 100 Hz flight of examples/replay_csv.py,
             measured in x, y, the goal estimate ends 0.0046 m from the goal with 0, 2.7 m with R.
+        Q_goal_position: the goal's random-walk variance per estimator step (dt) on its position
+            entries (Q on those entries of theta, 0 elsewhere), with which the estimate follows
+            a goal switch; 0 (the default) suits a recording with one goal (see docs/replay.md
+            for measured figures with and without it).
         initial_goal: the initial goal guess (position entries or the full goal), or None for the
             model's default.
         true_goal: the known goal (position entries or the full goal), or None.
@@ -101,6 +105,7 @@ class ReplaySettings:
     P0_goal_position: float = DEFAULT_P0_GOAL_POSITION
     R: float = DEFAULT_R
     Q_start: float | None = 0.0
+    Q_goal_position: float = 0.0
     initial_goal: Sequence[float] | None = None
     true_goal: Sequence[float] | None = None
     residual_convention: str = "paper"
@@ -245,10 +250,11 @@ class ReplayResults:
             "velocities": sampled.velocities,
             "window": None if settings.window is None else list(settings.window),
             "filter": {
-                "P0": settings.P0,
-                "P0_goal_position": settings.P0_goal_position,
-                "R": settings.R,
-                "Q_start": settings.Q_start,
+                "P0": _plain_number(settings.P0),
+                "P0_goal_position": _plain_number(settings.P0_goal_position),
+                "R": _plain_number(settings.R),
+                "Q_start": _plain_number(settings.Q_start),
+                "Q_goal_position": _plain_number(settings.Q_goal_position),
                 "relative_floor": resolved_relative_floor(
                     settings.relative_floor, settings.residual_convention
                 ),
@@ -353,10 +359,11 @@ def replay(
         raise ValueError(f"horizon: expected an integer >= 2 (steps), got {horizon!r}")
     if horizon is not None:
         check_run_memory(model, horizon)
-    for name in ("P0", "P0_goal_position", "R"):
+    for name in ("P0", "P0_goal_position", "R", "Q_goal_position"):
         value = getattr(settings, name)
         if is_real(value) and abs(value) > MAX_MAGNITUDE:
             raise ValueError(f"{name}: expected a magnitude <= {MAX_MAGNITUDE:g}, got {value:g}")
+    positive_number(settings.Q_goal_position, "Q_goal_position", allow_zero=True)
     goal = model.default_goal_guess() if settings.initial_goal is None else settings.initial_goal
     theta = model.theta_with_goal(model.default_theta(), _full_goal(model, goal, "initial_goal"))
     if settings.true_goal is not None:
@@ -419,6 +426,7 @@ def replay(
     filter_settings = FilterSettings.from_scalars(
         model, P0=settings.P0, P0_goal_position=settings.P0_goal_position, R=settings.R,
         measurement_size=len(indices), Q_start=settings.Q_start, relative_floor=settings.relative_floor,
+        Q_goal_position=settings.Q_goal_position,
     )  # fmt: skip
     filter_settings = replace(filter_settings, start_hypothesis_steps=settings.start_hypothesis_steps)
     estimator = IntentionEstimator(
@@ -470,6 +478,11 @@ def replay(
 def snapshot_steps(steps: int) -> tuple[int, ...]:
     """Three steps at which the predicted trajectory is kept: a third, two thirds and the end."""
     return tuple(sorted({max(1, round(steps * fraction) - 1) for fraction in (1 / 3, 2 / 3, 1.0)}))
+
+
+def _plain_number(value: float | None) -> float | None:
+    """A setting's number as a Python float for results.json (a numpy scalar is not JSON)."""
+    return None if value is None else float(value)
 
 
 def _goal_position(model: ControlModel, goal: Sequence[float], name: str) -> np.ndarray:

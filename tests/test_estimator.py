@@ -77,6 +77,28 @@ def test_point_mass_estimator_converges_from_wrong_guess(point_mass):
     assert final_error < 0.05 * initial_error, final_error
 
 
+def test_from_scalars_places_the_goal_walk_on_the_goals_position_entries(quadrotor):
+    """Q_goal_position replaces Q on the goal's position entries, as P0_goal_position does P0;
+    no Q at all gives no process covariance, and Q alone Q I as before."""
+    positions = [quadrotor.parameter_layout.goal_slice.start + i for i in quadrotor.goal_position_indices]
+    walk = FilterSettings.from_scalars(quadrotor, Q_goal_position=1e-3).process_covariance
+    expected = np.zeros(quadrotor.parameter_size)
+    expected[positions] = 1e-3
+    np.testing.assert_array_equal(walk, np.diag(expected))
+    both = FilterSettings.from_scalars(quadrotor, Q=1e-6, Q_goal_position=1e-3).process_covariance
+    assert both[positions[0], positions[0]] == 1e-3 and both[0, 0] == 1e-6
+    assert FilterSettings.from_scalars(quadrotor).process_covariance is None
+    assert FilterSettings.from_scalars(quadrotor, Q=0.0, Q_goal_position=0.0).process_covariance is None
+    np.testing.assert_array_equal(
+        FilterSettings.from_scalars(quadrotor, Q=1e-6).process_covariance,
+        1e-6 * np.eye(quadrotor.parameter_size),
+    )
+    with pytest.raises(ValueError, match=r"Q_goal_position: expected a number >= 0, got -1"):
+        FilterSettings.from_scalars(quadrotor, Q_goal_position=-1)
+    noisy = FilterSettings.from_noise(quadrotor, 0.05, Q_goal_position=1e-3).process_covariance
+    np.testing.assert_array_equal(noisy, walk)
+
+
 def r2_estimator(model, settings, memory=10, **options):
     """The estimator of the R2 tests (dt 0.15, T = 100) with ``options`` as keyword arguments."""
     return ShiftingHorizonEstimator(

@@ -30,14 +30,16 @@ JITTER = 0.002  # s, uniform
 NOISE = 0.005  # m and rad, normal
 QUADROTOR_GOAL = (2.5, 1.5, 0.6)
 ROBOT_GOAL = (1.0, -4.0)
+SECOND_GOAL = (0.5, 3.0, 1.0)  # where the quadrotor re-plans to in the goal-switch recording
 
 
-def make_recording(path, name, goal, seed=0, gap=None, rate=RATE, noise=NOISE):
+def make_recording(path, name, goal, seed=0, gap=None, rate=RATE, noise=NOISE, switch=None):
     """The agent's optimal run to ``goal`` at dt = 0.1, sampled at ``rate`` (100 Hz) with timing
     jitter and ``noise`` (m and rad), written in the 7-column format; ``gap`` (t0, t1) drops the
-    samples in between."""
+    samples in between; ``switch`` (step, goal): the agent re-plans to a new goal there."""
     model = get_model(name)
-    states, _ = simulate_agent(model, DT, STEPS, model.default_theta(), [(0, goal)])
+    schedule = [(0, goal)] if switch is None else [(0, goal), switch]
+    states, _ = simulate_agent(model, DT, STEPS, model.default_theta(), schedule)
     step_times = DT * np.arange(STEPS + 1)
     rng = np.random.default_rng(seed)
     times = np.arange(0.0, STEPS * DT + 1e-9, 1 / rate) + rng.uniform(
@@ -79,6 +81,39 @@ def test_simulated_recording_replays_to_the_known_goal_measuring_planar_position
     print(f"{name}: goal distance at k = 19, 49, 79, 99: {np.round(distance[[19, 49, 79, 99]], 4)}")
     assert distance[-1] < 0.1
     assert results.planar_goal_distance()[-1] < 0.1
+
+
+def test_a_goal_walk_follows_a_goal_switch_in_a_recording(tmp_path, capsys):
+    """An agent that re-plans at k = 50 from QUADROTOR_GOAL to SECOND_GOAL, measured by position:
+    without a goal walk the estimate ends 0.30 m from the second goal, with Q_goal_position 1e-3
+    (--Q-goal) 0.049 m (seeds 0-3: 0.30-0.35 against 0.049-0.134 m); the setting is recorded and
+    a bad one is named by its option, before the recording is replayed."""
+    path = make_recording(
+        tmp_path / "switch.csv", "quadrotor-hardware", QUADROTOR_GOAL, switch=(50, SECOND_GOAL)
+    )
+    recording = read_recording(path)
+    without = replay(
+        recording, "quadrotor-hardware", ReplaySettings(measurement="position", true_goal=SECOND_GOAL)
+    )
+    out = tmp_path / "walk"
+    args = ["replay", str(path), "--model", "quadrotor-hardware", "--measure", "position", "--no-plots"]
+    true_goal = ",".join(map(str, SECOND_GOAL))
+    assert cli.main([*args, "--true-goal", true_goal, "--Q-goal", "1e-3", "--out", str(out)]) == 0
+    data = json.loads((out / "results.json").read_text())
+    assert data["filter"]["Q_goal_position"] == 1e-3
+    walk, plain_final = data["final"]["goal_distance"], without.goal_distance()[-1]
+    print(f"final distance to the second goal: {plain_final:.3f} m without, {walk:.3f} m with")
+    assert walk < 0.5 * plain_final
+    capsys.readouterr()
+    for bad, message in (("-1", "expected a number >= 0, got -1"), ("1e7", "expected a magnitude <= 1e+06")):
+        assert cli.main([*args, f"--Q-goal={bad}", "--out", str(tmp_path / "bad")]) == 2
+        assert f"--Q-goal: {message}" in capsys.readouterr().err
+    assert not (tmp_path / "bad" / "results.json").exists()
+    with pytest.raises(ValueError, match=r"^Q_goal_position: expected a number >= 0, got None"):
+        replay(recording, "quadrotor-hardware", ReplaySettings(Q_goal_position=None))
+    numpy_settings = ReplaySettings(measurement="position", Q_goal_position=np.float32(0.5), horizon=3)
+    written = replay(recording, "quadrotor-hardware", numpy_settings).to_json_dict()["filter"]
+    assert written["Q_goal_position"] == 0.5 and type(written["Q_goal_position"]) is float
 
 
 def test_replay_with_the_observed_start_state_through_the_cli(tmp_path):
@@ -379,8 +414,11 @@ def test_cli_columns_duplicates_and_the_memory_default(tmp_path, capsys):
     replay_parser = cli._parser()._subparsers._group_actions[0].choices["replay"]
     text = " ".join(replay_parser.format_help().split())
     assert f"(default: {DEFAULT_MEMORY})" in text
-    for option, default in (("--P0 P0", DEFAULT_P0), ("--P0-goal P0_GOAL", DEFAULT_P0_GOAL_POSITION),
-                            ("--R R", DEFAULT_R)):  # fmt: skip
+    defaults = {
+        "--P0 P0": DEFAULT_P0, "--P0-goal P0_GOAL": DEFAULT_P0_GOAL_POSITION, "--R R": DEFAULT_R,
+        "--Q-goal Q_GOAL": ReplaySettings().Q_goal_position,
+    }  # fmt: skip
+    for option, default in defaults.items():
         shown = re.search(rf"{option} [^(]*\(default: ([^)]+)\)", text).group(1)
         assert float(shown) == default, (option, shown)
 
