@@ -132,7 +132,8 @@ class SimulationDiagram:
 STRUCTURE_FIELDS = (
     "model", "dt", "horizon", "memory", "noise.kind", "noise.sigma", "noise.first_step", "filter.R",
     "filter.Q", "filter.floor", "filter.R_start", "filter.Q_start", "filter.start_hypothesis_steps",
-    "filter.start_process_boost", "relative floor", "residual_convention", "measurement",
+    "filter.start_process_boost", "filter.Q_goal_position", "relative floor", "residual_convention",
+    "measurement",
     "number of goals", "start_state",
 )  # fmt: skip
 
@@ -148,6 +149,7 @@ def structure_key(scenario: Scenario) -> tuple:
         scenario.model, scenario.dt, scenario.horizon, scenario.memory, scenario.noise.kind,
         scenario.noise.sigma, scenario.noise.first_step, settings.R, settings.Q, settings.floor,
         settings.R_start, settings.Q_start, settings.start_hypothesis_steps, settings.start_process_boost,
+        settings.Q_goal_position,
         resolved_relative_floor(settings.relative_floor, scenario.residual_convention),
         scenario.residual_convention, scenario.measurement,
         len(scenario.goal_schedule), scenario.start_state,

@@ -314,7 +314,9 @@ class FilterSpec:
     ``P0`` is a scalar (P0 I) or the diagonal of P0 (s numbers); ``P0_goal_position`` replaces the
     entries of the goal's position (None: no replacement; it must be None when ``P0`` is a list,
     and in a file it defaults to null then). ``R`` is a scalar (R I) or the diagonal of R
-    (n numbers, all > 0). ``Q`` is the scalar of Q = Q I; ``floor`` the lower bound of the non-goal
+    (n numbers, all > 0). ``Q`` is the scalar of Q = Q I and ``Q_goal_position`` replaces it on
+    the goal's position entries (a random walk of the goal per step; None, the default: Q
+    there too); ``floor`` the lower bound of the non-goal
     entries and ``relative_floor`` the fraction of their initial guesses below which they are not
     moved either (None, the default: the estimator's default for the residual convention).
     ``R_start`` is the start state's noise covariance (``start_noise_covariance``), like
@@ -340,10 +342,11 @@ class FilterSpec:
     Q_start: float | tuple[float, ...] | None = None
     start_hypothesis_steps: int | None = None
     start_process_boost: StartProcessBoost | None = None
+    Q_goal_position: float | None = None
 
     KEYS = (
         "P0", "P0_goal_position", "R", "Q", "floor", "R_start", "relative_floor", "Q_start",
-        "start_hypothesis_steps", "start_process_boost",
+        "start_hypothesis_steps", "start_process_boost", "Q_goal_position",
     )  # fmt: skip
 
     def __post_init__(self) -> None:
@@ -361,6 +364,9 @@ class FilterSpec:
             )
         _set(self, "R", _scalar_or_vector(self.R, "filter.R", positive=True))
         _set(self, "Q", _number(self.Q, "filter.Q", minimum=0.0, largest=MAX_MAGNITUDE))
+        if self.Q_goal_position is not None:
+            walk = _number(self.Q_goal_position, "filter.Q_goal_position", minimum=0.0, largest=MAX_MAGNITUDE)
+            _set(self, "Q_goal_position", walk)
         _set(self, "floor", _number(self.floor, "filter.floor", minimum=0.0, largest=MAX_MAGNITUDE))
         if self.relative_floor is not None:
             value = _number(self.relative_floor, "filter.relative_floor", minimum=0.0, below=1.0)
@@ -405,6 +411,8 @@ class FilterSpec:
             result["start_hypothesis_steps"] = self.start_hypothesis_steps
         if self.start_process_boost is not None:
             result["start_process_boost"] = self.start_process_boost.to_dict()
+        if self.Q_goal_position is not None:
+            result["Q_goal_position"] = self.Q_goal_position
         return result
 
 
@@ -724,6 +732,7 @@ class Scenario:
             floor=spec.floor,
             measurement_size=len(self.measurement_indices(model)),
             relative_floor=spec.relative_floor,
+            Q_goal_position=spec.Q_goal_position,
         )
         if isinstance(spec.P0, tuple):
             settings = dataclasses.replace(settings, initial_covariance=np.diag(np.array(spec.P0)))

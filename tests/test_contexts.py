@@ -231,6 +231,20 @@ def test_a_scenario_of_another_structure_is_refused():
     assert len(STRUCTURE_FIELDS) == len(structure_key(SHORT))
 
 
+def test_every_filter_entry_the_context_does_not_set_is_in_the_structure_key():
+    """A built diagram's estimator keeps its filter settings; only theta_0 and P0 are set per
+    Context. Any other filter entry must be in the structure key, or a study's cached diagram
+    would run one setting's trials with another's filter (as filter.Q_goal_position once did)."""
+    from oip_drake.scenarios import FilterSpec
+
+    set_per_context = {"P0", "P0_goal_position"}
+    keyed = {name.removeprefix("filter.") for name in STRUCTURE_FIELDS if name.startswith("filter.")}
+    assert set(FilterSpec.KEYS) - set_per_context == keyed | {"relative_floor"}
+    assert "relative floor" in STRUCTURE_FIELDS  # relative_floor, resolved for the convention
+    walking = SHORT.with_overrides(filter={**SHORT.filter.to_dict(), "Q_goal_position": 1e-4})
+    assert structure_key(walking) != structure_key(SHORT)
+
+
 def test_status_codes_cover_the_status_before_the_first_observation():
     handles = build_intention_prediction_diagram(SHORT)
     context = handles.create_context()
@@ -276,3 +290,16 @@ def test_set_random_context_returns_every_parameter_to_the_built_scenarios():
     assert handles.noise.get_seed(handles.noise.GetMyContextFromRoot(context)) == 3
     agent_context = handles.agent.GetMyContextFromRoot(context)
     np.testing.assert_array_equal(handles.agent.get_goal_schedule(agent_context)[0][1][:3], (2, 10, 1))
+
+
+def test_a_studys_cached_diagram_carries_the_filter_of_its_own_setting():
+    """Two scenarios that differ only in a filter entry get two diagrams in a study's worker,
+    each estimator with its own settings (the walk of the goal once shared the plain one's)."""
+    from oip_drake.experiments.runner import trial_diagram
+
+    walking = SHORT.with_overrides(filter={**SHORT.filter.to_dict(), "Q_goal_position": 1e-4})
+    plain_handles, walking_handles = trial_diagram(SHORT), trial_diagram(walking)
+    assert plain_handles is not walking_handles and trial_diagram(SHORT) is plain_handles
+    assert plain_handles.estimator.estimator.filter_settings.process_covariance is None
+    walk = walking_handles.estimator.estimator.filter_settings.process_covariance
+    np.testing.assert_array_equal(walk, walking.filter_settings().process_covariance)

@@ -21,6 +21,7 @@ from oip_drake.experiments import (
     run_trial,
 )
 from oip_drake.models import get_model
+from oip_drake.start_boost import StartProcessBoost
 
 
 def _trial_files(out: Path) -> dict[str, Path]:
@@ -361,6 +362,13 @@ def test_switch_tracking_pairs_share_their_case_and_differ_only_in_the_start_sta
         TrialSpec("switch-tracking", "two-switches/normal-0.05/estimated", 3, 0, True)
     )
     assert other.noise.seed != experiment.scenario(spec["estimated"]).noise.seed
+    # The drift boost's variant differs from the estimated start state in one filter entry.
+    for noise in ("normal-0", "normal-0.05"):
+        plain = experiment.scenario(TrialSpec("switch-tracking", f"delta-20/{noise}/estimated", 2, 0, True))
+        setting = f"delta-20/{noise}/estimated-boost"
+        document = experiment.scenario(TrialSpec("switch-tracking", setting, 2, 0, True)).to_dict()
+        assert document["filter"].pop("start_process_boost") == StartProcessBoost().to_dict()
+        assert {**document, "name": ""} == {**plain.to_dict(), "name": ""}
 
 
 def test_noise_study_methods_share_their_trial_and_the_shifting_one_drifts_its_start_slowly():

@@ -12,7 +12,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from oip_drake.diagrams import structure_key
+from oip_drake.diagrams import simulate, structure_key
 from oip_drake.estimator import FilterSettings, ShiftingHorizonEstimator
 from oip_drake.models import get_model
 from oip_drake.scenarios import (
@@ -161,6 +161,27 @@ def test_diagonal_filter_settings():
     settings_ = noisy.filter_settings()
     assert np.count_nonzero(np.diag(settings_.initial_covariance)) == 3
     np.testing.assert_array_equal(settings_.process_covariance, 1e-9 * np.eye(24))
+    walking = base.with_overrides(filter={**base.filter.to_dict(), "Q_goal_position": 1e-4})
+    assert Scenario.from_dict(json.loads(walking.to_json())) == walking
+    model = get_model("quadrotor")
+    positions = [model.parameter_layout.goal_slice.start + i for i in model.goal_position_indices]
+    expected = np.zeros(24)
+    expected[positions] = 1e-4
+    np.testing.assert_array_equal(walking.filter_settings().process_covariance, np.diag(expected))
+    assert "Q_goal_position" not in base.to_dict()["filter"]  # None is not written
+
+
+def test_a_goal_walk_follows_the_goal_switches_of_r4():
+    """R4 (switches at 50 and 80) with filter.Q_goal_position = 1e-4: the goal keeps a variance
+    with which it follows each switch. Measured: the mean err13 over the 10 steps after the
+    first switch 41.8 against 109 without, and the final err13 1.6e-4 against 0.0106."""
+    base = reference_scenario("r4")
+    walking = simulate(base.with_overrides(filter={**base.filter.to_dict(), "Q_goal_position": 1e-4}))
+    plain = simulate(base)
+    after = {name: run.goal_error[50:60].mean() for name, run in (("walk", walking), ("plain", plain))}
+    assert after["walk"] < 0.6 * after["plain"]
+    assert walking.goal_error[-1] < 0.1 * plain.goal_error[-1]
+    assert "skipped" not in " ".join(walking.status)
 
 
 def test_point_mass_scenario():
@@ -282,6 +303,9 @@ BAD_INPUTS = [
     ("filter.relative_floor", 1.0, "filter.relative_floor: expected a number in [0, 1)"),
     ("filter.relative_floor", "3 %", "filter.relative_floor:"),
     ("filter.Q_start", -1e-9, "filter.Q_start:"),
+    ("filter.Q_goal_position", -1e-9, "filter.Q_goal_position:"),
+    ("filter.Q_goal_position", "1e-4", "filter.Q_goal_position:"),
+    ("filter.Q_goal_position", [1e-4] * 3, "filter.Q_goal_position:"),
     ("filter.Q_start", [1e-4] * 12, "filter.Q_start: expected a number or 13 numbers"),
     ("filter.start_hypothesis_steps", -1, "filter.start_hypothesis_steps: expected an integer >= 0"),
     ("filter.start_hypothesis_steps", 2.5, "filter.start_hypothesis_steps:"),
