@@ -133,8 +133,7 @@ STRUCTURE_FIELDS = (
     "model", "dt", "horizon", "memory", "noise.kind", "noise.sigma", "noise.first_step", "filter.R",
     "filter.Q", "filter.floor", "filter.R_start", "filter.Q_start", "filter.start_hypothesis_steps",
     "filter.start_process_boost", "filter.Q_goal_position", "relative floor", "residual_convention",
-    "measurement",
-    "number of goals", "start_state",
+    "measurement", "number of goals", "start_state",
 )  # fmt: skip
 
 

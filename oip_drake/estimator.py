@@ -593,13 +593,14 @@ class ShiftingHorizonEstimator:
         shifts = self.adaptive or (self.memory is not None and self.memory < self.horizon - 1)
         self._boost = boost if self.estimates_start_state and shifts else None
         self._boosted_start_process = self._smooth_start_process = None
-        if self._boost is not None and boost.smooth_scale is not None:
-            self._smooth_start_process = boost.smooth_scale * self.filter_settings.start_process_covariance
         if self._boost is not None:
+            drift = self.filter_settings.start_process_covariance
+            if boost.smooth_scale is not None:
+                self._smooth_start_process = boost.smooth_scale * drift
             self._boosted_start_process = boost.scale * on_measured_entries(
                 self.filter_settings.start_noise_covariance, self.measurement, model.state_size
             )
-            excess = self._boosted_start_process - self.filter_settings.start_process_covariance
+            excess = self._boosted_start_process - drift
             if np.linalg.eigvalsh(0.5 * (excess + excess.T)).min() < -1e-12 * np.abs(excess).max():
                 raise ValueError(
                     "start_process_boost.scale: the boosted drift (scale times the start noise, on the "

@@ -121,13 +121,18 @@ def boosted(boost: StartProcessBoost, state: BoostState, step: int) -> bool:
     return state.detection >= 0 and state.detection < step <= state.detection + boost.steps
 
 
+def _judged(boost: StartProcessBoost, changes: tuple[float, ...]) -> bool:
+    """Whether ``changes`` are enough to judge by (half of ``boost.history``, rounded up)."""
+    return len(changes) >= (boost.history + 1) // 2
+
+
 def smooth(boost: StartProcessBoost, state: BoostState) -> bool:
     """Whether the innovations in ``state`` are smooth by the settings ``boost`` (a model error,
     not noise; see the module), so that Q_xi takes ``boost.smooth_scale``: always False when it
     is None; True until half the history is there."""
     if boost.smooth_scale is None:
         return False
-    if len(state.changes) < (boost.history + 1) // 2:
+    if not _judged(boost, state.changes):
         return True
     return float(np.median(state.changes)) <= boost.smooth_ratio * float(np.median(state.sizes))
 
@@ -146,8 +151,7 @@ def observe_innovation(
         return replace(state, previous=innovation.copy(), sizes=sizes), False
     change = float(np.linalg.norm(innovation - state.previous))
     history = state.changes[-boost.history :]
-    needed = (boost.history + 1) // 2
-    detected = len(history) >= needed and change > boost.threshold * float(np.median(history))
+    detected = _judged(boost, history) and change > boost.threshold * float(np.median(history))
     changes = (*history, change)[-boost.history :]
     detection, detections = state.detection, state.detections
     if detected:
