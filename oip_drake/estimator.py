@@ -97,6 +97,50 @@ def resolved_relative_floor(relative_floor: float | None, residual_convention: s
     return DEFAULT_RELATIVE_FLOOR if residual_convention == "paper" else 0.0
 
 
+#: The goal's random walk of a shifting window with an estimated start state in the paper
+#: convention (FilterSettings.goal_random_walk None): 1e-4 per update is added to Q on the
+#: goal's position entries, so that the goal's variance never collapses and the goal, not the
+#: start state, takes the innovations of an agent that switched goals. Measured (100 trials,
+#: T_m = 10) against the constant goal:
+#: - after each switch of two-switches and switch-interval 20 / 30 at noise 0 the mean err13
+#:   over 10 steps fell to 0.55-0.75x the observed start state's (the constant goal: up to
+#:   1.51x), the final err13 by 22-52x; with normal noise 0.05 the after-switch means stayed,
+#:   the finals fell to 0.64-0.83x;
+#: - R2 at noise 0 ends at 4.3e-6 instead of 0.0032, R4 at 1.6e-4 instead of 0.0106;
+#: - 1e-3 was better after the switches (5 trials) but ended 2.1x worse at normal 0.2 (OCIL).
+#: The full horizon (OCIL) keeps a constant goal: with the walk, one of the 20 seeds of the R3
+#: stress run skipped 25 updates (none without it) and OCIL at normal 0.2 ended 1.16x worse (8
+#: trials). So do the observed start state (Algorithm 1 as printed) and the reference-code
+#: convention (Q as given).
+DEFAULT_GOAL_RANDOM_WALK = 1e-4
+
+
+def resolved_goal_random_walk(
+    goal_random_walk: float | None,
+    residual_convention: str,
+    start_state: str,
+    window_shifts: bool,
+    has_goal_positions: bool = True,
+) -> float:
+    """The goal's random walk in use: ``goal_random_walk``, or for None
+    :data:`DEFAULT_GOAL_RANDOM_WALK` where the window shifts (``window_shifts``: a memory shorter
+    than the run, or adaptive memory), the start state is estimated (``start_state``
+    "estimated" and ``residual_convention`` "paper") and the model has goal position entries
+    (``has_goal_positions``), else 0."""
+    if goal_random_walk is not None:
+        return float(goal_random_walk)
+    estimated = start_state == "estimated" and residual_convention == "paper"
+    return DEFAULT_GOAL_RANDOM_WALK if estimated and window_shifts and has_goal_positions else 0.0
+
+
+def window_shifts(memory, horizon: int) -> bool:
+    """Whether the window of ``memory`` (T_m, None for the full horizon, or adaptive memory:
+    ``"adaptive"`` or an :class:`AdaptiveMemory`) moves during a run of ``horizon`` steps."""
+    if memory == "adaptive" or isinstance(memory, AdaptiveMemory):
+        return True
+    return memory is not None and memory < horizon - 1
+
+
 #: Status strings reported by each update.
 STATUS_INITIAL = "initial"
 STATUS_UPDATED = "updated"
@@ -175,6 +219,13 @@ class FilterSettings:
             ``start_process_covariance``, and while the innovations are smooth (a model error,
             not noise) a smaller one, so that Q_xi can be small while the goal holds. None
             (the default): Q_xi is always ``start_process_covariance``.
+        goal_random_walk: a variance per update added to Q on the goal's position entries (a
+            random walk of the goal, with which the estimate follows a goal switch); 0: none.
+            None (the default): :data:`DEFAULT_GOAL_RANDOM_WALK` with a shifting window and an
+            estimated start state in the paper convention, else 0 (the full horizon, the
+            observed start state and the reference-code convention keep a constant goal);
+            resolved when the estimator is built (as the relative floor).
+            :meth:`from_scalars` with ``Q_goal_position`` sets Q there instead and this to 0.
     """
 
     initial_covariance: np.ndarray
@@ -188,6 +239,7 @@ class FilterSettings:
     relative_floor: float | None = None
     start_hypothesis_steps: int = 10
     start_process_boost: StartProcessBoost | None = None
+    goal_random_walk: float | None = None
 
     @classmethod
     def from_scalars(
@@ -204,8 +256,10 @@ class FilterSettings:
         Q_goal_position: float | None = None,
     ) -> FilterSettings:
         """P0 = P0 I with ``P0_goal_position`` on the goal's position entries, R = R I, Q = Q I
-        with ``Q_goal_position`` on the goal's position entries (None: Q there too; a random
-        walk of the goal, with which the estimate follows a goal switch).
+        with ``Q_goal_position`` on the goal's position entries (a random walk of the goal, with
+        which the estimate follows a goal switch; it replaces the default walk, see
+        ``goal_random_walk``). None (the default): Q there too, plus the default walk where it
+        applies.
 
         ``model`` gives the sizes and the goal's position entries; ``floor`` is the lower bound
         of the non-goal entries and ``relative_floor`` the fraction of their initial guesses
@@ -215,7 +269,7 @@ class FilterSettings:
         start noise, i.e. R, on the measured entries only; a scenario file's ``filter.Q_start``
         and :meth:`from_noise` act on the measured entries only). Measured on R2 and R4: Q_xi
         = 0 leaves the start state on the old plan after a switch (final err13 0.51 and 7.1 at
-        noise 0), Q_xi = R ends at 0.0032 and 0.011.
+        noise 0), Q_xi = R ends at 0.0032 and 0.011 (both without the goal's random walk).
         """
         check_model(model)
         P0 = positive_number(P0, "P0", allow_zero=True)
@@ -232,7 +286,7 @@ class FilterSettings:
             raise ValueError(f"measurement_size: expected an integer >= 1, got {measurement_size!r}")
         s = model.parameter_size
         n = model.state_size if measurement_size is None else int(measurement_size)
-        goal_positions = [model.parameter_layout.goal_slice.start + i for i in model.goal_position_indices]
+        goal_positions = model.goal_position_parameter_indices
         diagonal, process = np.full(s, P0), np.full(s, Q)
         if P0_goal_position is not None:
             diagonal[goal_positions] = P0_goal_position
@@ -245,6 +299,7 @@ class FilterSettings:
             floor=floor,
             start_process_covariance=None if Q_start is None else Q_start * np.eye(model.state_size),
             relative_floor=relative_floor,
+            goal_random_walk=None if Q_goal_position is None else 0.0,
         )
 
     @classmethod
@@ -270,14 +325,15 @@ class FilterSettings:
 
         ``sigma`` is one number or one per measured entry (``measurement`` as for the
         estimator). Defaults: P0 = 1e-4 on the dynamics parameters and weights (they are roughly
-        known), 10 on the goal's position entries (a goal within a few metres), Q = 0 (theta is
-        constant between switches), Q_xi = ``start_process_scale`` R on the measured entries (the
-        start state may drift by a measurement's noise per window shift, which lets the window
-        follow an agent that re-planned). For a goal that does not switch, 0.1 is better: on
-        the noise study's fixed-goal trials the shifting horizon's median final goal position
-        error was 0.51-0.67x the default's at every noisy level, with about as many trials
-        ending above 1 m^2 (a few more swung far off on the way); 0.01 moved the goal sooner but
-        let many more trials swing far off at strong noise.
+        known), 10 on the goal's position entries (a goal within a few metres), Q = 0 (plus the
+        goal's default random walk, see the class), Q_xi = ``start_process_scale`` R on the
+        measured entries (the start state may drift by a measurement's noise per window shift,
+        which lets the window follow an agent that re-planned). For a goal that does not switch,
+        0.1 is better: on the noise study's fixed-goal trials the shifting horizon's median final
+        goal position error was 0.51-0.67x the default's at every noisy level, with about as
+        many trials ending above 1 m^2 (a few more swung far off on the way); 0.01 moved the goal
+        sooner but let many more trials swing far off at strong noise. (Measured with a
+        constant goal, before the goal's random walk was the default.)
         """
         check_model(model)
         indices = measurement_indices(model, measurement)
@@ -567,11 +623,29 @@ class ShiftingHorizonEstimator:
             model_unmeasured_variance=model.unmeasured_start_variance(),
         )  # fmt: skip
         settings = replace(
-            settings, relative_floor=resolved_relative_floor(settings.relative_floor, residual_convention)
+            settings,
+            relative_floor=resolved_relative_floor(settings.relative_floor, residual_convention),
+            goal_random_walk=resolved_goal_random_walk(
+                settings.goal_random_walk,
+                residual_convention,
+                start_state,
+                window_shifts(memory, horizon),
+                bool(model.goal_position_indices),
+            ),
         )
-        #: The validated filter settings, their relative floor resolved for the convention (so
-        #: reusing them for an estimator of the other convention carries this value over).
+        if settings.goal_random_walk and not model.goal_position_indices:
+            raise ValueError(
+                f"goal_random_walk: model {model.name!r} has no goal position entries "
+                "(goal_position_indices) for a random walk; give 0 or None"
+            )
+        #: The validated filter settings, their relative floor and goal random walk resolved for
+        #: the convention and start state (so reusing them for another estimator carries these
+        #: values over).
         self.filter_settings = settings
+        #: Q in use: the settings' process covariance plus the goal's random walk (None: 0).
+        self.process_covariance = _with_goal_walk(
+            settings.process_covariance, settings.goal_random_walk, model.goal_position_parameter_indices, s
+        )
         self.solver = NewtonOCPSolver(model, self.dt, solver_options or ESTIMATOR_SOLVER_OPTIONS)
         other_guess = "hold" if self.solver.options.cold_state_guess == "line" else "line"
         #: The solver of the retry from the other cold state guess: the start state held over
@@ -590,8 +664,7 @@ class ShiftingHorizonEstimator:
         # The boost acts on the window shifts of an estimated start state only (none with the
         # full horizon, whose window never moves).
         boost = self.filter_settings.start_process_boost
-        shifts = self.adaptive or (self.memory is not None and self.memory < self.horizon - 1)
-        self._boost = boost if self.estimates_start_state and shifts else None
+        self._boost = boost if self.estimates_start_state and window_shifts(memory, self.horizon) else None
         self._boosted_start_process = self._smooth_start_process = None
         if self._boost is not None:
             drift = self.filter_settings.start_process_covariance
@@ -763,7 +836,7 @@ class ShiftingHorizonEstimator:
 
         timings = dict(ocp=0.0, pdp=0.0, filter=0.0, total=0.0)
 
-        process = self.filter_settings.process_covariance
+        process = self.process_covariance
         drift = {"added": False}  # whether a skipped step's Q is in new_state's covariance
 
         def drifted(covariance: np.ndarray) -> np.ndarray:
@@ -921,7 +994,7 @@ class ShiftingHorizonEstimator:
         # state at the window start); the prediction's derivative is [X_i, Phi_i].
         derivative = sensitivity.state[index]
         vector = theta
-        process = settings.process_covariance
+        process = self.process_covariance
         if estimated:
             derivative = np.concatenate([derivative, sensitivity.initial_state[index]], axis=1)
             vector = np.concatenate([theta, start_state])
@@ -1367,8 +1440,7 @@ class ShiftingHorizonEstimator:
         initial = state.initial_covariance
         if initial is None:
             initial = self.filter_settings.initial_covariance
-        layout = self.model.parameter_layout
-        positions = layout.goal_slice.start + np.asarray(self.model.goal_position_indices, dtype=int)
+        positions = np.asarray(self.model.goal_position_parameter_indices, dtype=int)
         if positions.size == 0:  # a model without goal positions inflates the whole goal block
             positions = np.asarray(entries)
         largest = float(np.max(np.diag(initial)[positions])) if positions.size else 0.0
@@ -1501,6 +1573,17 @@ def _psd_matrix(value, size: int, name: str, positive_definite: bool, rows: str 
     return matrix
 
 
+def _with_goal_walk(
+    process: np.ndarray | None, walk: float, goal_positions: Sequence[int], size: int
+) -> np.ndarray | None:
+    """``process`` (s x s, None: 0) with ``walk`` added on the goal's position entries."""
+    if walk == 0 or not goal_positions:
+        return process
+    total = np.zeros((size, size)) if process is None else process.copy()
+    total[goal_positions, goal_positions] += walk
+    return total
+
+
 def _validated_filter(
     settings: FilterSettings,
     s: int,
@@ -1553,6 +1636,9 @@ def _validated_filter(
         and hypothesis_steps >= 0
     ):
         raise ValueError(f"start_hypothesis_steps: expected an integer >= 0, got {hypothesis_steps!r}")
+    walk = settings.goal_random_walk
+    if walk is not None and not (is_real(walk) and np.isfinite(walk) and walk >= 0):
+        raise ValueError(f"goal_random_walk: expected None or a non-negative number, got {walk!r}")
     boost = settings.start_process_boost
     if boost is not None and not isinstance(boost, StartProcessBoost):
         raise ValueError(
@@ -1574,4 +1660,5 @@ def _validated_filter(
         relative_floor=None if relative_floor is None else float(relative_floor),
         start_hypothesis_steps=int(hypothesis_steps),
         start_process_boost=boost,
+        goal_random_walk=None if walk is None else float(walk),
     )

@@ -90,8 +90,7 @@ def _attitude(model: ControlModel, states: np.ndarray) -> np.ndarray | None:
 
 def _goal_position_covariance(model: ControlModel, covariance: np.ndarray) -> np.ndarray:
     """(T, p, p) blocks of the goal's position entries of P (T, s, s)."""
-    start = model.parameter_layout.goal_slice.start
-    indices = [start + i for i in model.goal_position_indices]
+    indices = model.goal_position_parameter_indices
     return covariance[:, indices][:, :, indices]
 
 

@@ -270,6 +270,13 @@ class ControlModel(abc.ABC):
         """The estimator's default initial goal guess."""
         return np.zeros(self.goal_size)
 
+    @property
+    def goal_position_parameter_indices(self) -> list[int]:
+        """The indices, within theta, of the goal's position entries (``goal_position_indices``
+        offset by the goal block's start)."""
+        start = self.parameter_layout.goal_slice.start
+        return [start + int(i) for i in self.goal_position_indices]
+
     def goal_from_position(self, position: Sequence[float]) -> np.ndarray:
         """The full goal vector for a goal given by its ``position`` entries only (the other
         entries from :meth:`default_theta`)."""

@@ -78,8 +78,10 @@ class ReplaySettings:
             measured in x, y, the goal estimate ends 0.0046 m from the goal with 0, 2.7 m with R.
         Q_goal_position: the goal's random-walk variance per estimator step (dt) on its position
             entries (Q on those entries of theta, 0 elsewhere), with which the estimate follows
-            a goal switch; 0 (the default) suits a recording with one goal (see docs/replay.md
-            for measured figures with and without it).
+            a goal switch; 0 (the default) suits a recording with one goal. (The estimator's own
+            default, 1e-4 with a moving window, is not used here: on simulated motion-capture
+            logs it did not help after a goal switch and cost on one-goal logs; see
+            docs/replay.md for measured figures.)
         initial_goal: the initial goal guess (position entries or the full goal), or None for the
             model's default.
         true_goal: the known goal (position entries or the full goal), or None.
@@ -222,8 +224,7 @@ class ReplayResults:
 
     def goal_position_covariance(self) -> np.ndarray:
         """(steps, p, p): the covariance of the goal's position entries."""
-        start = self.model.parameter_layout.goal_slice.start
-        rows = [start + i for i in self.model.goal_position_indices]
+        rows = self.model.goal_position_parameter_indices
         return self.covariance[:, rows][:, :, rows]
 
     def to_json_dict(self) -> dict:

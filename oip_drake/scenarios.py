@@ -315,8 +315,9 @@ class FilterSpec:
     entries of the goal's position (None: no replacement; it must be None when ``P0`` is a list,
     and in a file it defaults to null then). ``R`` is a scalar (R I) or the diagonal of R
     (n numbers, all > 0). ``Q`` is the scalar of Q = Q I and ``Q_goal_position`` replaces it on
-    the goal's position entries (a random walk of the goal per step; None, the default: Q
-    there too); ``floor`` the lower bound of the non-goal
+    the goal's position entries (a random walk of the goal per step; 0: a constant goal; None,
+    the default: Q there too plus the estimator's default walk,
+    ``FilterSettings.goal_random_walk``); ``floor`` the lower bound of the non-goal
     entries and ``relative_floor`` the fraction of their initial guesses below which they are not
     moved either (None, the default: the estimator's default for the residual convention).
     ``R_start`` is the start state's noise covariance (``start_noise_covariance``), like

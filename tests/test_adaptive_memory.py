@@ -1,6 +1,7 @@
 """Adaptive memory: the change detector, its calibration, the window rule and the estimator with it."""
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -334,8 +335,8 @@ def test_a_rejected_update_holds_the_covariance_with_the_matched_inflation(quadr
     block moves with the window), and at a detection P's goal block gets exactly the reported
     variance times P0's shape, its correlations removed. (The
     held estimate falls ever further behind, so the matched variance is large: a high bound
-    keeps it inside.)"""
-    settings = FilterSettings.from_scalars(quadrotor)
+    keeps it inside.) A constant goal (no random walk), so that a held P is exactly held."""
+    settings = replace(FilterSettings.from_scalars(quadrotor), goal_random_walk=0.0)
     memory = AdaptiveMemory(full_inflation_level=1e12, goal_variance=1e5)
     estimator = ShiftingHorizonEstimator(
         quadrotor, dt=0.15, horizon=120, memory=memory, initial_theta=default_guess(quadrotor),
@@ -468,10 +469,11 @@ def test_the_inflation_takes_the_shape_of_the_runs_own_p0(quadrotor, r3_states):
     """The Drake system's P0 is a Context parameter: its runs inflate in the shape of their own
     P0 (so trials of a study sharing one built diagram stay independent of which built it).
     A gate that rejects every update holds P, so that a detection adds exactly v times the
-    shape: P0's goal-position block scaled to a largest diagonal entry of 1."""
+    shape: P0's goal-position block scaled to a largest diagonal entry of 1 (a constant goal:
+    no random walk adds to P)."""
     from oip_drake.systems import IntentionEstimator
 
-    settings = FilterSettings.from_scalars(quadrotor)
+    settings = replace(FilterSettings.from_scalars(quadrotor), goal_random_walk=0.0)
     arguments = dict(
         dt=0.15, horizon=60, memory=AdaptiveMemory(update_in_new_window=False),
         initial_theta=default_guess(quadrotor), filter_settings=settings, innovation_gate=1e-9,

@@ -297,9 +297,10 @@ def test_a_studys_cached_diagram_carries_the_filter_of_its_own_setting():
     each estimator with its own settings (the walk of the goal once shared the plain one's)."""
     from oip_drake.experiments.runner import trial_diagram
 
-    walking = SHORT.with_overrides(filter={**SHORT.filter.to_dict(), "Q_goal_position": 1e-4})
+    walking = SHORT.with_overrides(filter={**SHORT.filter.to_dict(), "Q_goal_position": 1e-3})
     plain_handles, walking_handles = trial_diagram(SHORT), trial_diagram(walking)
     assert plain_handles is not walking_handles and trial_diagram(SHORT) is plain_handles
-    assert plain_handles.estimator.estimator.filter_settings.process_covariance is None
-    walk = walking_handles.estimator.estimator.filter_settings.process_covariance
+    default_walk = plain_handles.estimator.estimator.process_covariance  # the default, 1e-4
+    walk = walking_handles.estimator.estimator.process_covariance
     np.testing.assert_array_equal(walk, walking.filter_settings().process_covariance)
+    np.testing.assert_array_equal(walk, 10 * default_walk)

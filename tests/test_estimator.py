@@ -7,7 +7,12 @@ import pytest
 from conftest import R2_SCHEDULE, R3_SCHEDULE, default_guess, goal_errors
 
 from oip_drake.agent import simulate_agent
-from oip_drake.estimator import FilterSettings, ShiftingHorizonEstimator
+from oip_drake.estimator import (
+    DEFAULT_GOAL_RANDOM_WALK,
+    FilterSettings,
+    ShiftingHorizonEstimator,
+    window_shifts,
+)
 
 R2_REFERENCE = {10: 70.4, 19: 11.3, 20: 78.0, 49: 1.98, 59: 0.934, 60: 26.4, 79: 2.16, 99: 0.101}
 R4_REFERENCE = {49: 0.80, 79: 1.62, 100: 4.27, 119: 0.54}
@@ -97,6 +102,77 @@ def test_from_scalars_places_the_goal_walk_on_the_goals_position_entries(quadrot
         FilterSettings.from_scalars(quadrotor, Q_goal_position=-1)
     noisy = FilterSettings.from_noise(quadrotor, 0.05, Q_goal_position=1e-3).process_covariance
     np.testing.assert_array_equal(noisy, walk)
+
+
+def test_the_default_goal_walk_acts_where_the_window_shifts_and_the_start_state_is_estimated(
+    quadrotor, r2_states
+):
+    """goal_random_walk None adds DEFAULT_GOAL_RANDOM_WALK to Q on the goal's position entries
+    for a shifting window with an estimated start state, and nothing for the full horizon, the
+    observed start state or the reference-code convention; an explicit Q_goal_position (or
+    goal_random_walk) replaces it. The default run is bit-identical to the explicit walk."""
+    positions = quadrotor.goal_position_parameter_indices
+    default = FilterSettings.from_scalars(quadrotor)
+    assert default.goal_random_walk is None and default.process_covariance is None
+
+    def process(settings, memory=10, convention="paper", start_state="estimated", adaptive=False):
+        estimator = r2_estimator(
+            quadrotor, settings, memory="adaptive" if adaptive else memory,
+            residual_convention=convention, start_state=start_state,
+        )  # fmt: skip
+        return estimator.filter_settings.goal_random_walk, estimator.process_covariance
+
+    walk = np.zeros(quadrotor.parameter_size)
+    walk[positions] = DEFAULT_GOAL_RANDOM_WALK
+    for shifting in (dict(memory=10), dict(adaptive=True)):
+        resolved, matrix = process(default, **shifting)
+        assert resolved == DEFAULT_GOAL_RANDOM_WALK == 1e-4
+        np.testing.assert_array_equal(matrix, np.diag(walk))
+    for constant in (dict(memory=None), dict(memory=99), dict(start_state="observed"),
+                     dict(convention="reference-code")):  # fmt: skip
+        assert process(default, **constant) == (0.0, None), constant
+    # A Q elsewhere: the walk adds to it.
+    _, matrix = process(FilterSettings.from_scalars(quadrotor, Q=1e-6))
+    np.testing.assert_allclose(np.diag(matrix), 1e-6 + walk, rtol=1e-15)
+    # Explicit values replace the default, also with the full horizon.
+    explicit = FilterSettings.from_scalars(quadrotor, Q_goal_position=1e-4)
+    assert explicit.goal_random_walk == 0.0
+    np.testing.assert_array_equal(process(explicit, memory=None)[1], np.diag(walk))
+    assert process(FilterSettings.from_scalars(quadrotor, Q_goal_position=0.0)) == (0.0, None)
+    np.testing.assert_array_equal(
+        process(replace(default, goal_random_walk=1e-3), memory=None)[1], np.diag(10 * walk)
+    )
+    with pytest.raises(ValueError, match=r"goal_random_walk: expected None or a non-negative number, got -1"):
+        process(replace(default, goal_random_walk=-1))
+    for bad in (True, np.nan, np.inf, "1e-4"):
+        with pytest.raises(ValueError, match=r"goal_random_walk: expected None or a non-negative number"):
+            process(replace(default, goal_random_walk=bad))
+    assert window_shifts("adaptive", 100) and window_shifts(10, 100) and not window_shifts(None, 100)
+    # The runs: the default equals the explicit walk to the bit.
+    runs = [r2_estimator(quadrotor, settings) for settings in (default, explicit)]
+    for k in range(30):
+        first, second = (estimator.update(r2_states[k]) for estimator in runs)
+        np.testing.assert_array_equal(first.theta, second.theta)
+        np.testing.assert_array_equal(first.covariance, second.covariance)
+
+
+def test_a_model_without_goal_positions_has_no_goal_walk(point_mass):
+    """The default resolves to 0 for a model whose goal has no position entries (nothing to
+    walk), and an explicit walk is refused with the reason."""
+
+    class NoGoalPositions(type(point_mass)):
+        name = "no-goal-positions"
+        goal_position_indices = ()
+        position_state_indices = ()
+        velocity_state_indices = ()
+
+    model = NoGoalPositions()
+    settings = FilterSettings.from_scalars(model)
+    arguments = dict(dt=0.1, horizon=20, memory=5, initial_theta=model.default_theta())
+    estimator = ShiftingHorizonEstimator(model, filter_settings=settings, **arguments)
+    assert estimator.filter_settings.goal_random_walk == 0.0 and estimator.process_covariance is None
+    with pytest.raises(ValueError, match=r"model 'no-goal-positions' has no goal position entries"):
+        ShiftingHorizonEstimator(model, filter_settings=replace(settings, goal_random_walk=1e-3), **arguments)
 
 
 def r2_estimator(model, settings, memory=10, **options):

@@ -240,6 +240,9 @@ def test_a_worker_whose_source_changed_refuses_to_run_a_trial():
         # A record made with the absolute floor alone (before the relative floor, or with it off).
         ("estimator_settings", lambda record: record["estimator_settings"].update(relative_floor=0.0)),
         ("estimator_settings", lambda record: record["estimator_settings"].pop("relative_floor")),
+        # A record made with a constant goal (before the goal's random walk was the default).
+        ("estimator_settings", lambda record: record["estimator_settings"].update(goal_random_walk=0.0)),
+        ("estimator_settings", lambda record: record["estimator_settings"].pop("goal_random_walk")),
         # A record made before the retries from the other state guess and by continuation.
         ("estimator_settings", lambda record: record["estimator_settings"].pop("failed_solve_retries")),
         # A record made with another default of the start-state hypotheses, or by other code.
@@ -362,13 +365,19 @@ def test_switch_tracking_pairs_share_their_case_and_differ_only_in_the_start_sta
         TrialSpec("switch-tracking", "two-switches/normal-0.05/estimated", 3, 0, True)
     )
     assert other.noise.seed != experiment.scenario(spec["estimated"]).noise.seed
-    # The drift boost's variant differs from the estimated start state in one filter entry.
+    # The drift boost's and the constant goal's variants differ from the estimated start state in
+    # one filter entry each.
     for noise in ("normal-0", "normal-0.05"):
         plain = experiment.scenario(TrialSpec("switch-tracking", f"delta-20/{noise}/estimated", 2, 0, True))
-        setting = f"delta-20/{noise}/estimated-boost"
-        document = experiment.scenario(TrialSpec("switch-tracking", setting, 2, 0, True)).to_dict()
-        assert document["filter"].pop("start_process_boost") == StartProcessBoost().to_dict()
-        assert {**document, "name": ""} == {**plain.to_dict(), "name": ""}
+        assert plain.filter.Q_goal_position is None  # the default walk
+        for variant, entry, value in (
+            ("estimated-boost", "start_process_boost", StartProcessBoost().to_dict()),
+            ("estimated-no-walk", "Q_goal_position", 0.0),
+        ):
+            setting = f"delta-20/{noise}/{variant}"
+            document = experiment.scenario(TrialSpec("switch-tracking", setting, 2, 0, True)).to_dict()
+            assert document["filter"].pop(entry) == value
+            assert {**document, "name": ""} == {**plain.to_dict(), "name": ""}
 
 
 def test_noise_study_methods_share_their_trial_and_the_shifting_one_drifts_its_start_slowly():

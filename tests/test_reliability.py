@@ -1,10 +1,13 @@
 """Reliability: bad observations, the chi-square gate, partial measurements, stress and memory."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from conftest import R2_SCHEDULE, R3_SCHEDULE, default_guess, goal_errors
 
 from oip_drake.estimator import (
+    DEFAULT_GOAL_RANDOM_WALK,
     STATUS_SKIPPED_GATE,
     STATUS_SKIPPED_OBSERVATION,
     FilterSettings,
@@ -38,19 +41,31 @@ def all_finite(reports):
 def test_nan_and_inf_observations_are_skipped_and_the_run_recovers(quadrotor, r2_states):
     clean = feed(make(quadrotor), r2_states[:100])
     rng = np.random.default_rng(5)
-    # The last ten steps stay clean, so that the run has time to recover (with bad steps at 96
-    # and 98 the final err3 measured 2.006x the clean run's: those updates are simply missing).
+    # The last ten steps stay clean, so that the run has time to recover (with a constant goal
+    # and bad steps at 96 and 98 the final err3 measured 2.006x the clean run's: those updates
+    # are simply missing). Measured with the goal's random walk: err13 7.5e-6 against 4.3e-6,
+    # err3 5.9e-7 against 3.0e-7 (1.98x: the walk keeps the goal moving on the last steps).
     bad_steps = sorted(rng.choice(np.arange(1, 90), size=10, replace=False).tolist())
     observations = r2_states[:100].copy()
     for i, step in enumerate(bad_steps):
         entry = rng.integers(13)
         observations[step, entry] = (np.nan, np.inf, -np.inf)[i % 3]
-    reports = feed(make(quadrotor), observations)
+    estimator = make(quadrotor)
+    reports = feed(estimator, observations)
     skipped = [r.step for r in reports if r.status == STATUS_SKIPPED_OBSERVATION]
     assert skipped == bad_steps
-    for step in bad_steps:  # the estimate and covariance are held over a skipped step
+    # The estimate is held over a skipped step, the covariance takes only theta's random walk
+    # (the goal's, on its position entries).
+    s = quadrotor.parameter_size
+    walk = estimator.process_covariance
+    assert np.count_nonzero(walk) == 3 and np.allclose(
+        np.diag(walk)[quadrotor.goal_position_parameter_indices], DEFAULT_GOAL_RANDOM_WALK
+    )
+    for step in bad_steps:
         np.testing.assert_array_equal(reports[step].theta, reports[step - 1].theta)
-        np.testing.assert_array_equal(reports[step].covariance, reports[step - 1].covariance)
+        held = reports[step - 1].covariance.copy()
+        held[:s, :s] += walk
+        np.testing.assert_array_equal(reports[step].covariance, held)
     assert all_finite(reports)
     err13_clean, err3_clean = goal_errors(quadrotor, clean, R2_SCHEDULE)
     err13, err3 = goal_errors(quadrotor, reports, R2_SCHEDULE)
@@ -122,7 +137,7 @@ def test_gate_rejects_outliers_and_holds_the_estimate(quadrotor, r2_states):
     assert err3_gated[-1] <= 2 * err3_clean[-1], (err3_gated[-1], err3_clean[-1])
     ungated = feed(make(quadrotor, start_state="observed"), observations)
     _, err3_ungated = goal_errors(quadrotor, ungated, R2_SCHEDULE)
-    assert err3_ungated[-1] > 1.5 * err3_clean[-1]  # measured: 6.77 ungated, 3.79 clean, 3.43 gated
+    assert err3_ungated[-1] > 1.5 * err3_clean[-1]  # measured: 6.77 ungated, 3.79 clean, 3.29 gated
 
 
 def test_a_gate_that_never_triggers_changes_nothing(quadrotor, r2_states):
@@ -233,7 +248,7 @@ def spread_guess(model, seed, spread=0.25):
 def test_stress_random_guesses_never_produce_nan(quadrotor, r3_states, memory):
     """20 seeds of R3 / R4 with +-25 % non-goal guesses: no NaN anywhere (the reference code's
     OCIL diverged to NaN on one of five seeds) and, as docs/reliability.md reports, no skipped
-    update; the final err13 (measured medians 5.93 and 0.0113, err13 > 10 in 1 and 0 runs) is
+    update; the final err13 (measured medians 5.93 and 0.00053, err13 > 10 in 1 and 0 runs) is
     bounded with some room, and printed."""
     final_errors, skipped = [], []
     for seed in range(20):
@@ -253,7 +268,7 @@ def test_stress_random_guesses_never_produce_nan(quadrotor, r3_states, memory):
     if memory is None:
         assert np.median(final_errors) < 10.0 and (final_errors > 10).sum() <= 2
     else:
-        assert np.median(final_errors) < 0.05 and (final_errors > 10).sum() == 0
+        assert np.median(final_errors) < 0.005 and (final_errors > 10).sum() == 0
 
 
 # --- numerical failure --------------------------------------------------------------------------
@@ -278,12 +293,22 @@ def test_warm_start_cap_returns_the_best_iterate_unconverged(quadrotor):
 
 
 def test_estimated_start_state_is_not_moved_by_outliers(quadrotor, r2_states):
-    """An outlier is fused once, never used as a start state: the ungated run stays near the clean."""
-    clean = feed(make(quadrotor), r2_states[:60])
+    """An outlier is fused once, never used as a start state: with a constant goal the ungated
+    run stays near the clean one; with the goal's random walk (the default) the goal takes part
+    of the outliers' residuals, and the run still ends far closer than the observed start
+    state's, whose later windows start from an outlier."""
     observations = r2_states[:60].copy()
     observations[[25, 40], :3] += 1.0
-    ungated = feed(make(quadrotor), observations)
+    constant_goal = replace(FilterSettings.from_scalars(quadrotor), goal_random_walk=0.0)
+    clean = feed(make(quadrotor, settings=constant_goal), r2_states[:60])
+    ungated = feed(make(quadrotor, settings=constant_goal), observations)
     _, err3_clean = goal_errors(quadrotor, clean, R2_SCHEDULE)
     _, err3_ungated = goal_errors(quadrotor, ungated, R2_SCHEDULE)
-    # Measured: 17.2 with the outliers, 20.7 clean (observed start: 6.77 against 3.79).
+    # Measured with a constant goal: 17.2 with the outliers, 20.7 clean (observed start: 6.77
+    # against 3.79).
     assert err3_ungated[-1] <= 1.5 * err3_clean[-1], (err3_ungated[-1], err3_clean[-1])
+    # Measured with the walk: 0.24 with the outliers, 0.028 clean; observed start 6.77.
+    _, err3_walk = goal_errors(quadrotor, feed(make(quadrotor), observations), R2_SCHEDULE)
+    observed = feed(make(quadrotor, start_state="observed"), observations)
+    _, err3_observed = goal_errors(quadrotor, observed, R2_SCHEDULE)
+    assert err3_walk[-1] < 0.1 * err3_observed[-1], (err3_walk[-1], err3_observed[-1])

@@ -172,15 +172,19 @@ def test_diagonal_filter_settings():
 
 
 def test_a_goal_walk_follows_the_goal_switches_of_r4():
-    """R4 (switches at 50 and 80) with filter.Q_goal_position = 1e-4: the goal keeps a variance
-    with which it follows each switch. Measured: the mean err13 over the 10 steps after the
-    first switch 41.8 against 109 without, and the final err13 1.6e-4 against 0.0106."""
+    """R4 (switches at 50 and 80): the default goal random walk (1e-4 on the goal's position
+    entries, the same as filter.Q_goal_position = 1e-4) keeps a goal variance with which the
+    estimate follows each switch; filter.Q_goal_position = 0 holds the goal constant. Measured:
+    the mean err13 over the 10 steps after the first switch 41.8 against 109 with a constant
+    goal, and the final err13 1.6e-4 against 0.0106."""
     base = reference_scenario("r4")
-    walking = simulate(base.with_overrides(filter={**base.filter.to_dict(), "Q_goal_position": 1e-4}))
-    plain = simulate(base)
-    after = {name: run.goal_error[50:60].mean() for name, run in (("walk", walking), ("plain", plain))}
-    assert after["walk"] < 0.6 * after["plain"]
-    assert walking.goal_error[-1] < 0.1 * plain.goal_error[-1]
+    walking = simulate(base)
+    explicit = simulate(base.with_overrides(filter={**base.filter.to_dict(), "Q_goal_position": 1e-4}))
+    constant = simulate(base.with_overrides(filter={**base.filter.to_dict(), "Q_goal_position": 0.0}))
+    np.testing.assert_array_equal(walking.goal_estimate, explicit.goal_estimate)
+    after = {name: run.goal_error[50:60].mean() for name, run in (("walk", walking), ("constant", constant))}
+    assert after["walk"] < 0.6 * after["constant"]
+    assert walking.goal_error[-1] < 0.1 * constant.goal_error[-1]
     assert "skipped" not in " ".join(walking.status)
 
 

@@ -129,8 +129,15 @@ def test_a_scenario_files_boost_round_trips_and_bad_entries_are_named():
         FilterSpec.from_dict({"start_process_boost": "yes"})
 
 
-R2 = reference_scenario("r2")
-R4 = reference_scenario("r4")  # the two-switches schedule: switches at 50 and 80, T = 120
+def _constant_goal(name):
+    """Reference scenario ``name`` without the goal's random walk: the boost was built and
+    measured for a constant goal, where only the start state can follow a switch."""
+    scenario = reference_scenario(name)
+    return scenario.with_overrides(filter=dataclasses.replace(scenario.filter, Q_goal_position=0.0))
+
+
+R2 = _constant_goal("r2")
+R4 = _constant_goal("r4")  # the two-switches schedule: switches at 50 and 80, T = 120
 
 
 #: The boost alone, with a fixed small drift in between (no reduction while smooth).
@@ -241,7 +248,7 @@ def test_the_drift_is_reduced_on_exact_data_and_not_under_noise():
     estimator's does."""
     fractions = {}
     for name in ("r2", "r2-noisy"):
-        scenario = _with_boost(reference_scenario(name), StartProcessBoost())
+        scenario = _with_boost(_constant_goal(name), StartProcessBoost())
         run = simulate(scenario)
         estimator = _core_estimator(scenario)
         drifts = [estimator.update(observation).start_drift for observation in run.observation]
@@ -250,7 +257,7 @@ def test_the_drift_is_reduced_on_exact_data_and_not_under_noise():
         fractions[name] = np.mean([drift == "reduced" for drift in unboosted])
         if name == "r2-noisy":
             assert run.boost_detections and max(run.boost_detections) < 20
-            plain = simulate(reference_scenario(name))
+            plain = simulate(_constant_goal(name))
             assert run.goal_error[-1] < 1.2 * plain.goal_error[-1]
     assert fractions == {"r2": 1.0, "r2-noisy": 0.0}
 
@@ -281,3 +288,17 @@ def test_a_gated_innovation_is_seen_by_the_detector():
     reports = [estimator.update(observation) for observation in observations[:80]]
     assert reports[77].status == STATUS_SKIPPED_GATE and reports[77].boost_detection
     assert reports[78].status == STATUS_SKIPPED_GATE and reports[78].start_boosted  # a held shift, boosted
+
+
+def test_with_the_goal_walk_the_boost_still_detects_r4s_switches_at_once():
+    """The default estimator (the goal's random walk) with the boost: the detector fires at the
+    first update that sees each new plan, every update is made, and the goal ends where the walk
+    alone ends it (measured: final err13 1.56e-4 against 1.60e-4; the mean err13 over the 10 steps
+    after the switches 46.8 / 50.1 against 41.8 / 47.2)."""
+    walking = reference_scenario("r4")
+    boosted_run = simulate(_with_boost(walking, StartProcessBoost()))
+    alone = simulate(walking)
+    assert boosted_run.boost_detections[0] == 51 and 81 in boosted_run.boost_detections
+    assert set(boosted_run.status[1:]) == {"updated"}
+    assert boosted_run.goal_error[-1] < 1.2 * alone.goal_error[-1]
+    assert np.mean(boosted_run.goal_error[50:60]) < 1.2 * np.mean(alone.goal_error[50:60])

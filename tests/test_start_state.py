@@ -137,7 +137,9 @@ def test_a_start_state_known_to_the_sensor_noise_of_zero_follows_the_observed_st
     so the estimated start state reduces to the observed one (an independent check of the joint
     filter: the two code paths differ in everything but the OCP)."""
 
-    settings = FilterSettings.from_scalars(quadrotor)
+    settings = replace(
+        FilterSettings.from_scalars(quadrotor), goal_random_walk=0.0
+    )  # as the observed start's
     trusted = replace(settings, start_noise_covariance=1e-9 * settings.measurement_covariance)
     observed = goal_errors(quadrotor, run(quadrotor, r2_states, 100, "observed", settings), R2_SCHEDULE)[0]
     default = goal_errors(quadrotor, run(quadrotor, r2_states, 100, "estimated", settings), R2_SCHEDULE)[0]
@@ -263,7 +265,7 @@ def _batch_posterior_check(memory, skipped, gate=False, process=0.0):
     settings = FilterSettings(
         initial_covariance=P0, measurement_covariance=R, start_process_covariance=np.zeros((n, n)),
         reanchor_inflation=None, relative_floor=0.0, start_hypothesis_steps=0,
-        process_covariance=Q if process else None,
+        process_covariance=Q if process else None, goal_random_walk=0.0,
     )  # fmt: skip
     estimator = ShiftingHorizonEstimator(
         model, dt=dt, horizon=T, memory=memory, initial_theta=guess, filter_settings=settings,

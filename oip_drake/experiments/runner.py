@@ -85,17 +85,19 @@ def code_fingerprint() -> str:
 def estimator_settings(scenario: Scenario) -> dict:
     """What a trial's results depend on besides its scenario dict: adaptive memory's full
     settings (a scenario says only "adaptive" for the defaults, which may change), the
-    estimator's solver options, the retries of a failed solve, the relative floor in use (a
-    scenario may leave it to the default), the start-state settings a scenario may leave to
-    their defaults (the start-state hypotheses' steps, margin and variance threshold, the
-    re-anchoring inflation, the unmeasured entries' prior) and the code's
-    :func:`code_fingerprint`. Stored in each record and compared on resume."""
+    estimator's solver options, the retries of a failed solve, the relative floor and the
+    goal's random walk in use (a scenario may leave them to their defaults), the start-state
+    settings a scenario may leave to their defaults (the start-state hypotheses' steps, margin
+    and variance threshold, the re-anchoring inflation, the unmeasured entries' prior) and the
+    code's :func:`code_fingerprint`. Stored in each record and compared on resume."""
     from oip_drake.estimator import (
         ESTIMATOR_SOLVER_OPTIONS,
         FAILED_SOLVE_RETRIES,
         HYPOTHESIS_LOG_LIKELIHOOD_MARGIN,
+        resolved_goal_random_walk,
         resolved_relative_floor,
         resolved_unmeasured_variance,
+        window_shifts,
     )
 
     memory = scenario.memory
@@ -107,6 +109,10 @@ def estimator_settings(scenario: Scenario) -> dict:
         "solver_options": asdict(ESTIMATOR_SOLVER_OPTIONS),
         "failed_solve_retries": FAILED_SOLVE_RETRIES,
         "relative_floor": relative_floor,
+        "goal_random_walk": resolved_goal_random_walk(
+            settings.goal_random_walk, scenario.residual_convention, scenario.start_state,
+            window_shifts(memory, scenario.horizon), bool(model.goal_position_indices),
+        ),
         "start_state": {
             "hypothesis_steps": settings.start_hypothesis_steps,
             "hypothesis_margin": HYPOTHESIS_LOG_LIKELIHOOD_MARGIN,

@@ -2,10 +2,11 @@
 
 The estimated start state (the default) against the observed one, on the two-switches schedule and
 on switch-interval cases with Delta = 20 and 30, at noise 0 and with normal noise 0.05 on every
-observed entry; the shifting horizon (T_m = 10) throughout. Two variants of the estimated start
-state run beside them: at noise 0 ``estimated-tight`` (R_start = R / 1000), and at both levels
-``estimated-boost`` (the start-state drift boost at its defaults: Q_xi raised after a change of
-course, lowered while the innovations are smooth). The runs of a trial
+observed entry; the shifting horizon (T_m = 10) throughout. Variants of the estimated start
+state run beside them: at both levels ``estimated-no-walk`` (without the goal's random walk, the
+default before it), ``estimated-boost`` (the start-state drift boost at its defaults: Q_xi raised
+after a change of course, lowered while the innovations are smooth), and at noise 0
+``estimated-tight`` (R_start = R / 1000). The runs of a trial
 index share their case: goals, initial guess and noise. The figure of merit is the mean err13
 over the 10 steps after each switch.
 """
@@ -36,11 +37,16 @@ TIGHT_START_FACTOR = 1e-3
 #: (``filter.start_process_boost``: Q_xi = 10 R for 20 steps after a change of course, R / 50
 #: while the innovations are smooth).
 BOOSTED_START = "estimated-boost"
+#: At every noise level also the estimated start state without the goal's random walk
+#: (``filter.Q_goal_position`` 0: a constant goal, the default before the walk).
+NO_WALK_START = "estimated-no-walk"
+#: The variants of the estimated start state, in the summary's order.
+VARIANTS = (NO_WALK_START, TIGHT_START, BOOSTED_START)
 
 
 def _start_methods(noise: str) -> tuple[str, ...]:
     tight = (TIGHT_START,) if noise == "normal-0" else ()
-    return (*START_METHODS, *tight, BOOSTED_START)
+    return (*START_METHODS, NO_WALK_START, *tight, BOOSTED_START)
 
 
 #: Steps after each switch over which err13 is averaged.
@@ -53,9 +59,9 @@ class SwitchTrackingExperiment(Experiment):
     name = "switch-tracking"
     description = (
         "estimated vs observed start state after goal switches: two-switches and switch-interval "
-        "(Delta = 20, 30), shifting horizon T_m = 10, noise 0 and normal 0.05 on all entries; at noise 0 "
-        "also the estimated start state with R_start = R / 1000; at both the estimated start state with "
-        "the drift boost"
+        "(Delta = 20, 30), shifting horizon T_m = 10, noise 0 and normal 0.05 on all entries; at both "
+        "also the estimated start state without the goal's random walk and with the drift boost; at noise 0 "
+        "with R_start = R / 1000"
     )
     trajectory_trials = 0
 
@@ -91,6 +97,9 @@ class SwitchTrackingExperiment(Experiment):
             overrides["filter"] = noise_filter("normal", sigma)
         if start == TIGHT_START:
             overrides["filter"] = {**base.filter.to_dict(), "R_start": TIGHT_START_FACTOR * base.filter.R}
+        if start == NO_WALK_START:
+            filter_spec = overrides.get("filter", base.filter.to_dict())
+            overrides["filter"] = {**filter_spec, "Q_goal_position": 0.0}
         if start == BOOSTED_START:
             filter_spec = overrides.get("filter", base.filter.to_dict())
             overrides["filter"] = {**filter_spec, "start_process_boost": True}
@@ -138,7 +147,7 @@ class SwitchTrackingExperiment(Experiment):
                 }
                 entry["ratio"] = ratios["estimated"]
                 entry["better_than_observed_fraction"] = wins["estimated"]
-                for method in (TIGHT_START, BOOSTED_START):
+                for method in VARIANTS:
                     if method in ratios:
                         entry[f"ratio_{method}"] = ratios[method]
                 summary.numbers[f"{case}/{noise}"] = entry
@@ -173,6 +182,8 @@ class SwitchTrackingExperiment(Experiment):
             "Shifting horizon T_m = 10; the cases of two-switches and switch-interval (+-25 % non-goal "
             "guesses). Noise 0: the switching-run filter (R 1e-7); noise 0.05: R = 0.0025 (the true "
             "variance), P0 1e-4 and 10 on the goal position. Every start state sees the same noise. "
+            "The estimated start state has the goal's random walk (Q 1e-4 per step on the goal's position "
+            f"entries, the default); {NO_WALK_START}: without it (filter.Q_goal_position 0). "
             f"{TIGHT_START} (noise 0 only): the estimated start state with R_start = R / 1000. "
             f"{BOOSTED_START}: the estimated start state with the start-state drift boost "
             "(filter.start_process_boost at its defaults: Q_xi = 10 R_start for 20 steps after the "
