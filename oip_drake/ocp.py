@@ -591,9 +591,14 @@ class NewtonOCPSolver:
 
         ``policy`` is the unregularised solution of ``problem`` when already computed.
         """
-        options = self.options
         gaps = iterate.gaps
-        feasible = not gaps.size or float(np.max(np.abs(gaps))) <= options.feasibility_tolerance
+        # The model of the cost change counts the gaps whenever there are any: the forward pass
+        # closes even gaps below the feasibility tolerance, and near the solution their cost
+        # change (~ costate x gap) dwarfs the feasible model's decrease. Ignoring them, the
+        # line search accepted only 0.001 steps (R2-schedule warm solves stalled for 40
+        # iterations at gaps of 7e-10, a step's cost +3.8e-9 against a predicted -1.7e-16) or
+        # none at all.
+        feasible = not gaps.size or not np.any(gaps)
         h_x = problem.final_linear[:, 0]
         n = gaps.shape[1]
         while True:

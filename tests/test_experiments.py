@@ -240,8 +240,8 @@ def test_a_worker_whose_source_changed_refuses_to_run_a_trial():
         # A record made with the absolute floor alone (before the relative floor, or with it off).
         ("estimator_settings", lambda record: record["estimator_settings"].update(relative_floor=0.0)),
         ("estimator_settings", lambda record: record["estimator_settings"].pop("relative_floor")),
-        # A record made with a constant goal (before the goal's random walk was the default).
-        ("estimator_settings", lambda record: record["estimator_settings"].update(goal_random_walk=0.0)),
+        # A record made with another goal random walk, or before the walk was recorded.
+        ("estimator_settings", lambda record: record["estimator_settings"].update(goal_random_walk=1e-3)),
         ("estimator_settings", lambda record: record["estimator_settings"].pop("goal_random_walk")),
         # A record made before the retries from the other state guess and by continuation.
         ("estimator_settings", lambda record: record["estimator_settings"].pop("failed_solve_retries")),

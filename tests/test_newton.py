@@ -281,3 +281,18 @@ def test_the_regularisation_rule_step_by_step():
     no_rule = NewtonOptions(short_step=0.0)
     assert next_regularisation(0.001, 1e-2, no_rule) == pytest.approx(1e-3)
     assert next_regularisation(0.001, 1.0, NewtonOptions(short_step_max_regularisation=100.0)) == 10.0
+
+
+@pytest.mark.parametrize("name", ["r2", "r4"])
+def test_warm_solves_close_gaps_below_the_tolerance_instead_of_stalling(name):
+    """R2 and R4 (the goal's random walk): every warm solve converges in at most 2 iterations.
+    Before the line search's model counted gaps below the feasibility tolerance, the warm solves
+    at R2's k = 57-59 and R4's k = 81 started with gaps of 8e-10, every step's cost rose by
+    ~3e-8 against a predicted -2e-11, so each was rejected and the update was retried cold
+    (4 iterations; on the timing study's trials the line search took 0.001 steps for 40
+    iterations instead)."""
+    from oip_drake.scenarios import reference_scenario
+
+    run = simulate(reference_scenario(name))
+    assert max(run.solver_iterations[1:]) <= 2, run.solver_iterations
+    assert set(run.status[1:]) == {"updated"}

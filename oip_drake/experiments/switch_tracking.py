@@ -134,8 +134,9 @@ class SwitchTrackingExperiment(Experiment):
                         "skipped_fraction": skipped / max(attempted, 1),
                     }
                     center, low, high = band(errors)
-                    series.append({"label": f"{start} start state", "steps": np.arange(errors.shape[1]),
-                                   "center": center, "low": low, "high": high})  # fmt: skip
+                    if start != TIGHT_START:  # in the table only: four series keep the figure readable
+                        series.append({"label": f"{start} start state", "steps": np.arange(errors.shape[1]),
+                                       "center": center, "low": low, "high": high})  # fmt: skip
                 ratios = {
                     m: [e / o for e, o in zip(after[m], after["observed"], strict=True)]
                     for m in methods
