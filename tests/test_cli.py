@@ -130,7 +130,7 @@ def test_the_demo_writes_the_noisy_and_the_exact_run(tmp_path, capsys):
         assert all(status in ("initial", "updated") for status in results["status"])
     noisy = json.loads((tmp_path / "noisy" / "results.json").read_text())
     assert noisy["scenario"]["noise"]["sigma"] == 0.05
-    # Measured: final err13 0.0061 (noisy) and 0.0032 (exact).
+    # Measured: final err13 0.0036 (noisy) and 4.3e-6 (exact).
     assert noisy["goal_error"][-1] < 0.05
     assert "with noisy observations in" in capsys.readouterr().err
 
