@@ -117,20 +117,22 @@ DEFAULT_GOAL_RANDOM_WALK = 1e-4
 
 def resolved_goal_random_walk(
     goal_random_walk: float | None,
+    model: ControlModel,
+    memory,
+    horizon: int,
     residual_convention: str,
     start_state: str,
-    window_shifts: bool,
-    has_goal_positions: bool = True,
 ) -> float:
     """The goal's random walk in use: ``goal_random_walk``, or for None
-    :data:`DEFAULT_GOAL_RANDOM_WALK` where the window shifts (``window_shifts``: a memory shorter
-    than the run, or adaptive memory), the start state is estimated (``start_state``
-    "estimated" and ``residual_convention`` "paper") and the model has goal position entries
-    (``has_goal_positions``), else 0."""
+    :data:`DEFAULT_GOAL_RANDOM_WALK` where the window of ``memory`` moves in a run of
+    ``horizon`` steps (:func:`window_shifts`), the start state is estimated (``start_state``
+    "estimated" and ``residual_convention`` "paper") and ``model`` has goal position entries,
+    else 0."""
     if goal_random_walk is not None:
         return float(goal_random_walk)
     estimated = start_state == "estimated" and residual_convention == "paper"
-    return DEFAULT_GOAL_RANDOM_WALK if estimated and window_shifts and has_goal_positions else 0.0
+    walks = estimated and window_shifts(memory, horizon) and bool(model.goal_position_indices)
+    return DEFAULT_GOAL_RANDOM_WALK if walks else 0.0
 
 
 def window_shifts(memory, horizon: int) -> bool:
@@ -626,11 +628,7 @@ class ShiftingHorizonEstimator:
             settings,
             relative_floor=resolved_relative_floor(settings.relative_floor, residual_convention),
             goal_random_walk=resolved_goal_random_walk(
-                settings.goal_random_walk,
-                residual_convention,
-                start_state,
-                window_shifts(memory, horizon),
-                bool(model.goal_position_indices),
+                settings.goal_random_walk, model, memory, horizon, residual_convention, start_state
             ),
         )
         if settings.goal_random_walk and not model.goal_position_indices:

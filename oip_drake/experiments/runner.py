@@ -97,7 +97,6 @@ def estimator_settings(scenario: Scenario) -> dict:
         resolved_goal_random_walk,
         resolved_relative_floor,
         resolved_unmeasured_variance,
-        window_shifts,
     )
 
     memory = scenario.memory
@@ -110,8 +109,8 @@ def estimator_settings(scenario: Scenario) -> dict:
         "failed_solve_retries": FAILED_SOLVE_RETRIES,
         "relative_floor": relative_floor,
         "goal_random_walk": resolved_goal_random_walk(
-            settings.goal_random_walk, scenario.residual_convention, scenario.start_state,
-            window_shifts(memory, scenario.horizon), bool(model.goal_position_indices),
+            settings.goal_random_walk, model, memory, scenario.horizon, scenario.residual_convention,
+            scenario.start_state,
         ),
         "start_state": {
             "hypothesis_steps": settings.start_hypothesis_steps,

@@ -42,6 +42,8 @@ BOOSTED_START = "estimated-boost"
 NO_WALK_START = "estimated-no-walk"
 #: The variants of the estimated start state, in the summary's order.
 VARIANTS = (NO_WALK_START, TIGHT_START, BOOSTED_START)
+#: The filter entries that the variants other than ``estimated-tight`` change.
+VARIANT_FILTERS = {NO_WALK_START: {"Q_goal_position": 0.0}, BOOSTED_START: {"start_process_boost": True}}
 
 
 def _start_methods(noise: str) -> tuple[str, ...]:
@@ -97,12 +99,8 @@ class SwitchTrackingExperiment(Experiment):
             overrides["filter"] = noise_filter("normal", sigma)
         if start == TIGHT_START:
             overrides["filter"] = {**base.filter.to_dict(), "R_start": TIGHT_START_FACTOR * base.filter.R}
-        if start == NO_WALK_START:
-            filter_spec = overrides.get("filter", base.filter.to_dict())
-            overrides["filter"] = {**filter_spec, "Q_goal_position": 0.0}
-        if start == BOOSTED_START:
-            filter_spec = overrides.get("filter", base.filter.to_dict())
-            overrides["filter"] = {**filter_spec, "start_process_boost": True}
+        if start in VARIANT_FILTERS:
+            overrides["filter"] = {**overrides.get("filter", base.filter.to_dict()), **VARIANT_FILTERS[start]}
         return base.with_overrides(**overrides)
 
     def summarize(self, records: dict[str, list[dict]], out_dir: Path, quick: bool) -> Summary:
