@@ -340,6 +340,7 @@ def run(arguments: argparse.Namespace) -> int:
     if arguments.memory_soak > 0:
         _soak_report(arguments.memory_soak)
     if output is not None:
+        output.parent.mkdir(parents=True, exist_ok=True)
         with open(output, "w") as out:
             json.dump(figures, out, indent=2)
         print(f"\n{output}")  # the path written, as the other commands print theirs

@@ -59,8 +59,20 @@ def _add_run_outputs(parser: argparse.ArgumentParser, run: str, memory_default: 
     )  # fmt: skip
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse's parser, whose "expected one argument" also says how to pass a value that starts
+    with '-' (``--true-goal=-1,4``): argparse takes ``-1,4`` for an option and reports the value
+    as missing."""
+
+    def error(self, message: str):
+        if message.endswith("expected one argument"):
+            option = message.removeprefix("argument ").split(":")[0].split("/")[-1]
+            message += f" (for a value that starts with '-', write {option}=VALUE)"
+        super().error(message)
+
+
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="oip-drake",
         description="Online intention prediction of optimal-control agents with Drake: estimate an "
         "agent's goal from observations of its state. Run 'oip-drake COMMAND -h' for a command's options.",
@@ -130,13 +142,23 @@ def _simulate(
     scenario = load_scenario(scenario_name)
     if overrides:
         scenario = scenario.with_overrides(**overrides)
+    if overrides.get("start_state") == "estimated" and scenario.residual_convention == "reference-code":
+        raise ValueError(
+            "--start-state estimated: the reference-code convention starts every OCP at the observed "
+            "state; give --residual-convention paper to estimate it"
+        )
+    start_state = "observed" if scenario.residual_convention == "reference-code" else scenario.start_state
+    if seed is not None and scenario.noise.sigma == 0:
+        print(f"note: --seed {seed} changes nothing: scenario {scenario.name!r} has no observation noise",
+              file=sys.stderr)  # fmt: skip
     out_dir = writable_folder(Path(out) if out else Path("out") / scenario.name, "--out")
     if meshcat_html:
         writable_file(meshcat_html, "--meshcat-html")
     memory = memory_json(scenario.memory)
     print(f"simulating {scenario.name!r}: T = {scenario.horizon}, "
           f"memory = {'none (full horizon)' if memory is None else memory}, "
-          f"convention = {scenario.residual_convention}", file=sys.stderr)  # fmt: skip
+          f"convention = {scenario.residual_convention}, start state = {start_state}",
+          file=sys.stderr)  # fmt: skip
     kept = _snapshot_steps(scenario)
     every = tuple(range(scenario.horizon)) if meshcat_html else kept
     results = simulate(scenario, seed=seed, snapshot_steps=every)

@@ -1544,7 +1544,17 @@ def _is_finite(array: np.ndarray) -> bool:
 
 
 def _is_psd(matrix: np.ndarray) -> bool:
-    """Symmetric positive semi-definite up to round-off."""
+    """Symmetric positive semi-definite up to round-off.
+
+    A Cholesky factorisation that succeeds settles it (a third of the eigenvalues' cost: this
+    check runs twice per update); only a matrix it refuses, e.g. a singular PSD one, needs the
+    smallest eigenvalue.
+    """
+    try:
+        np.linalg.cholesky(matrix)
+        return True
+    except np.linalg.LinAlgError:
+        pass
     scale = max(1.0, float(np.abs(matrix).max()))
     return bool(np.linalg.eigvalsh(matrix).min() >= -1e-12 * scale)
 

@@ -1,5 +1,7 @@
 """Output paths checked before a command runs, so that a bad path costs no run time and names
-the option it came from."""
+the option it came from. A check leaves nothing behind: the folders it had to create are
+removed again, so a run that fails later (a bad input file) leaves no empty output folder;
+the writers create them."""
 
 from __future__ import annotations
 
@@ -7,13 +9,33 @@ import tempfile
 from pathlib import Path
 
 
+def _missing_folders(folder: Path) -> list[Path]:
+    """The folders from ``folder`` up that do not exist yet, deepest first."""
+    missing = []
+    for candidate in (folder, *folder.parents):
+        if candidate.exists() or candidate.is_symlink():
+            break
+        missing.append(candidate)
+    return missing
+
+
+def _remove(folders: list[Path]) -> None:
+    """Removes ``folders`` (deepest first) where they are still empty."""
+    for folder in folders:
+        try:
+            folder.rmdir()
+        except OSError:
+            return
+
+
 def writable_file(path: str | Path, option: str) -> Path:
-    """``path`` as a file this process can write, its folder created if missing; OSError naming
-    ``option`` otherwise. Checked by opening the file for appending (a file made by the check is
-    removed again); a symbolic link is kept."""
+    """``path`` as a file this process can write; OSError naming ``option`` otherwise. Checked
+    by opening the file for appending in its folder (created for the check if missing); a file
+    or folder made by the check is removed again, and a symbolic link is kept."""
     output = Path(path)
     if output.is_dir():
         raise IsADirectoryError(f"{option}: {path} is a folder, expected a file name")
+    created = _missing_folders(output.parent)
     try:
         output.parent.mkdir(parents=True, exist_ok=True)
         target = output.resolve()  # through a symbolic link, which is kept
@@ -24,19 +46,25 @@ def writable_file(path: str | Path, option: str) -> Path:
             target.unlink()
     except OSError as error:
         raise OSError(f"{option}: cannot write {path}: {error.strerror or error}") from error
+    finally:
+        _remove(created)
     return output
 
 
 def writable_folder(path: str | Path, option: str) -> Path:
-    """``path`` as a folder this process can write files into, created if missing; OSError
-    naming ``option`` otherwise (checked with a temporary file, removed again)."""
+    """``path`` as a folder this process can write files into; OSError naming ``option``
+    otherwise. Checked with a temporary file in it (the folder created for the check if
+    missing); the file and the folders made by the check are removed again."""
     folder = Path(path)
     if folder.exists() and not folder.is_dir():
         raise NotADirectoryError(f"{option}: {path} is a file, expected a folder")
+    created = _missing_folders(folder)
     try:
         folder.mkdir(parents=True, exist_ok=True)
         with tempfile.NamedTemporaryFile(dir=folder):
             pass
     except OSError as error:
         raise OSError(f"{option}: cannot write into {path}: {error.strerror or error}") from error
+    finally:
+        _remove(created)
     return folder

@@ -3,8 +3,10 @@
 Besides the keys of ``results.json`` the plots read ``true_state``, ``observation``,
 ``switch_steps``, ``dt``, ``position_state_indices``, ``goal_position_indices`` and, optionally,
 ``predicted_trajectories`` ({str(step): [[n numbers]...]}). Any value may be ``None`` where the
-run produced a non-finite number; such values are drawn as gaps. Only the Agg backend is used, so
-the module works headless, and every figure is closed after saving.
+run produced a non-finite number; such values are drawn as gaps. Figures are made without pyplot
+(``matplotlib.figure.Figure``, saved by the Agg renderer), so the module works headless, keeps
+no figure alive after saving, and never changes the backend of the user's session (a
+notebook's ``plt.show()`` keeps working after the package drew its figures).
 
 Every figure is saved at >= 100 dpi with no text smaller than 8 pt, every axis states its unit,
 and every line style drawn has a legend entry.
@@ -18,11 +20,9 @@ from pathlib import Path
 from typing import Any
 
 import matplotlib
-
-matplotlib.use("Agg")
-
-import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.axes import Axes
+from matplotlib.figure import Figure
 
 DPI = 120
 #: The smallest text (legends, annotations), in points at the saved size.
@@ -88,21 +88,17 @@ def _xy(indices: Sequence[int] | None) -> tuple[int, int]:
 
 
 @contextmanager
-def _png_figure(path: str | Path, size: tuple[float, float]) -> Iterator[tuple[plt.Figure, plt.Axes]]:
-    """Yields (fig, ax); then adds the legend, saves a PNG at ``path`` and closes the figure.
-
-    The figure is closed on error too, so no figure outlives the call.
-    """
-    fig, ax = plt.subplots(figsize=size, layout="constrained")
-    try:
-        yield fig, ax
-        if ax.get_legend_handles_labels()[0]:
-            ax.legend(loc="best", fontsize=SMALL_FONT)
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(path, dpi=DPI, format="png")
-    finally:
-        plt.close(fig)
+def _png_figure(path: str | Path, size: tuple[float, float]) -> Iterator[tuple[Figure, Axes]]:
+    """Yields (fig, ax); then adds the legend and saves a PNG at ``path``. The figure is not
+    registered with pyplot, so nothing outlives the call, on error too."""
+    fig = Figure(figsize=size, layout="constrained")
+    ax = fig.subplots()
+    yield fig, ax
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(loc="best", fontsize=SMALL_FONT)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=DPI, format="png")
 
 
 def _position_unit(results: Mapping[str, Any]) -> str:
@@ -233,7 +229,7 @@ def plot_top_view(results: Mapping[str, Any], path: str | Path) -> Path:
             _plot_xy(ax, observation, ".", sx, sy, color="0.45", markersize=3, label="observations")
 
         predictions = results.get("predicted_trajectories") or {}
-        colours = plt.get_cmap("tab10")
+        colours = matplotlib.colormaps["tab10"]
         for i, key in enumerate(sorted(predictions, key=lambda k: int(float(k)))):
             predicted = _float_array(predictions[key], 2)
             if predicted.size:
@@ -364,34 +360,30 @@ def plot_replay_predictions(results: Mapping[str, Any], path: str | Path) -> Pat
     sx, sy, gx, gy, recorded, state, estimate, covariance = _replay_common(results)
     predictions = results.get("predicted_trajectories") or {}
     keys = sorted(predictions, key=lambda key: int(float(key)))[:3]
-    fig, axes = plt.subplots(
-        1, max(len(keys), 1), figsize=PREDICTIONS_SIZE, layout="constrained", squeeze=False
-    )
-    try:
-        for ax, key in zip(axes[0], keys, strict=False):
-            k = int(float(key))
-            if recorded.size:
-                _plot_xy(ax, recorded, "-", color="0.8", linewidth=1.0, label="recorded path")
-            if state.size:
-                _plot_xy(ax, state[: k + 1], "-", sx, sy, color="k", linewidth=1.5, label="seen so far")
-            predicted = _float_array(predictions[key], 2)
-            if predicted.size:
-                style = dict(color="tab:green", linewidth=1.2, label="predicted trajectory")
-                _plot_xy(ax, predicted, "--", sx, sy, **style)
-            if estimate.size and k < estimate.shape[0]:
-                _draw_goal_estimate(ax, estimate[k, gx], estimate[k, gy], "goal estimate")
-                points = _ellipse_points(estimate[k, [gx, gy]], covariance[k]) if covariance.size else None
-                if points is not None:
-                    _plot_xy(ax, points, "-", color="tab:red", linewidth=0.9, label="2-sigma")
-            _draw_goals(ax, results, sx, sy)
-            dt = _dt(results)
-            _top_view_axes(ax, f"k = {k}" + ("" if dt is None else f" (t = {k * dt:.1f} s)"), results)
-        axes[0][0].legend(loc="best", fontsize=SMALL_FONT)
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(path, dpi=DPI, format="png")
-    finally:
-        plt.close(fig)
+    fig = Figure(figsize=PREDICTIONS_SIZE, layout="constrained")
+    axes = fig.subplots(1, max(len(keys), 1), squeeze=False)
+    for ax, key in zip(axes[0], keys, strict=False):
+        k = int(float(key))
+        if recorded.size:
+            _plot_xy(ax, recorded, "-", color="0.8", linewidth=1.0, label="recorded path")
+        if state.size:
+            _plot_xy(ax, state[: k + 1], "-", sx, sy, color="k", linewidth=1.5, label="seen so far")
+        predicted = _float_array(predictions[key], 2)
+        if predicted.size:
+            style = dict(color="tab:green", linewidth=1.2, label="predicted trajectory")
+            _plot_xy(ax, predicted, "--", sx, sy, **style)
+        if estimate.size and k < estimate.shape[0]:
+            _draw_goal_estimate(ax, estimate[k, gx], estimate[k, gy], "goal estimate")
+            points = _ellipse_points(estimate[k, [gx, gy]], covariance[k]) if covariance.size else None
+            if points is not None:
+                _plot_xy(ax, points, "-", color="tab:red", linewidth=0.9, label="2-sigma")
+        _draw_goals(ax, results, sx, sy)
+        dt = _dt(results)
+        _top_view_axes(ax, f"k = {k}" + ("" if dt is None else f" (t = {k * dt:.1f} s)"), results)
+    axes[0][0].legend(loc="best", fontsize=SMALL_FONT)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=DPI, format="png")
     return Path(path)
 
 
@@ -446,27 +438,19 @@ STUDY_DPI = 100
 @contextmanager
 def _png_panels(
     path: str | Path, count: int, ncols: int, panel_size: tuple[float, float]
-) -> Iterator[tuple[plt.Figure, list[plt.Axes]]]:
-    """Yields (fig, axes) for ``count`` panels in ``ncols`` columns; saves a small PNG and closes."""
+) -> Iterator[tuple[Figure, list[Axes]]]:
+    """Yields (fig, axes) for ``count`` panels in ``ncols`` columns; saves a small PNG."""
     ncols = max(1, min(ncols, count))
     nrows = -(-count // ncols)
-    fig, grid = plt.subplots(
-        nrows,
-        ncols,
-        figsize=(panel_size[0] * ncols, panel_size[1] * nrows),
-        layout="constrained",
-        squeeze=False,
-    )
+    fig = Figure(figsize=(panel_size[0] * ncols, panel_size[1] * nrows), layout="constrained")
+    grid = fig.subplots(nrows, ncols, squeeze=False)
     axes = list(grid.ravel())
-    try:
-        for ax in axes[count:]:
-            ax.set_visible(False)
-        yield fig, axes[:count]
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(path, dpi=STUDY_DPI, format="png")
-    finally:
-        plt.close(fig)
+    for ax in axes[count:]:
+        ax.set_visible(False)
+    yield fig, axes[:count]
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=STUDY_DPI, format="png")
 
 
 def plot_band_panels(
@@ -493,7 +477,7 @@ def plot_band_panels(
         ``path``. A label has the same colour in every panel, also where another panel has
         more series.
     """
-    colours = plt.get_cmap("tab10")
+    colours = matplotlib.colormaps["tab10"]
     labels = list(dict.fromkeys(series["label"] for panel in panels for series in panel["series"]))
     with _png_panels(path, len(panels), ncols, (5.0, 3.2)) as (fig, axes):
         for ax, panel in zip(axes, panels, strict=True):
@@ -621,7 +605,7 @@ def plot_timing(
     Returns:
         ``path`` as a Path.
     """
-    colours = plt.get_cmap("tab10")
+    colours = matplotlib.colormaps["tab10"]
     with _png_panels(path, 3 if split else 2, 3 if split else 2, (4.6, 3.4)) as (_, axes):
         finite = [np.asarray(v, dtype=float) for v in samples.values() if len(v)]
         low = max(min((v[v > 0].min() for v in finite if np.any(v > 0)), default=1e-3), 1e-5)

@@ -128,24 +128,29 @@ def backward_pass(problem: LQProblem, regularisation: float = 0.0) -> LQPolicy |
         hessian = hessian + regularisation * np.eye(m + n)
         final_hessian = final_hessian + regularisation * np.eye(n)
     stage_terms = np.concatenate([hessian, problem.linear], axis=2)
-    dynamics_transposed = np.transpose(problem.dynamics, (0, 2, 1))
+    dynamics_transposed = np.ascontiguousarray(np.transpose(problem.dynamics, (0, 2, 1)))
+    # Every product of the loop writes into preallocated arrays (out=): on a stage's small
+    # matrices numpy's call overhead, not the arithmetic, is most of the time.
+    action_values = np.empty((horizon, m + n, m + n + c))  # [Q_zz | Q_z] of each stage
     solutions = np.empty((horizon, m, n + c))
     values = np.empty((horizon + 1, n, n + c))
-    control_hessian = np.empty((horizon, m, m))
-    control_gradient = np.empty((horizon, m, c))
-    value = np.concatenate([final_hessian, problem.final_linear], axis=1)
-    values[horizon] = value
+    values[horizon, :, :n] = final_hessian
+    values[horizon, :, n:] = problem.final_linear
+    propagated = np.empty((n, m + n + c))
+    reduction = np.empty((n, n + c))
+    dot = np.dot
     with np.errstate(all="ignore"):
         for k in range(horizon - 1, -1, -1):
-            Q = stage_terms[k] + dynamics_transposed[k].dot(value.dot(augmented_dynamics[k]))
-            solution = _solve(Q[:m, :m], Q[:m, m:])
-            value = Q[m:, m:] - Q[m:, :m].dot(solution)
-            values[k] = value
-            solutions[k] = solution
-            control_hessian[k] = Q[:m, :m]
-            control_gradient[k] = Q[:m, m + n :]
+            Q = action_values[k]
+            dot(values[k + 1], augmented_dynamics[k], out=propagated)
+            dot(dynamics_transposed[k], propagated, out=Q)
+            np.add(stage_terms[k], Q, out=Q)
+            _solve(Q[:m, :m], Q[:m, m:], out=solutions[k])
+            dot(Q[m:, :m], solutions[k], out=reduction)
+            np.subtract(Q[m:, m:], reduction, out=values[k])
         if not np.isfinite(solutions).all():
             return None
+    control_hessian = np.ascontiguousarray(action_values[:, :m, :m])
     try:
         np.linalg.cholesky(control_hessian)
     except np.linalg.LinAlgError:
@@ -154,7 +159,7 @@ def backward_pass(problem: LQProblem, regularisation: float = 0.0) -> LQPolicy |
         gains=-solutions[:, :, :n],
         feedforward=-solutions[:, :, n:],
         control_hessian=control_hessian,
-        control_gradient=control_gradient,
+        control_gradient=np.ascontiguousarray(action_values[:, :m, m + n :]),
         values=values,
     )
 

@@ -333,10 +333,12 @@ def _straight_walk(path, samples: int):
     return write_recording(path, times, positions, np.zeros((samples, 3)))
 
 
-def test_replay_options_are_checked_before_the_run(tmp_path, capsys):
+def test_replay_options_are_checked_before_the_run(tmp_path, capsys, monkeypatch):
     """A horizon too large for memory (it had exhausted the machine's memory) and magnitudes a
-    scenario file refuses are one error line naming the option, before anything runs."""
+    scenario file refuses are one error line naming the option, before anything runs; a
+    refused replay leaves no output folder (its default one under out/ included)."""
     csv = _straight_walk(tmp_path / "walk.csv", 20)
+    monkeypatch.chdir(tmp_path)
     cases = [
         (["--horizon", str(10**9)], "--horizon: 1000000000 steps would need about"),
         (["--initial-goal", "1e300,1"], "--initial-goal: expected magnitudes <= 1e+06"),
@@ -352,6 +354,11 @@ def test_replay_options_are_checked_before_the_run(tmp_path, capsys):
         assert main(argv) == 2, options
         error = capsys.readouterr().err.strip().splitlines()
         assert error[-1].startswith(f"oip-drake replay: error: {message}"), error
+    assert not (tmp_path / "out").exists()
+    missing = ["replay", str(tmp_path / "missing.csv"), "--model", "ground-robot", "--out", "new/folder"]
+    assert main(missing) == 2
+    assert "missing.csv" in capsys.readouterr().err
+    assert not (tmp_path / "new").exists()
 
 
 def test_replay_checks_the_horizon_it_takes_from_the_data_against_memory(tmp_path, monkeypatch):

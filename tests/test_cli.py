@@ -25,6 +25,7 @@ def test_simulate_r2_writes_results_and_figures(tmp_path, capsys):
     for name in ("goal_error.png", "top_view.png"):
         assert (tmp_path / name).stat().st_size > 10_000
     assert matplotlib.get_backend().lower() == "agg"
+    assert "convention = reference-code, start state = observed" in capsys.readouterr().err
 
 
 def test_bad_scenario_field_exits_nonzero_with_one_line(tmp_path, capsys):
@@ -147,7 +148,28 @@ def test_simulate_start_state_option_overrides_the_scenario(tmp_path, capsys):
     assert results["scenario"]["start_state"] == "observed"
     assert not (tmp_path / "goal_error.png").exists() and (tmp_path / "notes.txt").exists()
     skipped = sum(status.startswith("skipped") for status in results["status"])
-    assert f"; {skipped} of 99 updates skipped" in capsys.readouterr().err
+    error = capsys.readouterr().err
+    assert f"; {skipped} of 99 updates skipped" in error
+    assert "convention = paper, start state = observed" in error
+
+
+def test_an_estimated_start_state_under_the_reference_code_convention_is_refused(tmp_path, capsys):
+    """That convention always starts at the observed state: asking for the estimated one is an
+    error, before anything runs, instead of a run that silently does something else."""
+    argv = ["simulate", "r2", "--start-state", "estimated", "--residual-convention", "reference-code"]
+    assert main([*argv, "--out", str(tmp_path / "out")]) == 2
+    error = capsys.readouterr().err.strip()
+    assert error.startswith("oip-drake simulate: error: --start-state estimated: the reference-code")
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_seed_for_a_scenario_without_noise_is_noted(tmp_path, capsys):
+    path = tmp_path / "short.json"
+    path.write_text(json.dumps({"name": "short", "horizon": 6, "memory": 3,
+                                "goal_schedule": [{"step": 0, "goal": [2, 10, 1]}]}))  # fmt: skip
+    assert main(["simulate", str(path), "--seed", "5", "--no-plots", "--out", str(tmp_path / "out")]) == 0
+    note = "note: --seed 5 changes nothing: scenario 'short' has no observation noise"
+    assert note in capsys.readouterr().err
 
 
 def _stat_fields(pid: int) -> list[str] | None:
@@ -279,7 +301,7 @@ def test_bench_json_reports_the_update_figures_and_how_busy_the_machine_was(tmp_
 
 def test_bench_checks_its_json_destination_before_it_runs(tmp_path, monkeypatch, capsys):
     """A --json path that cannot be written fails at once (exit status 2), not after the
-    minutes the bench takes; a missing folder is created."""
+    minutes the bench takes; a missing folder is no error (the check creates none)."""
     from oip_drake import bench, cli
 
     def never(*args, **kwargs):
@@ -299,7 +321,7 @@ def test_bench_checks_its_json_destination_before_it_runs(tmp_path, monkeypatch,
     assert writable_file(str(link), "--json") == link and link.is_symlink() and not target.exists()
     nested = tmp_path / "new" / "folder" / "bench.json"
     assert writable_file(str(nested), "--json") == nested
-    assert nested.parent.is_dir() and not nested.exists()
+    assert not nested.exists() and not (tmp_path / "new").exists()  # the check leaves nothing
 
 
 def test_bench_says_when_other_processes_took_its_cpu():
@@ -335,3 +357,14 @@ def test_a_scenario_whose_agent_has_no_plan_fails_with_the_agents_error(tmp_path
     error = capsys.readouterr().err.strip().splitlines()[-1]
     assert error.startswith("oip-drake simulate: error: the agent's plan at step 0 (30 steps of 0.1 s")
     assert "unbounded below over this horizon" in error and not (tmp_path / "out" / "results.json").exists()
+
+
+def test_a_negative_value_without_equals_sign_gets_a_hint(capsys):
+    with pytest.raises(SystemExit) as exited:
+        main(["replay", "walk.csv", "--model", "ground-robot", "--true-goal", "-1,4"])
+    assert exited.value.code == 2
+    error = capsys.readouterr().err.strip().splitlines()[-1]
+    assert error.endswith(
+        "argument --true-goal: expected one argument (for a value that starts with '-', write "
+        "--true-goal=VALUE)"
+    ), error

@@ -439,3 +439,21 @@ def test_ocil_with_spread_guesses_keeps_solving_with_the_relative_floor(quadroto
     skipped, thetas = run_ocil(None)
     lower = 0.03 * np.abs(guess[non_goal])
     assert skipped == 0 and (thetas >= lower).all() and (thetas == lower).any()
+
+
+def test_the_covariance_check_accepts_singular_psd_matrices_and_refuses_indefinite_ones():
+    """_is_psd's Cholesky shortcut settles positive definite matrices; a singular PSD matrix (which
+    Cholesky refuses) and an indefinite one are decided by the smallest eigenvalue."""
+    from oip_drake.estimator import _is_psd
+
+    rng = np.random.default_rng(0)
+    factor = rng.normal(size=(6, 6))
+    assert _is_psd(factor @ factor.T + np.eye(6))
+    singular = np.diag([2.0, 1.0, 0.0])
+    with pytest.raises(np.linalg.LinAlgError):
+        np.linalg.cholesky(singular)
+    assert _is_psd(singular)
+    assert _is_psd(np.zeros((3, 3)))
+    indefinite = np.diag([1.0, 1.0, -1e-6])
+    assert not _is_psd(indefinite)
+    assert _is_psd(np.diag([1.0, 1.0, -1e-14]))

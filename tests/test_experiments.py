@@ -93,9 +93,14 @@ def test_resume_after_an_interruption_computes_only_the_missing_trials(tmp_path,
     contents = {name: path.read_text() for name, path in finished.items()}
     deterministic = {name: _deterministic(path) for name, path in finished.items()}
 
-    with pytest.raises(ValueError, match="--resume"):
+    same = "the 'three-switches' study with --seed 0 \\(a scaled-down test run\\)"
+    with pytest.raises(ValueError, match=f"already holds {same}; pass --resume to continue it"):
         run_study("three-switches", 2, out, quick=True, progress=False)
-    with pytest.raises(ValueError, match="different study"):
+    # Another study in the folder: no advice to resume it, and the identities in words.
+    with pytest.raises(ValueError, match=f"already holds {same}; choose another folder"):
+        run_study("three-switches", 2, out, base_seed=1, quick=True, progress=False)
+    other = "the 'three-switches' study with --seed 1"
+    with pytest.raises(ValueError, match=f"--resume: .* holds {same}, not {other}"):
         run_study("three-switches", 2, out, resume=True, base_seed=1, quick=True, progress=False)
 
     executor = CountingExecutor()
@@ -202,7 +207,8 @@ def test_resume_without_a_study_file_refuses_another_studys_trials(tmp_path):
     (out / "study.json").unlink()
     (out / "trials" / "stray.json").write_text("{}")  # a readable file of no study
     before = {name: path.read_text() for name, path in _trial_files(out).items()}
-    with pytest.raises(ValueError, match=r"different study.*three-switches"):
+    stored = "the 'three-switches' study with --seed 0 .*, not the 'two-switches'"
+    with pytest.raises(ValueError, match=f"holds {stored}"):
         run_study(
             "two-switches", 1, out, executor=CountingExecutor(), resume=True, quick=True, progress=False
         )

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import os
 
 import matplotlib
 import matplotlib.figure
@@ -95,6 +96,31 @@ def test_save_figures(results, tmp_path):
     _check_png(paths[0], plotting.GOAL_ERROR_SIZE)
     _check_png(paths[1], plotting.TOP_VIEW_SIZE)
     assert len(plt.get_fignums()) == 0
+
+
+def test_drawing_keeps_the_users_matplotlib_backend(results, tmp_path):
+    """The package draws without pyplot: a session on another backend (a notebook's) keeps it,
+    and its own figures stay untouched. Run in a fresh interpreter, which has not yet chosen
+    a backend (the tests' conftest picks Agg)."""
+    import json
+    import subprocess
+    import sys
+
+    data = tmp_path / "results.json"
+    data.write_text(json.dumps(results))
+    script = (
+        "import json, sys, matplotlib; matplotlib.use('svg'); import matplotlib.pyplot as plt; "
+        "plt.figure(); from oip_drake import plotting; "
+        "plotting.save_figures(json.loads(open(sys.argv[1]).read()), sys.argv[2]); "
+        "print(matplotlib.get_backend(), plt.get_fignums())"
+    )
+    env = {key: value for key, value in os.environ.items() if key != "MPLBACKEND"}
+    done = subprocess.run(
+        [sys.executable, "-c", script, str(data), str(tmp_path / "out")],
+        capture_output=True, text=True, env=env, check=True,
+    )  # fmt: skip
+    assert done.stdout.split() == ["svg", "[1]"], done.stderr
+    assert (tmp_path / "out" / "goal_error.png").stat().st_size > 10_000
 
 
 def test_minimal_results_without_optional_keys(results, tmp_path):

@@ -329,6 +329,20 @@ def _load_trial(path: Path, spec: TrialSpec, experiment: Experiment) -> tuple[di
     return record, None
 
 
+def _study_words(identity: dict) -> str:
+    """A study's identity (experiment, base seed, quick) in words, as the command line sets it."""
+    words = f"the {identity.get('experiment')!r} study with --seed {identity.get('base_seed')}"
+    return words + (" (a scaled-down test run)" if identity.get("quick") else "")
+
+
+def _readable_study(out: Path, study_path: Path) -> dict | None:
+    """:func:`_stored_study`, or None where the records do not tell one study (for a message)."""
+    try:
+        return _stored_study(out, study_path)
+    except ValueError:
+        return None
+
+
 def _stored_study(out: Path, study_path: Path) -> dict | None:
     """What study ``out`` holds: its ``study.json``, or where that is missing or unreadable, the
     identity (experiment, base seed, quick) its trial records share; None when neither tells.
@@ -441,17 +455,21 @@ def run_study(
     meta = {"experiment": name, "base_seed": int(base_seed), "quick": bool(quick)}
     previous_seconds = 0.0
     if study_path.exists() or (out / "trials").exists():
+        stored = _stored_study(out, study_path) if resume else _readable_study(out, study_path)
+        same = stored is None or all(stored.get(key) == value for key, value in meta.items())
         if not resume:
-            raise ValueError(
-                f"--out: {out} already holds a study; pass --resume to continue it or choose another folder"
-            )
-        stored = _stored_study(out, study_path)
+            if same:
+                raise ValueError(
+                    f"--out: {out} already holds {_study_words(stored or meta)}; pass --resume to "
+                    "continue it or choose another folder"
+                )
+            raise ValueError(f"--out: {out} already holds {_study_words(stored)}; choose another folder")
         if stored is None:
             stored = dict(meta)
-        if any(stored.get(key) != value for key, value in meta.items()):
+        if not same:
             raise ValueError(
-                f"--resume: {out} holds a different study ({stored.get('experiment')!r}, seed "
-                f"{stored.get('base_seed')}, quick {stored.get('quick')}); cannot resume it as {meta}"
+                f"--resume: {out} holds {_study_words(stored)}, not {_study_words(meta)}; choose "
+                "another folder"
             )
         previous_seconds = float(stored.get("wall_seconds", 0.0))
         beyond = _trials_beyond(out, experiment.settings(quick), trials)
