@@ -510,7 +510,6 @@ def main(argv: list[str] | None = None) -> int:
             from oip_drake import bench
 
             return bench.run(arguments)
-        os.environ.setdefault("MPLBACKEND", "Agg")
         if arguments.command == "simulate":
             from oip_drake.validation import check_seed
 

@@ -1548,8 +1548,10 @@ def _is_psd(matrix: np.ndarray) -> bool:
 
     A Cholesky factorisation that succeeds settles it (a third of the eigenvalues' cost: this
     check runs twice per update); only a matrix it refuses, e.g. a singular PSD one, needs the
-    smallest eigenvalue.
+    smallest eigenvalue. A non-finite matrix is not one (Cholesky would pass NaN through).
     """
+    if not np.all(np.isfinite(matrix)):
+        return False
     try:
         np.linalg.cholesky(matrix)
         return True

@@ -10,22 +10,21 @@ from pathlib import Path
 
 
 def _missing_folders(folder: Path) -> list[Path]:
-    """The folders from ``folder`` up that do not exist yet, deepest first."""
-    missing = []
-    for candidate in (folder, *folder.parents):
-        if candidate.exists() or candidate.is_symlink():
-            break
-        missing.append(candidate)
-    return missing
+    """The folders on the way to ``folder`` that do not exist yet, deepest first, each as the
+    path that reaches it (``a/../b`` reaches ``b`` through ``a``, which may be missing too)."""
+    parts = folder.parts
+    prefixes = [Path(*parts[: i + 1]) for i in range(len(parts))]
+    missing = [path for path in prefixes if path.name != ".." and not (path.exists() or path.is_symlink())]
+    return missing[::-1]
 
 
 def _remove(folders: list[Path]) -> None:
-    """Removes ``folders`` (deepest first) where they are still empty."""
+    """Removes ``folders`` (deepest first) where they are empty: the ones a check created."""
     for folder in folders:
         try:
             folder.rmdir()
         except OSError:
-            return
+            continue
 
 
 def writable_file(path: str | Path, option: str) -> Path:

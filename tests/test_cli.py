@@ -18,13 +18,14 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_simulate_r2_writes_results_and_figures(tmp_path, capsys):
+    backend = matplotlib.get_backend()
     assert main(["simulate", "r2", "--out", str(tmp_path), "--residual-convention", "reference-code"]) == 0
     data = json.loads((tmp_path / "results.json").read_text())
     assert len(data["goal_error"]) == 100 and data["scenario"]["residual_convention"] == "reference-code"
     assert abs(data["goal_error"][99] - 0.101) / 0.101 < 0.01
     for name in ("goal_error.png", "top_view.png"):
         assert (tmp_path / name).stat().st_size > 10_000
-    assert matplotlib.get_backend().lower() == "agg"
+    assert matplotlib.get_backend() == backend  # the command drew without touching it
     assert "convention = reference-code, start state = observed" in capsys.readouterr().err
 
 
@@ -321,6 +322,9 @@ def test_bench_checks_its_json_destination_before_it_runs(tmp_path, monkeypatch,
     assert writable_file(str(link), "--json") == link and link.is_symlink() and not target.exists()
     nested = tmp_path / "new" / "folder" / "bench.json"
     assert writable_file(str(nested), "--json") == nested
+    climbing = tmp_path / "up" / ".." / "down" / "bench.json"
+    assert writable_file(str(climbing), "--json") == climbing
+    assert not (tmp_path / "up").exists() and not (tmp_path / "down").exists()
     assert not nested.exists() and not (tmp_path / "new").exists()  # the check leaves nothing
 
 

@@ -457,3 +457,4 @@ def test_the_covariance_check_accepts_singular_psd_matrices_and_refuses_indefini
     indefinite = np.diag([1.0, 1.0, -1e-6])
     assert not _is_psd(indefinite)
     assert _is_psd(np.diag([1.0, 1.0, -1e-14]))
+    assert not _is_psd(np.diag([1.0, np.nan, 1.0])) and not _is_psd(np.diag([1.0, np.inf]))

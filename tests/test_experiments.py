@@ -224,6 +224,9 @@ def test_resume_without_a_study_file_refuses_another_studys_trials(tmp_path):
         run_study(
             "three-switches", 1, out, executor=CountingExecutor(), resume=True, quick=True, progress=False
         )
+    # Without --resume such a folder gets no advice to resume it (a resume would fail as above).
+    with pytest.raises(ValueError, match="already holds trial files; choose another folder"):
+        run_study("three-switches", 1, out, executor=CountingExecutor(), quick=True, progress=False)
 
 
 def test_a_worker_whose_source_changed_refuses_to_run_a_trial():

@@ -263,7 +263,6 @@ def process_pool(workers: int) -> cf.ProcessPoolExecutor:
     """
     for variable in _THREAD_VARIABLES:
         os.environ[variable] = "1"
-    os.environ.setdefault("MPLBACKEND", "Agg")
     return cf.ProcessPoolExecutor(
         max_workers=workers, mp_context=multiprocessing.get_context("spawn"), initializer=_exit_with_parent
     )
@@ -336,11 +335,16 @@ def _study_words(identity: dict) -> str:
 
 
 def _readable_study(out: Path, study_path: Path) -> dict | None:
-    """:func:`_stored_study`, or None where the records do not tell one study (for a message)."""
+    """The identity of the one study ``out`` holds (:func:`_stored_study`), for a message; None
+    where that is not known: no study file or records that tell it, records of several studies,
+    or a study file without the identity."""
     try:
-        return _stored_study(out, study_path)
+        stored = _stored_study(out, study_path)
     except ValueError:
         return None
+    if stored is None or any(stored.get(key) is None for key in ("experiment", "base_seed")):
+        return None
+    return stored
 
 
 def _stored_study(out: Path, study_path: Path) -> dict | None:
@@ -455,18 +459,20 @@ def run_study(
     meta = {"experiment": name, "base_seed": int(base_seed), "quick": bool(quick)}
     previous_seconds = 0.0
     if study_path.exists() or (out / "trials").exists():
-        stored = _stored_study(out, study_path) if resume else _readable_study(out, study_path)
-        same = stored is None or all(stored.get(key) == value for key, value in meta.items())
         if not resume:
-            if same:
+            stored = _readable_study(out, study_path)
+            if stored is None:
+                raise ValueError(f"--out: {out} already holds trial files; choose another folder")
+            if all(stored.get(key) == value for key, value in meta.items()):
                 raise ValueError(
-                    f"--out: {out} already holds {_study_words(stored or meta)}; pass --resume to "
-                    "continue it or choose another folder"
+                    f"--out: {out} already holds {_study_words(stored)}; pass --resume to continue it "
+                    "or choose another folder"
                 )
             raise ValueError(f"--out: {out} already holds {_study_words(stored)}; choose another folder")
+        stored = _stored_study(out, study_path)
         if stored is None:
             stored = dict(meta)
-        if not same:
+        if any(stored.get(key) != value for key, value in meta.items()):
             raise ValueError(
                 f"--resume: {out} holds {_study_words(stored)}, not {_study_words(meta)}; choose "
                 "another folder"
