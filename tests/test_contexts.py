@@ -292,6 +292,28 @@ def test_set_random_context_returns_every_parameter_to_the_built_scenarios():
     np.testing.assert_array_equal(handles.agent.get_goal_schedule(agent_context)[0][1][:3], (2, 10, 1))
 
 
+def test_random_simulation_varies_the_noise_when_make_simulator_builds_with_a_drawn_seed():
+    """The recipe of drake-systems.md for Drake's RandomSimulation: SetRandomContext returns the
+    noise seed to the built diagram's, so make_simulator builds the diagram with a seed drawn
+    from the generator. Different generators give different noise, the same one the same run."""
+    from pydrake.common import RandomGenerator
+    from pydrake.systems.analysis import RandomSimulation
+
+    noisy = SHORT.with_overrides(noise={"kind": "normal", "sigma": 0.05, "seed": 0})
+
+    def make_simulator(generator):
+        seeded = noisy.with_overrides(noise={**noisy.noise.to_dict(), "seed": generator()})
+        return Simulator(build_intention_prediction_diagram(seeded).diagram)
+
+    def output(system, context):
+        estimator = system.GetSubsystemByName("intention_estimator")
+        return estimator.GetOutputPort("goal_estimate").Eval(estimator.GetMyContextFromRoot(context))[0]
+
+    final_time = SHORT.horizon * SHORT.dt
+    runs = [RandomSimulation(make_simulator, output, final_time, RandomGenerator(seed)) for seed in (1, 2, 1)]
+    assert runs[0] != runs[1] and runs[0] == runs[2]
+
+
 def test_a_studys_cached_diagram_carries_the_filter_of_its_own_setting():
     """Two scenarios that differ only in a filter entry get two diagrams in a study's worker,
     each estimator with its own settings (the walk of the goal once shared the plain one's)."""
