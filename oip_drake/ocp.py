@@ -473,7 +473,7 @@ class NewtonOCPSolver:
         while True:
             states, controls = iterate.states, iterate.controls
             first_order = derivatives.first_order(states[:-1], controls, theta)
-            _, h_x, h_xx, _ = derivatives.final(states[-1], theta)
+            _, h_x, h_xx, h_xtheta = derivatives.final(states[-1], theta)
             if iterate.gaps is None:
                 iterate.gaps = first_order.next_state - states[1:]
             if multipliers is None:
@@ -486,7 +486,7 @@ class NewtonOCPSolver:
             # full Newton step left a small gradient): then PDP costs no extra backward pass.
             columns = None
             if parameter_sensitivity and speculate:
-                columns = parameter_columns(derivatives, states, controls, multipliers, theta)
+                columns = parameter_columns(derivatives, states, controls, multipliers, theta, h_xtheta)
             problem = _newton_problem(first_order, hessians, iterate.gaps, h_x, h_xx, columns)
             policy = backward_pass(problem)
             if policy is not None:

@@ -88,7 +88,12 @@ class Sensitivity:
 
 
 def parameter_columns(
-    derivatives: ModelDerivatives, states: np.ndarray, controls: np.ndarray, costates: np.ndarray, theta
+    derivatives: ModelDerivatives,
+    states: np.ndarray,
+    controls: np.ndarray,
+    costates: np.ndarray,
+    theta,
+    final_parameter_gradient: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """PDP's right-hand sides along a trajectory: (H_xtheta, H_utheta, E, h_xtheta).
 
@@ -98,9 +103,13 @@ def parameter_columns(
         controls: (N, m) its inputs.
         costates: (N + 1, n) its costates (the Hamiltonian's multipliers).
         theta: the parameters.
+        final_parameter_gradient: h_xtheta at ``states[-1]`` when the caller has it (from
+            ``derivatives.final``), else evaluated here.
     """
     E, H_xtheta, H_utheta = derivatives.parameter_terms(states[:-1], controls, costates[1:], theta)
-    _, _, _, h_xtheta = derivatives.final(states[-1], theta)
+    h_xtheta = final_parameter_gradient
+    if h_xtheta is None:
+        _, _, _, h_xtheta = derivatives.final(states[-1], theta)
     return H_xtheta, H_utheta, E, h_xtheta
 
 
@@ -124,8 +133,8 @@ def solution_pass(
     n = states.shape[1]
     if hessians is None:
         hessians = derivatives.hessians(states[:-1], controls, costates[1:], theta)
-    h_xx = derivatives.final(states[-1], theta)[2]
-    H_xtheta, H_utheta, E, h_xtheta = parameter_columns(derivatives, states, controls, costates, theta)
+    _, _, h_xx, h_xtheta = derivatives.final(states[-1], theta)
+    H_xtheta, H_utheta, E, _ = parameter_columns(derivatives, states, controls, costates, theta, h_xtheta)
     problem = stage_problem(first_order.F, first_order.G, hessians, H_xtheta, H_utheta, E, h_xx, h_xtheta)
     policy = backward_pass(problem)
     if policy is None:
