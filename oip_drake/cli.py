@@ -137,17 +137,19 @@ def _simulate(
 ) -> Path:
     from oip_drake.adaptive_memory import AdaptiveMemory, memory_json
     from oip_drake.diagrams import simulate
+    from oip_drake.estimator import estimates_start_state
     from oip_drake.scenarios import load_scenario
 
     scenario = load_scenario(scenario_name)
     if overrides:
         scenario = scenario.with_overrides(**overrides)
-    if overrides.get("start_state") == "estimated" and scenario.residual_convention == "reference-code":
+    estimated = estimates_start_state(scenario.start_state, scenario.residual_convention)
+    if overrides.get("start_state") == "estimated" and not estimated:
         raise ValueError(
             "--start-state estimated: the reference-code convention starts every OCP at the observed "
             "state; give --residual-convention paper to estimate it"
         )
-    start_state = "observed" if scenario.residual_convention == "reference-code" else scenario.start_state
+    start_state = "estimated" if estimated else "observed"
     if seed is not None and scenario.noise.sigma == 0:
         print(f"note: --seed {seed} changes nothing: scenario {scenario.name!r} has no observation noise",
               file=sys.stderr)  # fmt: skip

@@ -130,9 +130,19 @@ def resolved_goal_random_walk(
     else 0."""
     if goal_random_walk is not None:
         return float(goal_random_walk)
-    estimated = start_state == "estimated" and residual_convention == "paper"
-    walks = estimated and window_shifts(memory, horizon) and bool(model.goal_position_indices)
+    walks = (
+        estimates_start_state(start_state, residual_convention)
+        and window_shifts(memory, horizon)
+        and bool(model.goal_position_indices)
+    )
     return DEFAULT_GOAL_RANDOM_WALK if walks else 0.0
+
+
+def estimates_start_state(start_state: str, residual_convention: str) -> bool:
+    """Whether a run with ``start_state`` and ``residual_convention`` estimates each window's
+    start state: "estimated" in the paper convention (the reference-code convention always
+    starts at the observation)."""
+    return start_state == "estimated" and residual_convention == "paper"
 
 
 def window_shifts(memory, horizon: int) -> bool:
@@ -1487,7 +1497,7 @@ class ShiftingHorizonEstimator:
     @property
     def estimates_start_state(self) -> bool:
         """Whether the filter estimates the window's start state (see ``start_state``)."""
-        return self.start_state == "estimated" and self.residual_convention == "paper"
+        return estimates_start_state(self.start_state, self.residual_convention)
 
 
 def _same_problem(problem: tuple, failed: tuple | None) -> bool:

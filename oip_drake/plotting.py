@@ -87,6 +87,14 @@ def _xy(indices: Sequence[int] | None) -> tuple[int, int]:
     return int(indices[0]), int(indices[1])
 
 
+def _save_png(fig: Figure, path: str | Path, dpi: float) -> Path:
+    """Saves ``fig`` as a PNG at ``path`` (its folder created); returns ``path`` as a Path."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=dpi, format="png")
+    return path
+
+
 @contextmanager
 def _png_figure(path: str | Path, size: tuple[float, float]) -> Iterator[tuple[Figure, Axes]]:
     """Yields (fig, ax); then adds the legend and saves a PNG at ``path``. The figure is not
@@ -96,9 +104,7 @@ def _png_figure(path: str | Path, size: tuple[float, float]) -> Iterator[tuple[F
     yield fig, ax
     if ax.get_legend_handles_labels()[0]:
         ax.legend(loc="best", fontsize=SMALL_FONT)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=DPI, format="png")
+    _save_png(fig, path, DPI)
 
 
 def _position_unit(results: Mapping[str, Any]) -> str:
@@ -381,10 +387,7 @@ def plot_replay_predictions(results: Mapping[str, Any], path: str | Path) -> Pat
         dt = _dt(results)
         _top_view_axes(ax, f"k = {k}" + ("" if dt is None else f" (t = {k * dt:.1f} s)"), results)
     axes[0][0].legend(loc="best", fontsize=SMALL_FONT)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=DPI, format="png")
-    return Path(path)
+    return _save_png(fig, path, DPI)
 
 
 def plot_replay_distance(results: Mapping[str, Any], path: str | Path) -> Path:
@@ -448,9 +451,7 @@ def _png_panels(
     for ax in axes[count:]:
         ax.set_visible(False)
     yield fig, axes[:count]
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=STUDY_DPI, format="png")
+    _save_png(fig, path, STUDY_DPI)
 
 
 def plot_band_panels(
