@@ -658,17 +658,25 @@ class NewtonOCPSolver:
         """The forward pass: u = u_k + alpha k_k + K_k (x - x_k), gaps closed to (1 - alpha) f_k."""
         step = self.derivatives.step
         states, controls = iterate.states, iterate.controls
-        horizon = controls.shape[0]
         new_states = np.empty_like(states)
         new_controls = controls + step_size * policy.feedforward[:, :, 0]
         new_gaps = (1.0 - step_size) * iterate.gaps
         gains = policy.gains
         new_states[0] = states[0]
         closing = step_size != 1.0  # a full step closes the gaps: subtracting zeros changes nothing
-        for k in range(horizon):
-            new_controls[k] += gains[k].dot(new_states[k] - states[k])
-            next_state = step(new_states[k], new_controls[k], theta)
-            new_states[k + 1] = next_state - new_gaps[k] if closing else next_state
+        deviation = np.empty(states.shape[1])
+        correction = np.empty(controls.shape[1])
+        dot, add, subtract = np.dot, np.add, np.subtract
+        stages = zip(new_states[:-1], new_states[1:], states[:-1], new_controls, gains, new_gaps, strict=True)
+        for x, x_next, x_old, u, K, gap in stages:
+            subtract(x, x_old, out=deviation)
+            dot(K, deviation, out=correction)
+            add(u, correction, out=u)
+            next_state = step(x, u, theta)
+            if closing:
+                subtract(next_state, gap, out=x_next)
+            else:
+                x_next[:] = next_state
         if not (np.isfinite(new_states).all() and np.isfinite(new_controls).all()):
             return None
         cost = self.total_cost(theta, new_states, new_controls)

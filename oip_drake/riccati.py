@@ -138,16 +138,32 @@ def backward_pass(problem: LQProblem, regularisation: float = 0.0) -> LQPolicy |
     values[horizon, :, n:] = problem.final_linear
     propagated = np.empty((n, m + n + c))
     reduction = np.empty((n, n + c))
-    dot = np.dot
+    dot, add, subtract, solve = np.dot, np.add, np.subtract, _solve
+    # The per-stage views come from iterating the arrays (in C), not from indexing in the loop.
+    backwards = slice(None, None, -1)
+    stages = zip(
+        values[:0:-1],
+        augmented_dynamics[backwards],
+        dynamics_transposed[backwards],
+        stage_terms[backwards],
+        action_values[backwards],
+        action_values[backwards, :m, :m],
+        action_values[backwards, :m, m:],
+        action_values[backwards, m:, :m],
+        action_values[backwards, m:, m:],
+        solutions[backwards],
+        values[-2::-1],
+        strict=True,
+    )
     with np.errstate(all="ignore"):
-        for k in range(horizon - 1, -1, -1):
-            Q = action_values[k]
-            dot(values[k + 1], augmented_dynamics[k], out=propagated)
-            dot(dynamics_transposed[k], propagated, out=Q)
-            np.add(stage_terms[k], Q, out=Q)
-            _solve(Q[:m, :m], Q[:m, m:], out=solutions[k])
-            dot(Q[m:, :m], solutions[k], out=reduction)
-            np.subtract(Q[m:, m:], reduction, out=values[k])
+        # V = [S | L] (the value function), B the augmented dynamics, D' = [G F]'.
+        for V_next, B, D_t, terms, Q, Q_uu, Q_u_rest, Q_xu, Q_x_rest, solution, V in stages:
+            dot(V_next, B, out=propagated)
+            dot(D_t, propagated, out=Q)
+            add(terms, Q, out=Q)
+            solve(Q_uu, Q_u_rest, out=solution)
+            dot(Q_xu, solution, out=reduction)
+            subtract(Q_x_rest, reduction, out=V)
         if not np.isfinite(solutions).all():
             return None
     control_hessian = np.ascontiguousarray(action_values[:, :m, :m])
@@ -184,9 +200,17 @@ def forward_pass(
     X = np.empty((stop + 1, n, c))
     U = np.empty((stop, m, c))
     X[0] = initial
-    G = dynamics[:, :, :m]
-    F = dynamics[:, :, m:]
-    for k in range(stop):
-        U[k] = gains[k].dot(X[k]) + feedforward[k]
-        X[k + 1] = F[k].dot(X[k]) + G[k].dot(U[k]) + forcing[k]
+    input_response = np.empty((n, c))
+    dot, add = np.dot, np.add
+    dynamics, gains, feedforward, forcing = dynamics[:stop], gains[:stop], feedforward[:stop], forcing[:stop]
+    stages = zip(
+        X[:-1], X[1:], U, gains, feedforward, dynamics[:, :, m:], dynamics[:, :, :m], forcing, strict=True
+    )
+    for x, x_next, u, K, k_ff, F, G, f in stages:
+        dot(K, x, out=u)
+        add(u, k_ff, out=u)
+        dot(F, x, out=x_next)
+        dot(G, u, out=input_response)
+        add(x_next, input_response, out=x_next)
+        add(x_next, f, out=x_next)
     return X, U
