@@ -67,3 +67,38 @@ def test_own_multibody_plant_prints_what_the_docs_quote(tmp_path):
     docs = (ROOT / "docs" / "drake-systems.md").read_text()
     assert "\n".join(f"    {line}" for line in lines[-3:]) in docs
     assert f"goal error {lines[-1].split()[-2]} rad" in (ROOT / "README.md").read_text()
+
+
+def test_ab_timing_pairs_every_update_and_tells_identical_from_different_results(tmp_path):
+    """Against the same package the results are identical; against a copy whose goal walk
+    differs they are not. Every update after the first of each run makes one pair."""
+    import json
+    import shutil
+
+    lines = _run("ab_timing.py", "--baseline", str(ROOT), "--horizon", "12", "--json", "same.json",
+                 "--runs", "2", cwd=tmp_path)  # fmt: skip
+    assert lines[-1] == "identical results: yes"
+    figures = json.loads((tmp_path / "same.json").read_text())
+    assert figures["ratio"]["pairs"] == 2 * 11
+    assert 0 < figures["ratio"]["q25"] <= figures["ratio"]["median"] <= figures["ratio"]["q75"]
+    assert f"{figures['ratio']['pairs']} pairs" in lines[-2]
+    changed = tmp_path / "changed"
+    shutil.copytree(ROOT / "oip_drake", changed / "oip_drake", ignore=shutil.ignore_patterns("__pycache__"))
+    estimator = changed / "oip_drake" / "estimator.py"
+    source = estimator.read_text()
+    assert "DEFAULT_GOAL_RANDOM_WALK = 1e-4\n" in source
+    estimator.write_text(
+        source.replace("DEFAULT_GOAL_RANDOM_WALK = 1e-4\n", "DEFAULT_GOAL_RANDOM_WALK = 2e-4\n")
+    )
+    lines = _run("ab_timing.py", "--baseline", str(ROOT), "--candidate", str(changed), "--horizon", "12",
+                 "--runs", "1", cwd=tmp_path)  # fmt: skip
+    assert lines[-1] == "identical results: no"
+
+
+def test_ab_timing_refuses_a_folder_without_the_package(tmp_path):
+    completed = subprocess.run(
+        [sys.executable, str(ROOT / "examples" / "ab_timing.py"), "--baseline", str(tmp_path)],
+        capture_output=True, text=True, timeout=60, check=False,
+    )  # fmt: skip
+    assert completed.returncode == 2
+    assert "holds no oip_drake package" in completed.stderr
