@@ -66,6 +66,30 @@ def test_serial_and_parallel_runs_give_identical_trials(tmp_path):
     ).read_text().split("wall time")[0]
 
 
+def test_the_process_pool_gives_its_workers_one_thread_and_restores_the_callers_environment(monkeypatch):
+    """The workers start with one BLAS / OpenMP thread; the caller's own values (one set, one
+    absent, one changed while the pool ran) are what they were, or what the caller made them,
+    after the pool's shutdown."""
+    import os
+
+    from oip_drake.experiments.runner import process_pool
+
+    monkeypatch.setenv("OPENBLAS_NUM_THREADS", "3")
+    monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
+    monkeypatch.setenv("MKL_NUM_THREADS", "2")
+    pool = process_pool(2)
+    try:
+        names = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+        futures = [pool.submit(os.getenv, name) for name in names for _ in range(2)]
+        assert [future.result(timeout=120) for future in futures] == ["1"] * 6
+        os.environ["MKL_NUM_THREADS"] = "4"  # the caller's change while the pool runs
+    finally:
+        pool.shutdown()
+    assert os.environ.get("OPENBLAS_NUM_THREADS") == "3"
+    assert "OMP_NUM_THREADS" not in os.environ
+    assert os.environ.get("MKL_NUM_THREADS") == "4"
+
+
 def test_a_setting_builds_one_diagram_and_its_trials_equal_fresh_builds():
     specs = [TrialSpec("noise", "normal-0.2/shifting", index, 5, quick=True) for index in range(3)]
     before = built_diagrams()

@@ -261,11 +261,46 @@ def process_pool(workers: int) -> cf.ProcessPoolExecutor:
     Each worker ends itself once the process that made the pool is gone, so a study killed with
     SIGKILL (which the runner cannot catch) leaves no workers behind running its trials.
     """
-    for variable in _THREAD_VARIABLES:
-        os.environ[variable] = "1"
-    return cf.ProcessPoolExecutor(
-        max_workers=workers, mp_context=multiprocessing.get_context("spawn"), initializer=_exit_with_parent
-    )
+    return _ThreadLimitedPool(workers)
+
+
+class _ThreadLimitedPool(cf.ProcessPoolExecutor):
+    """A spawning ProcessPoolExecutor whose workers start with one BLAS / OpenMP thread.
+
+    A spawned process takes its environment from this one when it starts, before it loads
+    numpy, and the pool spawns workers on demand, up to its shutdown: so the thread variables
+    are set here from the pool's creation to its shutdown, then restored (those the caller has
+    changed meanwhile are left as they are).
+    """
+
+    def __init__(self, workers: int):
+        self._saved_environment = {variable: os.environ.get(variable) for variable in _THREAD_VARIABLES}
+        os.environ.update(dict.fromkeys(_THREAD_VARIABLES, "1"))
+        try:
+            super().__init__(
+                max_workers=workers,
+                mp_context=multiprocessing.get_context("spawn"),
+                initializer=_exit_with_parent,
+            )
+        except BaseException:
+            self._restore_environment()
+            raise
+
+    def shutdown(self, wait: bool = True, *, cancel_futures: bool = False) -> None:
+        try:
+            super().shutdown(wait=wait, cancel_futures=cancel_futures)
+        finally:
+            self._restore_environment()
+
+    def _restore_environment(self) -> None:
+        saved, self._saved_environment = self._saved_environment, {}
+        for variable, value in saved.items():
+            if os.environ.get(variable) != "1":
+                continue  # changed by the caller since: theirs now
+            if value is None:
+                del os.environ[variable]
+            else:
+                os.environ[variable] = value
 
 
 def _exit_with_parent(poll_seconds: float = 1.0) -> None:
