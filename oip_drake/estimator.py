@@ -494,8 +494,8 @@ class UpdateReport:
             ``solver_iterations`` the sums over all of them.
         start_drift: with an estimated start state, which Q_xi this update's window shift added
             (``FilterSettings.start_process_boost``): ``"settings"`` (``start_process_covariance``),
-            ``"boosted"`` (during a boost) or ``"reduced"`` (smooth innovations); ``""`` when the
-            window did not move.
+            ``"boosted"`` (during a boost) or ``"reduced"`` (smooth innovations, with a
+            ``smooth_scale`` below 1); ``""`` when the window did not move.
         boost_detection: whether this update's innovation started (or extended) a boost.
         timings: wall time (s) of the OCP solve, PDP, the filter and the whole step.
     """
@@ -1195,7 +1195,7 @@ class ShiftingHorizonEstimator:
             return None, START_DRIFT_SETTINGS
         if boosted(self._boost, state.boost, step):
             return self._boosted_start_process, START_DRIFT_BOOSTED
-        if smooth(self._boost, state.boost):
+        if smooth(self._boost, state.boost) and self._boost.smooth_scale < 1.0:  # 1: no reduction
             return self._smooth_start_process, START_DRIFT_REDUCED
         return None, START_DRIFT_SETTINGS
 

@@ -233,6 +233,16 @@ def test_the_reduced_drift_is_smooth_scale_times_q_start():
     assert np.abs(plain.theta - fixed.theta).max() > 1e-3  # a drift of R / 50 changes the run
 
 
+def test_a_smooth_scale_of_one_reduces_nothing_and_is_not_reported_as_reduced():
+    """smooth_scale 1 adds Q_xi itself on smooth innovations: the run is the boost alone's
+    (FIXED, no smooth scale), bit for bit, and its shifts say "settings", not "reduced"."""
+    unit = simulate(_with_boost(R4, StartProcessBoost(smooth_scale=1.0)))
+    fixed = simulate(_with_boost(R4, FIXED))
+    assert set(unit.start_drift) == {"", "settings", "boosted"}
+    assert unit.start_drift == fixed.start_drift
+    np.testing.assert_array_equal(unit.theta, fixed.theta)
+
+
 @pytest.mark.parametrize("name, start_state", [("r3", "estimated"), ("r2", "observed")])
 def test_no_drift_is_reported_where_no_start_state_moves(name, start_state):
     """The full horizon (R3) never shifts its window; the observed start state has no xi."""
