@@ -40,8 +40,17 @@ ADAPTIVE_CASES = {
 }
 #: Noise levels (normal sigma on every observed entry), by setting name.
 ADAPTIVE_NOISE = {"noise-0": 0.0, "normal-0.05": 0.05, "normal-0.2": 0.2}
-#: Methods, by setting name: the scenario's ``memory``.
-ADAPTIVE_METHODS = {"adaptive": "adaptive", "tm5": 5, "tm10": 10, "tm20": 20, "ocil": None}
+#: Methods, by setting name: the scenario's ``memory``. "adaptive-20" is adaptive memory with its
+#: window capped at 20 steps (``max_memory``): uncapped, the window grows while the goal holds,
+#: which left the final error at noise 0 above the fixed windows'.
+ADAPTIVE_METHODS = {
+    "adaptive": "adaptive",
+    "adaptive-20": {"adaptive": {"max_memory": 20}},
+    "tm5": 5,
+    "tm10": 10,
+    "tm20": 20,
+    "ocil": None,
+}
 #: Updates after each switch (k = s + 1 .. s + 10) over which err13 is averaged; at k = s no
 #: observation has seen the switch, so that step's error is the same for every method.
 AFTER_SWITCH_STEPS = 10
@@ -54,7 +63,12 @@ _R3_SCHEDULE = ((0, (2.0, 10.0, 1.0)), (50, (10.0, 8.0, 1.0)), (80, (0.0, 5.0, 1
 
 def method_name(method: str) -> str:
     """The label of a method in tables and legends."""
-    return {"adaptive": "adaptive", "ocil": "OCIL"}.get(method, f"T_m = {method[2:]}")
+    labels = {"adaptive": "adaptive", "adaptive-20": "adaptive, max_memory 20", "ocil": "OCIL"}
+    return labels.get(method, f"T_m = {method[2:]}")
+
+
+def _is_adaptive(method: str) -> bool:
+    return method.startswith("adaptive")
 
 
 class AdaptiveExperiment(Experiment):
@@ -62,15 +76,16 @@ class AdaptiveExperiment(Experiment):
 
     name = "adaptive"
     description = (
-        "adaptive memory against T_m in {5, 10, 20} and OCIL on R2, R4, three-switches, switch interval "
-        "20 and 30 and a fixed goal, at noise 0 and normal 0.05 and 0.2 on all entries"
+        "adaptive memory (uncapped, and with max_memory 20) against T_m in {5, 10, 20} and OCIL on R2, R4, "
+        "three-switches, switch interval 20 and 30 and a fixed goal, at noise 0 and normal 0.05 and 0.2 "
+        "on all entries"
     )
     trajectory_trials = 0
 
     def settings(self, quick: bool) -> tuple[str, ...]:
         if quick:
             return tuple(f"{c}/{n}/{m}" for c in ("r2", "fixed") for n in ("noise-0", "normal-0.2")
-                         for m in ("adaptive", "tm5"))  # fmt: skip
+                         for m in ("adaptive", "adaptive-20", "tm5"))  # fmt: skip
         return tuple(f"{c}/{n}/{m}" for c in ADAPTIVE_CASES for n in ADAPTIVE_NOISE for m in ADAPTIVE_METHODS)
 
     def scenario(self, spec: TrialSpec) -> Scenario:
@@ -147,7 +162,7 @@ class AdaptiveExperiment(Experiment):
             "Adaptive memory against the best fixed T_m (5, 10 or 20) of each switch and phase: the ratio "
             "adaptive / best fixed (the design goals: <= 0.5 after each switch at noise 0, <= 1.5 before "
             "the first switch and at the end)",
-            ["case", "noise", "before 1st switch", "after each switch", "final"],
+            ["case", "noise", "method", "before 1st switch", "after each switch", "final"],
             comparison,
         ))  # fmt: skip
         summary.figures.append(
@@ -219,10 +234,10 @@ def _row(title: str, method: str, trials: int, stats: dict) -> list:
     delay = (
         f"{fmt(stats['detection_delay_mean'])} ({100 * stats['detected_fraction']:.0f} %; chance "
         f"{100 * stats['chance_detected_fraction']:.0f} %)"
-        if np.isfinite(stats["detected_fraction"]) and method == "adaptive"
+        if np.isfinite(stats["detected_fraction"]) and _is_adaptive(method)
         else "n/a"
     )
-    alarms = fmt(stats["false_alarms_per_100_steps"]) if method == "adaptive" else "n/a"
+    alarms = fmt(stats["false_alarms_per_100_steps"]) if _is_adaptive(method) else "n/a"
     return [
         title, method_name(method), trials, fmt(stats["before_first_switch"]),
         " / ".join(fmt(v) for v in stats["after_switch"]) or "n/a", fmt(stats["final_err13_mean"]),
@@ -232,21 +247,26 @@ def _row(title: str, method: str, trials: int, stats: dict) -> list:
 
 
 def _comparison_rows(title: str, noise: str, statistics: dict) -> list[list]:
-    """adaptive / best fixed T_m, per phase, for one case and noise level."""
+    """adaptive / best fixed T_m, per phase, for one case and noise level (a row per adaptive method)."""
     fixed = [statistics[m] for m in ("tm5", "tm10", "tm20") if m in statistics]
-    if "adaptive" not in statistics or not fixed:
+    if not fixed:
         return []
-    ours = statistics["adaptive"]
 
     def ratio(value: float, best: float) -> str:
         return fmt(value / best) if np.isfinite(value) and best > 0 else "n/a"
 
-    after = [
-        ratio(value, min(f["after_switch"][i] for f in fixed)) for i, value in enumerate(ours["after_switch"])
-    ]
-    before = ratio(ours["before_first_switch"], min(f["before_first_switch"] for f in fixed))
-    final = ratio(ours["final_err13_mean"], min(f["final_err13_mean"] for f in fixed))
-    return [[title, noise, before, " / ".join(after) or "n/a", final]]
+    rows = []
+    for method, ours in statistics.items():
+        if not _is_adaptive(method):
+            continue
+        after = [
+            ratio(value, min(f["after_switch"][i] for f in fixed))
+            for i, value in enumerate(ours["after_switch"])
+        ]
+        before = ratio(ours["before_first_switch"], min(f["before_first_switch"] for f in fixed))
+        final = ratio(ours["final_err13_mean"], min(f["final_err13_mean"] for f in fixed))
+        rows.append([title, noise, method_name(method), before, " / ".join(after) or "n/a", final])
+    return rows
 
 
 def _panel(records: dict[str, list[dict]], case: str, noise: str) -> dict:
