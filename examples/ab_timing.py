@@ -7,7 +7,9 @@ at each step of the estimator run one version makes its update, then the other (
 alternates), so the two timings of a pair see nearly the same machine. Both workers run on the
 same CPU (where the OS lets a process choose): two CPUs of a shared machine can differ in speed.
 It reports each version's median and p95 per update, the median and quartiles of the paired
-ratios (candidate / baseline), and whether both versions produced bit-identical estimates.
+ratios (candidate / baseline), and whether both versions produced bit-identical estimates (with
+a note when their agents simulated different observed states). Each worker checks that it
+imported the package it was given.
 
     python examples/ab_timing.py --baseline-rev HEAD~1            # a git revision of this repo
     python examples/ab_timing.py --baseline /path/with/oip_drake  # a folder holding a package
@@ -34,13 +36,20 @@ WORKER_FLAG = "--worker"
 
 
 def worker(horizon: int) -> None:
-    """One version's side: builds the run, then makes one update per line read from stdin
-    ("update"), answering with its time in seconds; "digest" answers with a hash of every
-    estimate, covariance and prediction so far."""
+    """One version's side: builds the run and answers "ready <package folder> <digest of the
+    observed states>", then makes one update per line read from stdin ("update"), answering with
+    its time in seconds; "digest" answers with a hash of every estimate, covariance and
+    prediction so far. Answers go to the original stdout; whatever the package prints goes to
+    stderr, so that it cannot be taken for an answer."""
+    answers = os.fdopen(os.dup(sys.stdout.fileno()), "w")
+    os.dup2(sys.stderr.fileno(), sys.stdout.fileno())
+    sys.stdout = sys.stderr
+
     import time
 
     import numpy as np
 
+    import oip_drake
     from oip_drake.agent import simulate_agent
     from oip_drake.bench import R2_SCHEDULE
     from oip_drake.estimator import FilterSettings, ShiftingHorizonEstimator
@@ -55,7 +64,9 @@ def worker(horizon: int) -> None:
     estimator = None
     step = 0
     digest = hashlib.sha256()
-    print("ready", flush=True)
+    inputs = hashlib.sha256(np.ascontiguousarray(states, dtype=float).tobytes()).hexdigest()
+    package = Path(oip_drake.__file__).resolve().parent.parent
+    print(f"ready {package} {inputs}", file=answers, flush=True)
     for line in sys.stdin:
         command = line.strip()
         if command == "start":
@@ -77,14 +88,15 @@ def worker(horizon: int) -> None:
             answer = digest.hexdigest()
         else:
             answer = f"error: unknown command {command!r}"
-        print(answer, flush=True)
+        print(answer, file=answers, flush=True)
 
 
 REPOSITORY = Path(__file__).resolve().parent.parent
 
 
 class Version:
-    """A worker process running the oip_drake package found in the folder ``path``."""
+    """A worker process running the oip_drake package found in the folder ``path``; checks that
+    the worker imported that package, and keeps the digest of its input states."""
 
     def __init__(self, label: str, path: Path, horizon: int):
         self.label = label
@@ -96,35 +108,55 @@ class Version:
         self.process = subprocess.Popen(
             command, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=environment
         )
-        self.ask_for("ready", send=False)
+        words = self._answer().split()
+        if len(words) != 3 or words[0] != "ready":
+            self._fail(f"expected 'ready', got {' '.join(words)!r}")
+        if Path(words[1]) != path.resolve():
+            self._fail(f"imported the oip_drake package in {words[1]}, not the one in {path}")
+        self.inputs = words[2]
 
-    def ask_for(self, expected: str | None = None, send: bool = True, command: str = "") -> str:
-        if send:
-            self.process.stdin.write(command + "\n")
-            self.process.stdin.flush()
-        answer = self.process.stdout.readline().strip()
-        if not answer or answer.startswith("error") or (expected is not None and answer != expected):
-            self.process.kill()
-            raise RuntimeError(f"{self.label} worker: expected {expected or 'an answer'}, got {answer!r}")
-        return answer
+    def _answer(self) -> str:
+        return self.process.stdout.readline().strip()
+
+    def _fail(self, message: str):
+        self.process.kill()
+        raise RuntimeError(f"{self.label} worker: {message}")
 
     def ask(self, command: str, expected: str | None = None) -> str:
-        return self.ask_for(expected, command=command)
+        """Sends ``command``; returns the answer (which must be ``expected`` when given)."""
+        self.process.stdin.write(command + "\n")
+        self.process.stdin.flush()
+        answer = self._answer()
+        if not answer or answer.startswith("error") or (expected is not None and answer != expected):
+            self._fail(f"expected {expected or 'an answer'} to {command!r}, got {answer!r}")
+        return answer
 
     def close(self) -> None:
-        self.process.stdin.close()
-        self.process.wait(timeout=60)
+        """Ends the worker (killed if it does not end by itself within a minute)."""
+        try:
+            self.process.stdin.close()
+            self.process.wait(timeout=60)
+        except (OSError, subprocess.TimeoutExpired):
+            self.process.kill()
+            self.process.wait()
 
 
 def exported_revision(revision: str, folder: Path) -> Path:
     """The oip_drake package of git ``revision`` of this script's repository, unpacked in a new
-    folder inside ``folder``."""
+    folder inside ``folder``. Raises ValueError for a revision git does not know."""
+    if revision.startswith("-"):
+        raise ValueError(f"{revision!r} is not a revision")
+    check = subprocess.run(
+        ["git", "-C", str(REPOSITORY), "rev-parse", "--verify", "--quiet", f"{revision}^{{commit}}"],
+        capture_output=True, text=True, check=False,
+    )  # fmt: skip
+    if check.returncode != 0:
+        raise ValueError(f"{revision!r} is not a commit of {REPOSITORY}")
     folder = Path(tempfile.mkdtemp(dir=folder))
     archive = folder / "package.tar"
     with open(archive, "wb") as out:
-        subprocess.run(
-            ["git", "-C", str(REPOSITORY), "archive", revision, "oip_drake"], stdout=out, check=True
-        )
+        command = ["git", "-C", str(REPOSITORY), "archive", check.stdout.strip(), "oip_drake"]
+        subprocess.run(command, stdout=out, check=True)
     with tarfile.open(archive) as tar:
         if hasattr(tarfile, "data_filter"):  # Python >= 3.11.4
             tar.extractall(folder / "package", filter="data")
@@ -141,9 +173,11 @@ def percentile(values: list[float], q: float) -> float:
 
 def compare(baseline_path: Path, candidate_path: Path, horizon: int, runs: int) -> dict:
     """Runs both versions in turns; returns the figures (times in ms)."""
-    versions = [Version("baseline", baseline_path, horizon), Version("candidate", candidate_path, horizon)]
-    times = {version.label: [] for version in versions}
+    versions = []
     try:
+        for label, path in (("baseline", baseline_path), ("candidate", candidate_path)):
+            versions.append(Version(label, path, horizon))
+        times = {version.label: [] for version in versions}
         for run in range(runs):
             for version in versions:
                 version.ask("start", "started")
@@ -168,6 +202,7 @@ def compare(baseline_path: Path, candidate_path: Path, horizon: int, runs: int) 
         "q75": percentile(ratios, 75),
         "pairs": len(ratios),
     }
+    figures["identical_inputs"] = versions[0].inputs == versions[1].inputs
     figures["identical_results"] = digests["baseline"] == digests["candidate"]
     return figures
 
@@ -201,10 +236,17 @@ def main(argv: list[str] | None = None) -> int:
             (arguments.candidate_rev, arguments.candidate, "--candidate"),
         ):
             if revision:
-                paths.append(exported_revision(revision, Path(folder)))
+                try:
+                    paths.append(exported_revision(revision, Path(folder)))
+                except ValueError as error:
+                    parser.error(f"{option}-rev: {error}")
             else:
                 paths.append(package_folder(parser, option, given or str(REPOSITORY)))
-        figures = compare(*paths, arguments.horizon, arguments.runs)
+        try:
+            figures = compare(*paths, arguments.horizon, arguments.runs)
+        except RuntimeError as error:  # a worker failed; its own traceback went to stderr
+            print(f"{parser.prog}: error: {error}", file=sys.stderr)
+            return 1
     for label in ("baseline", "candidate"):
         row = figures[label]
         print(f"{label:9s}  median {row['median_ms']:6.2f} ms  p95 {row['p95_ms']:6.2f} ms")
@@ -215,6 +257,8 @@ def main(argv: list[str] | None = None) -> int:
     )
     if arguments.json:
         Path(arguments.json).write_text(json.dumps(figures, indent=2))
+    if not figures["identical_inputs"]:
+        print("note: the two versions simulated different observed states (their agents differ)")
     print(f"identical results: {'yes' if figures['identical_results'] else 'no'}")
     return 0
 

@@ -139,7 +139,8 @@ def backward_pass(problem: LQProblem, regularisation: float = 0.0) -> LQPolicy |
     propagated = np.empty((n, m + n + c))
     reduction = np.empty((n, n + c))
     dot, add, subtract, solve = np.dot, np.add, np.subtract, _solve
-    # The per-stage views come from iterating the arrays (in C), not from indexing in the loop.
+    # The per-stage views come from iterating the arrays (in C), not from indexing in the loop:
+    # stage k = N - 1 .. 0, with V_{k+1} from values[N .. 1] and V_k written into values[N - 1 .. 0].
     backwards = slice(None, None, -1)
     stages = zip(
         values[:0:-1],
@@ -191,11 +192,13 @@ def forward_pass(
     """Rolls out u_k = K_k x_k + feedforward_k, x_{k+1} = [G F] (u_k, x_k) + f_k for each column.
 
     ``dynamics`` (N, n, m + n), ``gains`` (N, m, n), ``feedforward`` (N, m, c), ``forcing``
-    (N, n, c), ``initial`` (n, c). Returns X (K + 1, n, c) and U (K, m, c), K = ``stop_index``
-    (default N).
+    (N, n, c), ``initial`` (n, c), all float64. Returns X (K + 1, n, c) and U (K, m, c),
+    K = ``stop_index`` in 0 .. N (default N).
     """
     horizon, n, _ = dynamics.shape
     stop = horizon if stop_index is None else stop_index
+    if not 0 <= stop <= horizon:
+        raise ValueError(f"stop_index: expected 0 .. {horizon}, got {stop_index!r}")
     m, c = feedforward.shape[1], feedforward.shape[2]
     X = np.empty((stop + 1, n, c))
     U = np.empty((stop, m, c))

@@ -95,10 +95,36 @@ def test_ab_timing_pairs_every_update_and_tells_identical_from_different_results
     assert lines[-1] == "identical results: no"
 
 
-def test_ab_timing_refuses_a_folder_without_the_package(tmp_path):
-    completed = subprocess.run(
-        [sys.executable, str(ROOT / "examples" / "ab_timing.py"), "--baseline", str(tmp_path)],
-        capture_output=True, text=True, timeout=60, check=False,
+def _ab_timing(*arguments: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, str(ROOT / "examples" / "ab_timing.py"), *arguments],
+        capture_output=True, text=True, timeout=300, check=False,
     )  # fmt: skip
+
+
+def test_ab_timing_refuses_a_folder_without_the_package_and_an_unknown_revision(tmp_path):
+    completed = _ab_timing("--baseline", str(tmp_path))
     assert completed.returncode == 2
     assert "holds no oip_drake package" in completed.stderr
+    if (ROOT / ".git").exists():
+        for revision in ("no-such-revision", "--output=x"):
+            completed = _ab_timing(f"--baseline-rev={revision}")
+            assert completed.returncode == 2 and "--baseline-rev:" in completed.stderr, completed.stderr
+
+
+@pytest.mark.skipif(not (ROOT / ".git").exists(), reason="not a git clone")
+def test_ab_timing_exports_a_revision_and_stops_both_workers_when_one_fails(tmp_path):
+    """HEAD's package against the working tree (identical results when the tree's package is
+    HEAD's); a candidate package that cannot be imported fails the run, naming the worker."""
+    clean = subprocess.run(["git", "-C", str(ROOT), "status", "--porcelain", "--", "oip_drake"],
+                           capture_output=True, text=True, check=True).stdout == ""  # fmt: skip
+    completed = _ab_timing("--baseline-rev", "HEAD", "--horizon", "3", "--runs", "1")
+    assert completed.returncode == 0, completed.stderr
+    if clean:
+        assert completed.stdout.strip().splitlines()[-1] == "identical results: yes"
+    broken = tmp_path / "broken" / "oip_drake"
+    broken.mkdir(parents=True)
+    (broken / "__init__.py").write_text("raise ImportError('a broken package')\n")
+    completed = _ab_timing("--baseline-rev", "HEAD", "--candidate", str(broken.parent), "--horizon", "3")
+    assert completed.returncode == 1
+    assert "error: candidate worker:" in completed.stderr and "a broken package" in completed.stderr

@@ -67,27 +67,48 @@ def test_serial_and_parallel_runs_give_identical_trials(tmp_path):
 
 
 def test_the_process_pool_gives_its_workers_one_thread_and_restores_the_callers_environment(monkeypatch):
-    """The workers start with one BLAS / OpenMP thread; the caller's own values (one set, one
-    absent, one changed while the pool ran) are what they were, or what the caller made them,
-    after the pool's shutdown."""
+    """The workers start with one BLAS / OpenMP thread, also those a pool spawns late, while
+    another pool has shut down; the caller's own values (one set, one absent, one changed while
+    the pools ran) are what they were, or what the caller made them, once the last pool is shut
+    down or collected."""
+    import gc
     import os
 
     from oip_drake.experiments.runner import process_pool
 
+    names = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
     monkeypatch.setenv("OPENBLAS_NUM_THREADS", "3")
     monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
     monkeypatch.setenv("MKL_NUM_THREADS", "2")
-    pool = process_pool(2)
+    first, second = process_pool(1), process_pool(2)
     try:
-        names = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
-        futures = [pool.submit(os.getenv, name) for name in names for _ in range(2)]
-        assert [future.result(timeout=120) for future in futures] == ["1"] * 6
-        os.environ["MKL_NUM_THREADS"] = "4"  # the caller's change while the pool runs
+        assert [first.submit(os.getenv, name).result(timeout=120) for name in names] == ["1"] * 3
+        assert second.submit(os.getenv, "OMP_NUM_THREADS").result(timeout=120) == "1"
+        first.shutdown()
+        assert os.environ.get("OPENBLAS_NUM_THREADS") == "1"  # the second pool still spawns workers
+        # Two tasks at once: the second pool starts its second worker now.
+        waiting = [second.submit(_environment_after, 1.0, names) for _ in range(2)]
+        assert [future.result(timeout=120) for future in waiting] == [["1"] * 3] * 2
+        os.environ["MKL_NUM_THREADS"] = "4"  # the caller's change while a pool runs
     finally:
-        pool.shutdown()
+        first.shutdown()
+        second.shutdown()
     assert os.environ.get("OPENBLAS_NUM_THREADS") == "3"
     assert "OMP_NUM_THREADS" not in os.environ
     assert os.environ.get("MKL_NUM_THREADS") == "4"
+    dropped = process_pool(1)
+    assert os.environ.get("OPENBLAS_NUM_THREADS") == "1"
+    del dropped  # never shut down: its collection restores the caller's values
+    gc.collect()
+    assert os.environ.get("OPENBLAS_NUM_THREADS") == "3"
+
+
+def _environment_after(seconds: float, names: tuple[str, ...]) -> list[str | None]:
+    import os
+    import time
+
+    time.sleep(seconds)
+    return [os.environ.get(name) for name in names]
 
 
 def test_a_setting_builds_one_diagram_and_its_trials_equal_fresh_builds():
@@ -472,6 +493,37 @@ def test_adaptive_detections_count_from_the_step_after_a_switch_and_report_their
     assert stats["false_alarms_per_100_steps"] == 100 * alarm_rate
     assert stats["chance_detected_fraction"] == pytest.approx(1 - (1 - alarm_rate) ** DETECTION_WINDOW)
     assert stats["update_ms_median"] == pytest.approx(10.0)  # step 0 makes no update
+
+
+def test_each_adaptive_method_gets_its_comparison_row_and_its_detection_columns():
+    """Both adaptive methods (uncapped and capped) are compared with the best fixed window of each
+    phase and show their detections; the capped one's scenario caps the window (scaled down in
+    the quick runs, whose horizons are shorter)."""
+    from oip_drake.adaptive_memory import AdaptiveMemory
+    from oip_drake.experiments.adaptive import AdaptiveExperiment, _comparison_rows, _row
+
+    def stats(after, final):
+        return {
+            "before_first_switch": 2.0, "after_switch": after, "final_err13_mean": final,
+            "final_err13_median": final, "detection_delay_mean": 1.5, "detected_fraction": 1.0,
+            "chance_detected_fraction": 0.1, "false_alarms_per_100_steps": 0.5, "skipped_fraction": 0.0,
+            "update_ms_median": 7.0,
+        }  # fmt: skip
+
+    statistics = {
+        "adaptive": stats([1.0, 2.0], 4.0), "adaptive-20": stats([2.0, 1.0], 1.0),
+        "tm5": stats([4.0, 8.0], 8.0), "tm10": stats([8.0, 4.0], 2.0), "ocil": stats([0.1, 0.1], 0.1),
+    }  # fmt: skip
+    rows = _comparison_rows("R2", "noise-0", statistics)
+    assert [row[2] for row in rows] == ["adaptive", "adaptive, max_memory 20"]
+    assert [row[4] for row in rows] == ["0.25 / 0.5", "0.5 / 0.25"]  # against T_m = 5, then T_m = 10
+    assert [row[5] for row in rows] == ["2", "0.5"]  # OCIL is not a fixed window
+    for method in ("adaptive", "adaptive-20"):
+        assert _row("R2", method, 3, statistics[method])[7:9] == ["1.5 (100 %; chance 10 %)", "0.5"]
+    assert _row("R2", "tm5", 3, statistics["tm5"])[7:9] == ["n/a", "n/a"]
+    for quick, cap in ((False, 20), (True, 5)):
+        spec = TrialSpec("adaptive", "r2/noise-0/adaptive-20", 0, 0, quick)
+        assert AdaptiveExperiment().scenario(spec).memory == AdaptiveMemory(max_memory=cap)
 
 
 def test_skipped_updates_leave_out_step_0_and_steps_past_the_horizon():

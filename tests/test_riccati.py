@@ -114,6 +114,12 @@ def test_stop_index_truncates_the_forward_pass():
     part = forward_pass(problem.dynamics, policy.gains, policy.feedforward, problem.forcing, initial, 2)
     np.testing.assert_array_equal(part[0], full[0][:3])
     np.testing.assert_array_equal(part[1], full[1][:2])
+    empty = forward_pass(problem.dynamics, policy.gains, policy.feedforward, problem.forcing, initial, 0)
+    assert empty[0].shape == (1, n, c) and empty[1].shape[0] == 0
+    horizon = problem.dynamics.shape[0]
+    for stop in (-1, horizon + 1):
+        with pytest.raises(ValueError, match="stop_index"):
+            forward_pass(problem.dynamics, policy.gains, policy.feedforward, problem.forcing, initial, stop)
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])

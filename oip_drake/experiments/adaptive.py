@@ -4,9 +4,9 @@ Every case comes from another study's recipe (the same goals, initial guesses an
 (the memory study's), R4 (R3's goal schedule, T_m in place of the full horizon), three-switches,
 switch-interval at Delta = 20 and 30, and the noise study's fixed goal (no switch: every
 detection there is a false alarm). Each case runs at noise 0 and with normal noise 0.05 and 0.2
-on every observed entry (R the true variance, the noise study's filter), with adaptive memory,
-fixed T_m in {5, 10, 20} and OCIL. Within one trial index every method sees the same case and
-noise.
+on every observed entry (R the true variance, the noise study's filter), with adaptive memory
+(uncapped, and with its window capped at 20 steps), fixed T_m in {5, 10, 20} and OCIL. Within
+one trial index every method sees the same case and noise.
 """
 
 from __future__ import annotations
@@ -91,7 +91,10 @@ class AdaptiveExperiment(Experiment):
     def scenario(self, spec: TrialSpec) -> Scenario:
         case, noise, method = spec.setting.split("/")
         base = self._case(case, spec)
-        overrides: dict = {"name": f"adaptive-{case}-{noise}-{method}", "memory": ADAPTIVE_METHODS[method]}
+        memory = ADAPTIVE_METHODS[method]
+        if spec.quick and isinstance(memory, dict):
+            memory = {"adaptive": _quick_settings(memory["adaptive"])}
+        overrides: dict = {"name": f"adaptive-{case}-{noise}-{method}", "memory": memory}
         sigma = ADAPTIVE_NOISE[noise]
         if sigma > 0:
             noise_seed, _, _ = case_seeds(spec.base_seed, spec.index)
@@ -183,6 +186,14 @@ class AdaptiveExperiment(Experiment):
             "both workers busy)."
         )
         return summary
+
+
+def _quick_settings(settings: dict) -> dict:
+    """Adaptive settings for the quick (CI-sized) runs, whose horizons are a quarter of the
+    full ones or less: a window cap scaled with them, so that it binds there too."""
+    if settings.get("max_memory") is None:
+        return settings
+    return {**settings, "max_memory": max(2, settings["max_memory"] // 4)}
 
 
 def trial_statistics(trials: list[dict], length: int) -> dict:

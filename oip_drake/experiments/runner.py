@@ -29,6 +29,7 @@ import sys
 import tempfile
 import threading
 import time
+import weakref
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -269,13 +270,14 @@ class _ThreadLimitedPool(cf.ProcessPoolExecutor):
 
     A spawned process takes its environment from this one when it starts, before it loads
     numpy, and the pool spawns workers on demand, up to its shutdown: so the thread variables
-    are set here from the pool's creation to its shutdown, then restored (those the caller has
-    changed meanwhile are left as they are).
+    are set here while any such pool is alive (from the first one's creation to the last one's
+    shutdown, or its garbage collection), then restored. A variable the caller has changed
+    meanwhile is left as it is (one the caller set to "1" itself cannot be told apart).
     """
 
     def __init__(self, workers: int):
-        self._saved_environment = {variable: os.environ.get(variable) for variable in _THREAD_VARIABLES}
-        os.environ.update(dict.fromkeys(_THREAD_VARIABLES, "1"))
+        _limit_threads()
+        self._release_threads = weakref.finalize(self, _release_threads)
         try:
             super().__init__(
                 max_workers=workers,
@@ -283,18 +285,36 @@ class _ThreadLimitedPool(cf.ProcessPoolExecutor):
                 initializer=_exit_with_parent,
             )
         except BaseException:
-            self._restore_environment()
+            self._release_threads()
             raise
 
     def shutdown(self, wait: bool = True, *, cancel_futures: bool = False) -> None:
         try:
             super().shutdown(wait=wait, cancel_futures=cancel_futures)
         finally:
-            self._restore_environment()
+            self._release_threads()  # once per pool: a finalizer runs at most once
 
-    def _restore_environment(self) -> None:
-        saved, self._saved_environment = self._saved_environment, {}
-        for variable, value in saved.items():
+
+#: The live thread-limited pools and the caller's values of the thread variables before the
+#: first of them.
+_thread_limit = {"pools": 0, "saved": {}}
+_thread_limit_lock = threading.Lock()
+
+
+def _limit_threads() -> None:
+    with _thread_limit_lock:
+        if _thread_limit["pools"] == 0:
+            _thread_limit["saved"] = {variable: os.environ.get(variable) for variable in _THREAD_VARIABLES}
+            os.environ.update(dict.fromkeys(_THREAD_VARIABLES, "1"))
+        _thread_limit["pools"] += 1
+
+
+def _release_threads() -> None:
+    with _thread_limit_lock:
+        _thread_limit["pools"] -= 1
+        if _thread_limit["pools"]:
+            return
+        for variable, value in _thread_limit["saved"].items():
             if os.environ.get(variable) != "1":
                 continue  # changed by the caller since: theirs now
             if value is None:
