@@ -676,7 +676,7 @@ class ShiftingHorizonEstimator:
         self._boosted_start_process = self._smooth_start_process = None
         if self._boost is not None:
             drift = self.filter_settings.start_process_covariance
-            if boost.smooth_scale is not None:
+            if boost.smooth_scale is not None and boost.smooth_scale < 1.0:  # 1 reduces nothing
                 self._smooth_start_process = boost.smooth_scale * drift
             self._boosted_start_process = boost.scale * on_measured_entries(
                 self.filter_settings.start_noise_covariance, self.measurement, model.state_size
@@ -1195,7 +1195,7 @@ class ShiftingHorizonEstimator:
             return None, START_DRIFT_SETTINGS
         if boosted(self._boost, state.boost, step):
             return self._boosted_start_process, START_DRIFT_BOOSTED
-        if smooth(self._boost, state.boost) and self._boost.smooth_scale < 1.0:  # 1: no reduction
+        if self._smooth_start_process is not None and smooth(self._boost, state.boost):
             return self._smooth_start_process, START_DRIFT_REDUCED
         return None, START_DRIFT_SETTINGS
 
