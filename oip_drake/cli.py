@@ -323,8 +323,9 @@ def _add_replay_parser(commands) -> None:
     )
     replay.add_argument("--out", default=None, help="output folder (default: out/replay-<csv name>)")
     replay.add_argument(
-        "--horizon", type=int, default=None, help="T in steps (default: the resampled steps of the window)"
-    )
+        "--horizon", type=int, default=None,
+        help="T in steps (default: the last resampled step of the window)",
+    )  # fmt: skip
     # Default: oip_drake.replay.DEFAULT_MEMORY (not imported here: it would load pydrake to parse).
     _add_run_outputs(replay, "replay", "10")
     replay.add_argument(
