@@ -474,7 +474,7 @@ def test_the_code_fingerprint_follows_the_modules_that_make_the_records(tmp_path
 
 
 def test_adaptive_detections_count_from_the_step_after_a_switch_and_report_their_chance_level():
-    from oip_drake.experiments.adaptive import DETECTION_WINDOW, trial_statistics
+    from oip_drake.experiments.adaptive import DETECTION_WINDOW, START_STEPS, trial_statistics
 
     T = 60
 
@@ -486,11 +486,14 @@ def test_adaptive_detections_count_from_the_step_after_a_switch_and_report_their
         }  # fmt: skip
 
     # At k = 20 no observation has seen the switch: a false alarm. 43 is switch 40's, 57 too late.
-    stats = trial_statistics([record([20, 23]), record([43, 57])], length=5)
-    assert stats["detected_fraction"] == 2 / 4
+    # 3 and 15 are start detections (the first estimate settling), 16 is a false alarm.
+    assert START_STEPS == 15
+    stats = trial_statistics([record([3, 20, 23]), record([15, 16, 43, 57]), record([])], length=5)
+    assert stats["detected_fraction"] == 2 / 6
     assert stats["detection_delay_mean"] == (3 + 3) / 2
-    alarm_rate = 2 / (2 * (T - 1))
-    assert stats["false_alarms_per_100_steps"] == 100 * alarm_rate
+    assert stats["start_detection_fraction"] == 2 / 3
+    alarm_rate = 3 / (3 * (T - 1 - START_STEPS))  # the updates after the start steps
+    assert stats["false_alarms_per_100_steps"] == pytest.approx(100 * alarm_rate)
     assert stats["chance_detected_fraction"] == pytest.approx(1 - (1 - alarm_rate) ** DETECTION_WINDOW)
     assert stats["update_ms_median"] == pytest.approx(10.0)  # step 0 makes no update
 
@@ -507,7 +510,7 @@ def test_each_adaptive_method_gets_its_comparison_row_and_its_detection_columns(
             "before_first_switch": 2.0, "after_switch": after, "final_err13_mean": final,
             "final_err13_median": final, "detection_delay_mean": 1.5, "detected_fraction": 1.0,
             "chance_detected_fraction": 0.1, "false_alarms_per_100_steps": 0.5, "skipped_fraction": 0.0,
-            "update_ms_median": 7.0,
+            "start_detection_fraction": 0.25, "update_ms_median": 7.0,
         }  # fmt: skip
 
     statistics = {
@@ -519,8 +522,8 @@ def test_each_adaptive_method_gets_its_comparison_row_and_its_detection_columns(
     assert [row[4] for row in rows] == ["0.25 / 0.5", "0.5 / 0.25"]  # against T_m = 5, then T_m = 10
     assert [row[5] for row in rows] == ["2", "0.5"]  # OCIL is not a fixed window
     for method in ("adaptive", "adaptive-20"):
-        assert _row("R2", method, 3, statistics[method])[7:9] == ["1.5 (100 %; chance 10 %)", "0.5"]
-    assert _row("R2", "tm5", 3, statistics["tm5"])[7:9] == ["n/a", "n/a"]
+        assert _row("R2", method, 3, statistics[method])[7:10] == ["1.5 (100 %; chance 10 %)", "0.5", "25 %"]
+    assert _row("R2", "tm5", 3, statistics["tm5"])[7:10] == ["n/a", "n/a", "n/a"]
     for quick, cap in ((False, 20), (True, 5)):
         spec = TrialSpec("adaptive", "r2/noise-0/adaptive-20", 0, 0, quick)
         assert AdaptiveExperiment().scenario(spec).memory == AdaptiveMemory(max_memory=cap)

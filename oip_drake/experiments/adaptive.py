@@ -58,6 +58,11 @@ AFTER_SWITCH_STEPS = 10
 #: is that switch's detection; any other detection is a false alarm. At k = s no observation has
 #: seen the switch, so a detection there is a false alarm.
 DETECTION_WINDOW = 15
+#: A detection at k = 1 .. START_STEPS before the first switch (any, on the fixed goal) is a start
+#: detection, not a false alarm: the goal guess (the origin) is far off at first, and the detector
+#: that restarts the window then has seen the first estimate settle, not noise. The false-alarm
+#: rate counts the detections and updates after it.
+START_STEPS = DETECTION_WINDOW
 _R3_SCHEDULE = ((0, (2.0, 10.0, 1.0)), (50, (10.0, 8.0, 1.0)), (80, (0.0, 5.0, 1.0)))
 
 
@@ -157,7 +162,7 @@ class AdaptiveExperiment(Experiment):
                 f"switch (mean over k = s + 1 .. s + {length}), final; detections and cost",
                 ["case", "method", "trials", "before 1st switch", "after each switch", "final mean",
                  "final median", "detection delay (steps; detected; by chance)", "false alarms / 100 updates",
-                 "skipped",
+                 "start detected", "skipped",
                  "update ms (median)"],
                 rows,
             ))  # fmt: skip
@@ -178,7 +183,10 @@ class AdaptiveExperiment(Experiment):
         summary.notes.append(
             "Detection delay: per switch s, the steps from the switch to the first detection at "
             f"k = s + 1 .. s + {DETECTION_WINDOW} (mean over the switches detected, and the share detected); "
-            "every other detection is a false alarm, counted per 100 updates. By chance: the share a "
+            f"a detection at k = 1 .. {START_STEPS} before the first switch is a start detection (the "
+            "first estimate settling from the guess; start detected: the share of trials with one), not "
+            "a false alarm; every other detection is a false alarm, counted per 100 updates after those "
+            "start steps. By chance: the share a "
             f"detector would reach with false alarms alone, 1 - (1 - a)^{DETECTION_WINDOW} with a the "
             "setting's false alarms per update (taken as independent). Noise: normal on every entry, "
             "R the true variance, the noise study's P0 (1e-4, 10 on the goal position); at noise 0 each "
@@ -206,7 +214,8 @@ def trial_statistics(trials: list[dict], length: int) -> dict:
     before = (
         float(np.nanmean(errors[:, max(0, switches[0] - 10) : switches[0]])) if switches else float("nan")
     )
-    delays, detected, false_alarms, updates = [], 0, 0, 0
+    delays, detected, false_alarms, updates, started = [], 0, 0, 0, 0
+    start_end = min([START_STEPS, *(s - 1 for s in switches)])  # the last step of the start transient
     for record in trials:
         detections = sorted(record.get("detections", []))
         claimed = set()
@@ -216,8 +225,10 @@ def trial_statistics(trials: list[dict], length: int) -> dict:
                 claimed.add(hits[0])
                 delays.append(hits[0] - s)
                 detected += 1
-        false_alarms += len([k for k in detections if k not in claimed])
-        updates += sum(status == "updated" for status in record["status"])
+        unclaimed = [k for k in detections if k not in claimed]
+        started += any(k <= start_end for k in unclaimed)
+        false_alarms += len([k for k in unclaimed if k > start_end])
+        updates += sum(status == "updated" for status in record["status"][start_end + 1 :])
     # Step 0 makes no update (it stores the first observation), so its time is left out.
     seconds = np.concatenate([np.array(r["timing"]["update_seconds"][1:], dtype=float) for r in trials])
     skipped, attempted = skipped_updates(trials)
@@ -236,6 +247,7 @@ def trial_statistics(trials: list[dict], length: int) -> dict:
         if switches
         else float("nan"),
         "false_alarms_per_100_steps": 100 * alarm_rate,
+        "start_detection_fraction": started / max(1, len(trials)),
         "skipped_fraction": skipped / max(attempted, 1),
         "update_ms_median": 1000 * float(np.nanmedian(seconds)),
     }
@@ -249,10 +261,11 @@ def _row(title: str, method: str, trials: int, stats: dict) -> list:
         else "n/a"
     )
     alarms = fmt(stats["false_alarms_per_100_steps"]) if _is_adaptive(method) else "n/a"
+    start = f"{100 * stats['start_detection_fraction']:.0f} %" if _is_adaptive(method) else "n/a"
     return [
         title, method_name(method), trials, fmt(stats["before_first_switch"]),
         " / ".join(fmt(v) for v in stats["after_switch"]) or "n/a", fmt(stats["final_err13_mean"]),
-        fmt(stats["final_err13_median"]), delay, alarms, f"{100 * stats['skipped_fraction']:.1f} %",
+        fmt(stats["final_err13_median"]), delay, alarms, start, f"{100 * stats['skipped_fraction']:.1f} %",
         f"{stats['update_ms_median']:.1f}",
     ]  # fmt: skip
 
