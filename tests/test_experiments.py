@@ -189,6 +189,26 @@ def test_resume_after_an_interruption_computes_only_the_missing_trials(tmp_path,
     assert _deterministic(victim) == deterministic[str(victim.relative_to(out))]
 
 
+def test_a_running_study_keeps_its_wall_time_in_the_study_file(tmp_path, monkeypatch):
+    """A run killed outright (kill -9) writes nothing at its end; the wall time written while it
+    runs is what a resume adds to."""
+    from oip_drake.experiments import runner
+
+    monkeypatch.setattr(runner, "WALL_CHECKPOINT_SECONDS", 0.0)
+    out = tmp_path / "study"
+    seen = []
+
+    class Watching(CountingExecutor):
+        def submit(self, fn, /, *args, **kwargs):
+            seen.append(json.loads((out / "study.json").read_text())["wall_seconds"])
+            return super().submit(fn, *args, **kwargs)
+
+    run_study("three-switches", 2, out, executor=Watching(), quick=True, progress=False)
+    assert len(seen) == 4 and seen[0] == 0.0
+    assert 0 < seen[1] < seen[2] < seen[3]  # written after each stored trial, before the end
+    assert json.loads((out / "study.json").read_text())["wall_seconds"] >= seen[3]
+
+
 def test_an_interrupted_study_writes_the_trials_that_finish_while_it_stops(tmp_path, monkeypatch):
     """Interrupted (Ctrl-C or kill) while trials run in the pool's workers: the trials that
     finish while the pool shuts down are written (they were thrown away), those not started

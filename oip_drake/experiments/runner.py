@@ -476,6 +476,11 @@ def available_cores() -> int:
         return os.cpu_count() or 1
 
 
+#: How often (s) a running study writes its wall time so far into ``study.json``, so that a run
+#: killed outright (kill -9, a lost machine), which cannot write it at the end, keeps most of it.
+WALL_CHECKPOINT_SECONDS = 30.0
+
+
 def run_study(
     name: str,
     trials: int,
@@ -582,8 +587,21 @@ def run_study(
     if isinstance(executor, SerialExecutor):
         max_in_flight = 1
     meter = Progress(name, len(pending), "trials", resumed) if progress else None
+    last_checkpoint = start
+
+    def checkpoint() -> None:
+        nonlocal last_checkpoint
+        now = time.monotonic()
+        if now - last_checkpoint >= WALL_CHECKPOINT_SECONDS:
+            last_checkpoint = now
+            write_json_atomic(
+                study_path, {**meta, "trials": trials, "wall_seconds": previous_seconds + now - start}
+            )
+
     try:
-        _run_pending(executor, pending, out, records, meter, max_in_flight or len(pending) or 1, code)
+        _run_pending(
+            executor, pending, out, records, meter, max_in_flight or len(pending) or 1, code, checkpoint
+        )
     finally:
         if own_executor:
             executor.shutdown(wait=True, cancel_futures=True)
@@ -624,7 +642,11 @@ def _elapsed(start: float, pending: list) -> float:
     return time.monotonic() - start if pending else 0.0
 
 
-def _run_pending(executor, pending, out, records, meter, window: int, code: str | None = None) -> None:
+def _run_pending(
+    executor, pending, out, records, meter, window: int, code: str | None = None, stored=None
+) -> None:
+    """Runs the ``pending`` trials, at most ``window`` at a time, writing each record as it
+    finishes; ``stored()`` is called after each (the wall-time checkpoint)."""
     queue = list(reversed(pending))
     running: dict[cf.Future, TrialSpec] = {}
 
@@ -635,6 +657,8 @@ def _run_pending(executor, pending, out, records, meter, window: int, code: str 
         records[(spec.setting, spec.index)] = record
         if meter is not None:
             meter.update()
+        if stored is not None:
+            stored()
 
     try:
         while queue or running:
