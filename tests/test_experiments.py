@@ -517,6 +517,25 @@ def test_adaptive_detections_count_from_the_step_after_a_switch_and_report_their
     assert stats["chance_detected_fraction"] == pytest.approx(1 - (1 - alarm_rate) ** DETECTION_WINDOW)
     assert stats["update_ms_median"] == pytest.approx(10.0)  # step 0 makes no update
 
+    # A first switch within the start steps (the quick runs) ends them the step before it; a
+    # detection at the switch itself is a false alarm, one after it that switch's detection.
+    early = record([3, 5, 6]) | {"switch_steps": [5]}
+    stats = trial_statistics([early], length=5)
+    assert stats["start_detection_fraction"] == 1.0 and stats["detected_fraction"] == 1.0
+    assert stats["detection_delay_mean"] == 1
+    assert stats["false_alarms_per_100_steps"] == pytest.approx(100 * 1 / (T - 5))  # updates at k >= 5
+    # No switch (the fixed goal): detections in the start steps are start detections, later ones
+    # false alarms, and there is no detection figure.
+    fixed = record([2, 30]) | {"switch_steps": []}
+    stats = trial_statistics([fixed, record([]) | {"switch_steps": []}], length=5)
+    assert stats["start_detection_fraction"] == 0.5
+    assert stats["false_alarms_per_100_steps"] == pytest.approx(100 * 1 / (2 * (T - 1 - START_STEPS)))
+    assert np.isnan(stats["detected_fraction"]) and np.isnan(stats["chance_detected_fraction"])
+    # No update after the start steps: no rate (not a rate of 0).
+    short = {**record([3]), "status": ["initial"] + ["updated"] * START_STEPS}
+    stats = trial_statistics([short], length=5)
+    assert np.isnan(stats["false_alarms_per_100_steps"]) and np.isnan(stats["chance_detected_fraction"])
+
 
 def test_each_adaptive_method_gets_its_comparison_row_and_its_detection_columns():
     """Both adaptive methods (uncapped and capped) are compared with the best fixed window of each

@@ -234,7 +234,7 @@ def trial_statistics(trials: list[dict], length: int) -> dict:
     skipped, attempted = skipped_updates(trials)
     # What false alarms alone would "detect": a window of DETECTION_WINDOW updates holding at
     # least one, at the setting's own false-alarm rate per update (taken as independent).
-    alarm_rate = false_alarms / max(1, updates)
+    alarm_rate = false_alarms / updates if updates else float("nan")
     return {
         "before_first_switch": before,
         "after_switch": after,
@@ -254,9 +254,10 @@ def trial_statistics(trials: list[dict], length: int) -> dict:
 
 
 def _row(title: str, method: str, trials: int, stats: dict) -> list:
+    chance = stats["chance_detected_fraction"]
+    chance = f"{100 * chance:.0f} %" if np.isfinite(chance) else "n/a"
     delay = (
-        f"{fmt(stats['detection_delay_mean'])} ({100 * stats['detected_fraction']:.0f} %; chance "
-        f"{100 * stats['chance_detected_fraction']:.0f} %)"
+        f"{fmt(stats['detection_delay_mean'])} ({100 * stats['detected_fraction']:.0f} %; chance {chance})"
         if np.isfinite(stats["detected_fraction"]) and _is_adaptive(method)
         else "n/a"
     )

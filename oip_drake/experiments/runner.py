@@ -590,13 +590,17 @@ def run_study(
     last_checkpoint = start
 
     def checkpoint() -> None:
+        """Best effort: a failed write (a full disk) must not stop the study or lose its trials."""
         nonlocal last_checkpoint
         now = time.monotonic()
         if now - last_checkpoint >= WALL_CHECKPOINT_SECONDS:
             last_checkpoint = now
-            write_json_atomic(
-                study_path, {**meta, "trials": trials, "wall_seconds": previous_seconds + now - start}
-            )
+            try:
+                write_json_atomic(
+                    study_path, {**meta, "trials": trials, "wall_seconds": previous_seconds + now - start}
+                )
+            except OSError:
+                pass
 
     try:
         _run_pending(
