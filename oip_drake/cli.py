@@ -231,7 +231,10 @@ def _add_experiment_parser(commands) -> None:
         help="noise | two-switches | three-switches | switch-interval | switch-tracking | memory | timing "
         "| adaptive",
     )
-    experiment.add_argument("--trials", type=int, default=100, help="random cases per setting (default: 100)")
+    experiment.add_argument(
+        "--trials", type=int, default=None,
+        help="random cases per setting (default: 100; with --summary-only, as many as are stored)",
+    )  # fmt: skip
     experiment.add_argument("--out", default=None, help="output folder (default: out/experiments/NAME)")
     experiment.add_argument(
         "--workers", type=int, default=None, help="worker processes (default: one per available core)"
@@ -240,6 +243,11 @@ def _add_experiment_parser(commands) -> None:
         "--resume", action="store_true", help="keep finished trials, run the rest (default: off)"
     )
     experiment.add_argument("--seed", type=int, default=0, help="base seed of the trials (default: 0)")
+    experiment.add_argument(
+        "--summary-only", action="store_true",
+        help="write the summary and figures from the trials stored in --out, running none (also of "
+        "a study still running or made by another version; default: off)",
+    )  # fmt: skip
     experiment.add_argument("--quick", action="store_true", help=argparse.SUPPRESS)
 
 
@@ -267,11 +275,14 @@ def _experiment(arguments) -> Path:
 
     get_experiment(arguments.name)
     out_dir = Path(arguments.out) if arguments.out else Path("out") / "experiments" / arguments.name
+    if arguments.summary_only:
+        return _experiment_summary(arguments, out_dir)
     try:
         with _termination_as_interrupt():
             result = run_study(
-                arguments.name, arguments.trials, out_dir, workers=arguments.workers,
-                resume=arguments.resume, base_seed=arguments.seed, quick=arguments.quick,
+                arguments.name, 100 if arguments.trials is None else arguments.trials, out_dir,
+                workers=arguments.workers, resume=arguments.resume, base_seed=arguments.seed,
+                quick=arguments.quick,
             )  # fmt: skip
     except KeyboardInterrupt:
         from oip_drake.experiments.runner import finished_trial_files
@@ -290,6 +301,28 @@ def _experiment(arguments) -> Path:
         wall = f"study wall time {result.wall_seconds:.0f} s (this run's and the earlier runs')"
     print(f"experiment {arguments.name}: {result.computed} trials computed, {result.resumed} resumed, {wall}",
           file=sys.stderr)  # fmt: skip
+    for path in [out_dir / "summary.md", out_dir / "summary.json", *result.summary.figures]:
+        print(path)
+    return out_dir
+
+
+def _experiment_summary(arguments, out_dir: Path) -> Path:
+    """``experiment NAME --summary-only``: the summary of the trials stored in ``out_dir``."""
+    from oip_drake.experiments.runner import summarize_study
+
+    if arguments.resume or arguments.workers is not None:
+        raise ValueError("--summary-only runs no trial: leave out --resume and --workers")
+    if not (out_dir / "trials").is_dir():
+        raise ValueError(f"--out: {out_dir} holds no trials/ folder to summarise")
+    try:
+        result = summarize_study(
+            arguments.name, out_dir, arguments.trials, base_seed=arguments.seed, quick=arguments.quick
+        )
+    except ValueError as error:
+        raise _option_error(error, EXPERIMENT_OPTIONS) from error
+    count = len(next(iter(result.records.values())))
+    print(f"experiment {arguments.name}: summary of {count} stored trial{'s' * (count != 1)} per setting, "
+          f"study wall time {result.wall_seconds:.0f} s", file=sys.stderr)  # fmt: skip
     for path in [out_dir / "summary.md", out_dir / "summary.json", *result.summary.figures]:
         print(path)
     return out_dir

@@ -19,6 +19,7 @@ from oip_drake.experiments import (
     get_experiment,
     run_study,
     run_trial,
+    summarize_study,
 )
 from oip_drake.models import get_model
 from oip_drake.start_boost import StartProcessBoost
@@ -207,6 +208,68 @@ def test_a_running_study_keeps_its_wall_time_in_the_study_file(tmp_path, monkeyp
     assert len(seen) == 4 and seen[0] == 0.0
     assert 0 < seen[1] < seen[2] < seen[3]  # written after each stored trial, before the end
     assert json.loads((out / "study.json").read_text())["wall_seconds"] >= seen[3]
+
+
+def test_summary_only_summarises_the_stored_trials_of_a_partial_or_older_study(tmp_path, capsys):
+    """A study stopped part way (or still running) is summarised from its first complete trials;
+    records made by other code are used and counted; other scenarios or another study refused."""
+    out = tmp_path / "study"
+    settings = get_experiment("three-switches").settings(True)
+    with pytest.raises(KeyboardInterrupt):  # trial 0 of every setting, and trial 1 of one
+        run_study(
+            "three-switches", 3, out, executor=CountingExecutor(stop_after=len(settings) + 1),
+            quick=True, progress=False,
+        )  # fmt: skip
+    stored = {name: path.read_text() for name, path in _trial_files(out).items()}
+    result = summarize_study("three-switches", out)
+    assert result.computed == 0 and {len(records) for records in result.records.values()} == {1}
+    assert "summarising the first 1 trial per setting of 3" in capsys.readouterr().err
+    assert {name: path.read_text() for name, path in _trial_files(out).items()} == stored  # none run
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["trials_per_setting"] == 1 and "another version" not in " ".join(summary["notes"])
+    tables = summary["tables"]
+
+    # A record of other code is used, and the summary says so.
+    path = out / TrialSpec("three-switches", settings[0], 0, 0, True).relative_path
+    record = json.loads(path.read_text())
+    record["estimator_settings"]["code"] = "0" * 16
+    path.write_text(json.dumps(record))
+    summarize_study("three-switches", out)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["tables"] == tables  # the same data, only its code fingerprint changed
+    assert f"1 of these {len(settings)} trials were made by another version" in " ".join(summary["notes"])
+    # Asking for more trials than are stored summarises what there is; another seed is refused.
+    more = summarize_study("three-switches", out, 2)
+    assert {len(records) for records in more.records.values()} == {1}
+    with pytest.raises(
+        ValueError, match=r"holds the 'three-switches' study with --seed 0 .*, not .*--seed 1"
+    ):
+        summarize_study("three-switches", out, base_seed=1)
+    with pytest.raises(ValueError, match="not the 'two-switches' study"):
+        summarize_study("two-switches", out)
+    # A record of another scenario (the study changed) is refused.
+    record["scenario"]["horizon"] += 1
+    path.write_text(json.dumps(record))
+    with pytest.raises(ValueError, match="another scenario than this version's"):
+        summarize_study("three-switches", out)
+    with pytest.raises(ValueError, match="holds no study"):
+        summarize_study("three-switches", tmp_path / "empty")
+
+
+def test_summary_only_on_the_command_line(tmp_path, capsys):
+    out = tmp_path / "study"
+    run_study("three-switches", 1, out, executor=CountingExecutor(), quick=True, progress=False)
+    (out / "summary.md").unlink()
+    assert main(["experiment", "three-switches", "--out", str(out), "--quick", "--summary-only"]) == 0
+    captured = capsys.readouterr()
+    assert "summary of 1 stored trial per setting" in captured.err and (out / "summary.md").exists()
+    assert str(out / "summary.md") in captured.out
+    for extra in (["--resume"], ["--workers", "2"]):
+        args = ["experiment", "three-switches", "--out", str(out), "--quick", "--summary-only", *extra]
+        assert main(args) == 2
+        assert "--summary-only runs no trial" in capsys.readouterr().err
+    assert main(["experiment", "three-switches", "--out", str(tmp_path / "none"), "--summary-only"]) == 2
+    assert "holds no trials/ folder" in capsys.readouterr().err
 
 
 def test_an_interrupted_study_writes_the_trials_that_finish_while_it_stops(tmp_path, monkeypatch):

@@ -4,7 +4,7 @@ The package is laid out as
 
 - :mod:`~oip_drake.experiments.base`: what a study is made of (:class:`TrialSpec`,
   :func:`case_seeds`, the :class:`Experiment` interface, the settings the studies share);
-- :mod:`~oip_drake.experiments.runner`: :func:`run_trial` and :func:`run_study` (any
+- :mod:`~oip_drake.experiments.runner`: :func:`run_trial`, :func:`run_study` and :func:`summarize_study` (any
   :class:`concurrent.futures.Executor`, atomic trial files, resume, progress, summaries);
 - :mod:`~oip_drake.experiments.summaries`: statistics and tables of the trial records;
 - one module per study: :mod:`~oip_drake.experiments.noise`,
@@ -38,6 +38,7 @@ from oip_drake.experiments.runner import (
     process_pool,
     run_study,
     run_trial,
+    summarize_study,
     trial_diagram,
     write_json_atomic,
     write_summary,
@@ -71,6 +72,7 @@ __all__ = [
     "relative_goal_schedule",
     "run_study",
     "run_trial",
+    "summarize_study",
     "switch_steps",
     "trial_diagram",
     "write_json_atomic",

@@ -624,6 +624,90 @@ def run_study(
     return StudyResult(out, by_setting, len(pending), resumed, wall, summary, previous_seconds)
 
 
+def summarize_study(
+    name: str,
+    out_dir: str | os.PathLike,
+    trials: int | None = None,
+    *,
+    base_seed: int | None = None,
+    quick: bool | None = None,
+) -> StudyResult:
+    """Writes the summary, tables and figures of study ``name`` from the trial records stored in
+    ``out_dir``, running no trial: also for a study still running or stopped part way (its first
+    complete trials), and for records made by another version of the code (whose summary may
+    have changed), which ``run_study(..., resume=True)`` would compute again.
+
+    Summarises the first ``trials`` trials of every setting (default: as many as the study file
+    names), or fewer where not every setting has them: the leading trial indices that every
+    setting has a readable record for. A record of another scenario than this version's (the
+    study changed) is refused; one made with other estimator settings or code is used, and the
+    summary says how many. The wall time is the study file's (the runs' so far). ``base_seed``
+    and ``quick``, when given, must be the stored study's (as for a resume).
+    """
+    experiment = get_experiment(name)
+    out = Path(out_dir)
+    study_path = out / "study.json"
+    stored = _stored_study(out, study_path)
+    if stored is None:
+        raise ValueError(f"--out: {out} holds no study (no study.json and no trial records)")
+    expected = {"experiment": name, "base_seed": base_seed, "quick": quick}
+    if any(value is not None and stored.get(key) != value for key, value in expected.items()):
+        given = {key: value for key, value in expected.items() if value is not None}
+        raise ValueError(
+            f"--out: {out} holds {_study_words(stored)}, not {_study_words({**stored, **given})}"
+        )
+    base_seed, quick = int(stored.get("base_seed", 0)), bool(stored.get("quick", False))
+    wanted = (
+        int(stored.get("trials", MAX_TRIALS))
+        if trials is None
+        else _positive_int(trials, "trials", MAX_TRIALS)
+    )
+    settings = experiment.settings(quick)
+    by_setting: dict[str, list[dict]] = {setting: [] for setting in settings}
+    other_code = 0
+    for index in range(wanted):
+        row = []
+        for setting in settings:
+            spec = TrialSpec(name, setting, index, base_seed, quick)
+            path = out / spec.relative_path
+            record, reason = _load_trial(path, spec, experiment) if path.exists() else (None, "missing")
+            if reason == "other settings":
+                record = json.loads(path.read_text(encoding="utf-8"))
+                if record.get("scenario") != _as_stored(experiment.scenario(spec).to_dict()):
+                    raise ValueError(
+                        f"--out: {path} was made with another scenario than this version's {name!r} "
+                        "study gives (the study changed); run it again to summarise it"
+                    )
+                other_code += 1
+            elif reason is not None:
+                record = None
+            if record is None:
+                break
+            row.append(record)
+        if len(row) < len(settings):
+            break
+        for setting, record in zip(settings, row, strict=True):
+            by_setting[setting].append(record)
+    count = len(by_setting[settings[0]])
+    if count == 0:
+        raise ValueError(f"--out: {out} holds no trial 0 of every setting of the {name!r} study yet")
+    if count < wanted:
+        print(
+            f"{name}: summarising the first {count} trial{'s' * (count > 1)} per setting of {wanted} "
+            "(the later ones are not stored for every setting)",
+            file=sys.stderr,
+        )
+    summary = experiment.summarize(by_setting, out, quick)
+    if other_code:
+        summary.notes.append(
+            f"{other_code} of these {count * len(settings)} trials were made by another version of the "
+            "code or with other estimator settings than the one that wrote this summary."
+        )
+    wall = float(stored.get("wall_seconds", 0.0))
+    write_summary(experiment, summary, out, trials=count, base_seed=base_seed, quick=quick, wall=wall)
+    return StudyResult(out, by_setting, 0, count * len(settings), wall, summary, wall)
+
+
 def finished_trial_files(out_dir: str | os.PathLike) -> list[Path]:
     """The trial records stored in the study folder ``out_dir`` (``trials/<setting>/<index>.json``;
     a setting's name may hold "/"), whichever run wrote them."""
