@@ -233,7 +233,7 @@ def _add_experiment_parser(commands) -> None:
     )
     experiment.add_argument(
         "--trials", type=int, default=None,
-        help="random cases per setting (default: 100; with --summary-only, as many as are stored)",
+        help="random cases per setting (default: 100; with --summary-only, the stored study's)",
     )  # fmt: skip
     experiment.add_argument("--out", default=None, help="output folder (default: out/experiments/NAME)")
     experiment.add_argument(
@@ -245,8 +245,8 @@ def _add_experiment_parser(commands) -> None:
     experiment.add_argument("--seed", type=int, default=0, help="base seed of the trials (default: 0)")
     experiment.add_argument(
         "--summary-only", action="store_true",
-        help="write the summary and figures from the trials stored in --out, running none (also of "
-        "a study still running or made by another version; default: off)",
+        help="write the summary and figures from the trials stored in --out, running none (a study "
+        "still running: its first complete trials, into OUT/partial/; default: off)",
     )  # fmt: skip
     experiment.add_argument("--quick", action="store_true", help=argparse.SUPPRESS)
 

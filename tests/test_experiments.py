@@ -211,8 +211,9 @@ def test_a_running_study_keeps_its_wall_time_in_the_study_file(tmp_path, monkeyp
 
 
 def test_summary_only_summarises_the_stored_trials_of_a_partial_or_older_study(tmp_path, capsys):
-    """A study stopped part way (or still running) is summarised from its first complete trials;
-    records made by other code are used and counted; other scenarios or another study refused."""
+    """A study stopped part way (or still running) is summarised from its first complete trials,
+    into partial/; records made by other code are used and counted; records of other settings,
+    unreadable ones and another study's are refused."""
     out = tmp_path / "study"
     settings = get_experiment("three-switches").settings(True)
     with pytest.raises(KeyboardInterrupt):  # trial 0 of every setting, and trial 1 of one
@@ -225,35 +226,64 @@ def test_summary_only_summarises_the_stored_trials_of_a_partial_or_older_study(t
     assert result.computed == 0 and {len(records) for records in result.records.values()} == {1}
     assert "summarising the first 1 trial per setting of 3" in capsys.readouterr().err
     assert {name: path.read_text() for name, path in _trial_files(out).items()} == stored  # none run
-    summary = json.loads((out / "summary.json").read_text())
+    assert result.out_dir == out / "partial" and not (out / "summary.json").exists()
+    summary = json.loads((out / "partial" / "summary.json").read_text())
     assert summary["trials_per_setting"] == 1 and "another version" not in " ".join(summary["notes"])
+    assert (out / "partial" / "summary.md").exists() and summary["figures"]
     tables = summary["tables"]
+    # All the trials asked for are there: the study's own summary.
+    assert summarize_study("three-switches", out, 1).out_dir == out and (out / "summary.json").exists()
 
     # A record of other code is used, and the summary says so.
     path = out / TrialSpec("three-switches", settings[0], 0, 0, True).relative_path
     record = json.loads(path.read_text())
     record["estimator_settings"]["code"] = "0" * 16
     path.write_text(json.dumps(record))
-    summarize_study("three-switches", out)
+    summarize_study("three-switches", out, 1)
     summary = json.loads((out / "summary.json").read_text())
     assert summary["tables"] == tables  # the same data, only its code fingerprint changed
     assert f"1 of these {len(settings)} trials were made by another version" in " ".join(summary["notes"])
-    # Asking for more trials than are stored summarises what there is; another seed is refused.
-    more = summarize_study("three-switches", out, 2)
-    assert {len(records) for records in more.records.values()} == {1}
     with pytest.raises(
         ValueError, match=r"holds the 'three-switches' study with --seed 0 .*, not .*--seed 1"
     ):
         summarize_study("three-switches", out, base_seed=1)
     with pytest.raises(ValueError, match="not the 'two-switches' study"):
         summarize_study("two-switches", out)
-    # A record of another scenario (the study changed) is refused.
-    record["scenario"]["horizon"] += 1
-    path.write_text(json.dumps(record))
-    with pytest.raises(ValueError, match="another scenario than this version's"):
+    # Other estimator settings, or another scenario (the study changed): refused.
+    for field, change in (("estimator_settings", {"max_retries": 99}), ("scenario", {"horizon": 7})):
+        changed = {**record, field: {**record[field], **change}}
+        path.write_text(json.dumps(changed))
+        with pytest.raises(ValueError, match="another scenario or other estimator settings"):
+            summarize_study("three-switches", out)
+    # An unreadable record, or another study's, before the last complete trial: refused, not cut.
+    path.write_text("{ not json")
+    with pytest.raises(ValueError, match=r"was unreadable.*--resume runs it again"):
+        summarize_study("three-switches", out)
+    path.write_text(json.dumps({**record, "base_seed": 5}))
+    with pytest.raises(ValueError, match="was of another study"):
         summarize_study("three-switches", out)
     with pytest.raises(ValueError, match="holds no study"):
         summarize_study("three-switches", tmp_path / "empty")
+
+
+def test_summary_only_without_a_study_file_counts_the_stored_trials(tmp_path, capsys):
+    out = tmp_path / "study"
+    run_study("three-switches", 2, out, executor=CountingExecutor(), quick=True, progress=False)
+    (out / "study.json").unlink()
+    (out / "summary.json").unlink()
+    result = summarize_study("three-switches", out)
+    assert result.out_dir == out and {len(records) for records in result.records.values()} == {2}
+    assert capsys.readouterr().err == ""
+    assert "wall time is not known" in " ".join(json.loads((out / "summary.json").read_text())["notes"])
+    # A record of other code that lacks what the summary reads: an error naming the cause.
+    setting = get_experiment("three-switches").settings(True)[0]
+    path = out / TrialSpec("three-switches", setting, 1, 0, True).relative_path
+    record = json.loads(path.read_text())
+    record["estimator_settings"]["code"] = "0" * 16
+    del record["goal_error"]
+    path.write_text(json.dumps(record))
+    with pytest.raises(ValueError, match="lack what this version's summary reads"):
+        summarize_study("three-switches", out)
 
 
 def test_summary_only_on_the_command_line(tmp_path, capsys):

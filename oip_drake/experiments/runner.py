@@ -432,7 +432,7 @@ def _stored_study(out: Path, study_path: Path) -> dict | None:
 
 @dataclass
 class StudyResult:
-    """What :func:`run_study` produced.
+    """What :func:`run_study` (or :func:`summarize_study`) produced.
 
     Args:
         out_dir: the study's folder.
@@ -633,21 +633,28 @@ def summarize_study(
     quick: bool | None = None,
 ) -> StudyResult:
     """Writes the summary, tables and figures of study ``name`` from the trial records stored in
-    ``out_dir``, running no trial: also for a study still running or stopped part way (its first
-    complete trials), and for records made by another version of the code (whose summary may
-    have changed), which ``run_study(..., resume=True)`` would compute again.
+    ``out_dir``, running no trial: also for a study still running or stopped part way, and for
+    records made by another version of the code (whose summary may have changed), which
+    ``run_study(..., resume=True)`` would compute again.
 
-    Summarises the first ``trials`` trials of every setting (default: as many as the study file
-    names), or fewer where not every setting has them: the leading trial indices that every
-    setting has a readable record for. A record of another scenario than this version's (the
-    study changed) is refused; one made with other estimator settings or code is used, and the
-    summary says how many. The wall time is the study file's (the runs' so far). ``base_seed``
+    Summarises the first ``trials`` trials of every setting (default: the number the study file
+    names, the last run's; without a study file, as many as are stored), or fewer where not
+    every setting has them yet: the leading trial indices whose records every setting has. Such a
+    partial summary goes into ``out_dir/partial/``, so that it never replaces the study's own. A
+    record that is unreadable or of another trial, and one made with another scenario or other
+    estimator settings than this version gives (the study changed), is refused: a resume would
+    run it again. One made by other code is used, and the summary says how many. ``base_seed``
     and ``quick``, when given, must be the stored study's (as for a resume).
     """
     experiment = get_experiment(name)
     out = Path(out_dir)
     study_path = out / "study.json"
-    stored = _stored_study(out, study_path)
+    try:
+        stored = _stored_study(out, study_path)
+    except ValueError:
+        raise ValueError(
+            f"--out: {out} holds the trials of several studies; summarise each in its own folder"
+        ) from None
     if stored is None:
         raise ValueError(f"--out: {out} holds no study (no study.json and no trial records)")
     expected = {"experiment": name, "base_seed": base_seed, "quick": quick}
@@ -657,12 +664,13 @@ def summarize_study(
             f"--out: {out} holds {_study_words(stored)}, not {_study_words({**stored, **given})}"
         )
     base_seed, quick = int(stored.get("base_seed", 0)), bool(stored.get("quick", False))
-    wanted = (
-        int(stored.get("trials", MAX_TRIALS))
-        if trials is None
-        else _positive_int(trials, "trials", MAX_TRIALS)
-    )
     settings = experiment.settings(quick)
+    if trials is not None:
+        wanted = _positive_int(trials, "trials", MAX_TRIALS)
+    elif "trials" in stored:
+        wanted = int(stored["trials"])
+    else:
+        wanted = max(_trials_beyond(out, settings, 0), default=-1) + 1
     by_setting: dict[str, list[dict]] = {setting: [] for setting in settings}
     other_code = 0
     for index in range(wanted):
@@ -670,19 +678,24 @@ def summarize_study(
         for setting in settings:
             spec = TrialSpec(name, setting, index, base_seed, quick)
             path = out / spec.relative_path
-            record, reason = _load_trial(path, spec, experiment) if path.exists() else (None, "missing")
+            if not path.exists():
+                break
+            record, reason = _load_trial(path, spec, experiment)
             if reason == "other settings":
                 record = json.loads(path.read_text(encoding="utf-8"))
-                if record.get("scenario") != _as_stored(experiment.scenario(spec).to_dict()):
+                made = dict(record.get("estimator_settings") or {})
+                now = estimator_settings(experiment.scenario(spec))
+                made.pop("code", None)
+                if record.get("scenario") != _as_stored(experiment.scenario(spec).to_dict()) or made != {
+                    key: value for key, value in now.items() if key != "code"
+                }:
                     raise ValueError(
-                        f"--out: {path} was made with another scenario than this version's {name!r} "
-                        "study gives (the study changed); run it again to summarise it"
+                        f"--out: {path} was made with another scenario or other estimator settings than "
+                        f"this version's {name!r} study gives (the study changed); --resume runs it again"
                     )
                 other_code += 1
             elif reason is not None:
-                record = None
-            if record is None:
-                break
+                raise ValueError(f"--out: {path} {_NOT_REUSED[reason]}; --resume runs it again")
             row.append(record)
         if len(row) < len(settings):
             break
@@ -691,21 +704,34 @@ def summarize_study(
     count = len(by_setting[settings[0]])
     if count == 0:
         raise ValueError(f"--out: {out} holds no trial 0 of every setting of the {name!r} study yet")
+    target = out
     if count < wanted:
+        target = out / "partial"
+        target.mkdir(exist_ok=True)
         print(
             f"{name}: summarising the first {count} trial{'s' * (count > 1)} per setting of {wanted} "
-            "(the later ones are not stored for every setting)",
+            f"(the later ones are not stored for every setting yet) into {target}",
             file=sys.stderr,
         )
-    summary = experiment.summarize(by_setting, out, quick)
+    try:
+        summary = experiment.summarize(by_setting, target, quick)
+    except (KeyError, IndexError, TypeError) as error:
+        if not other_code:
+            raise
+        raise ValueError(
+            f"--out: the trials made by another version of the code lack what this version's "
+            f"summary reads ({type(error).__name__}: {error}); --resume runs them again"
+        ) from error
     if other_code:
         summary.notes.append(
             f"{other_code} of these {count * len(settings)} trials were made by another version of the "
-            "code or with other estimator settings than the one that wrote this summary."
+            "code than the one that wrote this summary."
         )
     wall = float(stored.get("wall_seconds", 0.0))
-    write_summary(experiment, summary, out, trials=count, base_seed=base_seed, quick=quick, wall=wall)
-    return StudyResult(out, by_setting, 0, count * len(settings), wall, summary, wall)
+    if "wall_seconds" not in stored:
+        summary.notes.append("The study's wall time is not known (its folder holds no study.json).")
+    write_summary(experiment, summary, target, trials=count, base_seed=base_seed, quick=quick, wall=wall)
+    return StudyResult(target, by_setting, 0, count * len(settings), wall, summary, wall)
 
 
 def finished_trial_files(out_dir: str | os.PathLike) -> list[Path]:
@@ -822,7 +848,14 @@ def write_summary(
     lines += [note + "\n" for note in summary.notes]
     lines += [f"![{path.stem}]({path.name})" for path in summary.figures]
     md_path = out / "summary.md"
-    md_path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    handle, temporary = tempfile.mkstemp(dir=out, prefix=".summary.md.", suffix=".tmp")
+    try:  # replaced at once, so that a reader (or a second writer) never sees half a file
+        with os.fdopen(handle, "w", encoding="utf-8") as stream:
+            stream.write("\n".join(lines) + "\n")
+        os.replace(temporary, md_path)
+    except BaseException:
+        Path(temporary).unlink(missing_ok=True)
+        raise
     return json_path, md_path
 
 
