@@ -14,6 +14,8 @@ and every line style drawn has a legend entry.
 
 from __future__ import annotations
 
+import os
+import tempfile
 from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from pathlib import Path
@@ -88,10 +90,20 @@ def _xy(indices: Sequence[int] | None) -> tuple[int, int]:
 
 
 def _save_png(fig: Figure, path: str | Path, dpi: float) -> Path:
-    """Saves ``fig`` as a PNG at ``path`` (its folder created); returns ``path`` as a Path."""
+    """Saves ``fig`` as a PNG at ``path`` (its folder created); returns ``path`` as a Path.
+    Written to a temporary file that then replaces ``path``, so that a reader (or a second
+    writer, e.g. a study's summary redrawn while the study writes its own) never sees half an
+    image, and a failed save leaves the previous file."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=dpi, format="png")
+    handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(handle)
+    try:
+        fig.savefig(temporary, dpi=dpi, format="png")
+        os.replace(temporary, path)
+    except BaseException:
+        Path(temporary).unlink(missing_ok=True)
+        raise
     return path
 
 

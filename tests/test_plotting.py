@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import os
+from pathlib import Path
 
 import matplotlib
 import matplotlib.figure
@@ -81,6 +82,22 @@ def test_plot_goal_error(results, tmp_path):
     path = plotting.plot_goal_error(results, tmp_path / "err.png")
     assert path == tmp_path / "err.png"
     _check_png(path, plotting.GOAL_ERROR_SIZE)
+    assert len(plt.get_fignums()) == 0
+
+
+def test_a_failed_save_leaves_the_previous_figure_and_no_temporary_file(results, tmp_path, monkeypatch):
+    path = plotting.plot_goal_error(results, tmp_path / "err.png")
+    before = path.read_bytes()
+    assert [p.name for p in tmp_path.iterdir()] == ["err.png"]
+
+    def failing_savefig(self, target, **kwargs):
+        Path(target).write_bytes(b"half a png")
+        raise OSError("disk full")
+
+    monkeypatch.setattr(plotting.Figure, "savefig", failing_savefig)
+    with pytest.raises(OSError, match="disk full"):
+        plotting.plot_goal_error(results, path)
+    assert path.read_bytes() == before and [p.name for p in tmp_path.iterdir()] == ["err.png"]
     assert len(plt.get_fignums()) == 0
 
 
