@@ -323,9 +323,9 @@ def _experiment_summary(arguments, out_dir: Path) -> Path:
     count = len(next(iter(result.records.values())))
     print(f"experiment {arguments.name}: summary of {count} stored trial{'s' * (count != 1)} per setting, "
           f"study wall time {result.wall_seconds:.0f} s", file=sys.stderr)  # fmt: skip
-    for path in [out_dir / "summary.md", out_dir / "summary.json", *result.summary.figures]:
+    for path in [result.out_dir / "summary.md", result.out_dir / "summary.json", *result.summary.figures]:
         print(path)
-    return out_dir
+    return result.out_dir
 
 
 def _add_replay_parser(commands) -> None:

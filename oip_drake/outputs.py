@@ -5,8 +5,37 @@ the writers create them."""
 
 from __future__ import annotations
 
+import contextlib
+import os
 import tempfile
+from collections.abc import Iterator
 from pathlib import Path
+
+#: The process's umask, read once (reading it means setting it, which would race with threads
+#: creating files): a file written through :func:`replaced_atomically` gets the permissions a
+#: plain ``open(path, "w")`` would give it, not the owner-only ones of a temporary file.
+_UMASK = os.umask(0)
+os.umask(_UMASK)
+
+
+@contextlib.contextmanager
+def replaced_atomically(path: str | Path) -> Iterator[Path]:
+    """Yields a temporary file's path beside ``path`` (its folder created) to write; when the
+    block ends without an error, the temporary file replaces ``path`` at once (``os.replace``),
+    so that a reader or a second writer never sees half a file; otherwise it is removed and
+    ``path`` is left as it was."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    handle, name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(handle)
+    temporary = Path(name)
+    try:
+        yield temporary
+        os.chmod(temporary, 0o666 & ~_UMASK)
+        os.replace(temporary, path)
+    except BaseException:
+        temporary.unlink(missing_ok=True)
+        raise
 
 
 def _missing_folders(folder: Path) -> list[Path]:

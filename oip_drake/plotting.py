@@ -14,8 +14,6 @@ and every line style drawn has a legend entry.
 
 from __future__ import annotations
 
-import os
-import tempfile
 from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from pathlib import Path
@@ -25,6 +23,8 @@ import matplotlib
 import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
+
+from oip_drake.outputs import replaced_atomically
 
 DPI = 120
 #: The smallest text (legends, annotations), in points at the saved size.
@@ -95,15 +95,8 @@ def _save_png(fig: Figure, path: str | Path, dpi: float) -> Path:
     writer, e.g. a study's summary redrawn while the study writes its own) never sees half an
     image, and a failed save leaves the previous file."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(handle)
-    try:
+    with replaced_atomically(path) as temporary:
         fig.savefig(temporary, dpi=dpi, format="png")
-        os.replace(temporary, path)
-    except BaseException:
-        Path(temporary).unlink(missing_ok=True)
-        raise
     return path
 
 

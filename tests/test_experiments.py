@@ -190,6 +190,20 @@ def test_resume_after_an_interruption_computes_only_the_missing_trials(tmp_path,
     assert _deterministic(victim) == deterministic[str(victim.relative_to(out))]
 
 
+def test_json_files_are_replaced_whole_with_a_plain_files_permissions(tmp_path):
+    import os
+
+    from oip_drake.experiments import write_json_atomic
+
+    path = write_json_atomic(tmp_path / "sub" / "a.json", {"x": 1})
+    umask = os.umask(0)
+    os.umask(umask)
+    assert path.stat().st_mode & 0o777 == 0o666 & ~umask
+    with pytest.raises(ValueError):  # NaN is refused: the old file stays, no temporary is left
+        write_json_atomic(path, {"x": float("nan")})
+    assert json.loads(path.read_text()) == {"x": 1} and [p.name for p in path.parent.iterdir()] == ["a.json"]
+
+
 def test_a_running_study_keeps_its_wall_time_in_the_study_file(tmp_path, monkeypatch):
     """A run killed outright (kill -9) writes nothing at its end; the wall time written while it
     runs is what a resume adds to."""
@@ -294,6 +308,10 @@ def test_summary_only_on_the_command_line(tmp_path, capsys):
     captured = capsys.readouterr()
     assert "summary of 1 stored trial per setting" in captured.err and (out / "summary.md").exists()
     assert str(out / "summary.md") in captured.out
+    # More trials asked for than stored: a partial summary, and the paths printed are its own.
+    args = ["experiment", "three-switches", "--out", str(out), "--quick", "--summary-only", "--trials", "2"]
+    assert main(args) == 0
+    assert str(out / "partial" / "summary.md") in capsys.readouterr().out
     for extra in (["--resume"], ["--workers", "2"]):
         args = ["experiment", "three-switches", "--out", str(out), "--quick", "--summary-only", *extra]
         assert main(args) == 2

@@ -89,6 +89,9 @@ def test_a_failed_save_leaves_the_previous_figure_and_no_temporary_file(results,
     path = plotting.plot_goal_error(results, tmp_path / "err.png")
     before = path.read_bytes()
     assert [p.name for p in tmp_path.iterdir()] == ["err.png"]
+    umask = os.umask(0)
+    os.umask(umask)
+    assert path.stat().st_mode & 0o777 == 0o666 & ~umask  # as a plain write, not the temporary's 0600
 
     def failing_savefig(self, target, **kwargs):
         Path(target).write_bytes(b"half a png")

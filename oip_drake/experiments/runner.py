@@ -26,7 +26,6 @@ import math
 import multiprocessing
 import os
 import sys
-import tempfile
 import threading
 import time
 import weakref
@@ -40,6 +39,7 @@ from oip_drake.adaptive_memory import AdaptiveMemory
 from oip_drake.experiments.base import Experiment, TrialSpec
 from oip_drake.experiments.registry import get_experiment
 from oip_drake.experiments.summaries import Summary, markdown_table
+from oip_drake.outputs import replaced_atomically
 from oip_drake.plain_json import plain
 from oip_drake.progress import Progress, duration
 from oip_drake.scenarios import Scenario
@@ -341,15 +341,8 @@ def _exit_with_parent(poll_seconds: float = 1.0) -> None:
 
 def write_json_atomic(path: Path, data: Any) -> Path:
     """Writes ``data`` as JSON to ``path`` via a temporary file and ``os.replace``."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(handle, "w", encoding="utf-8") as stream:
-            json.dump(data, stream, allow_nan=False)
-        os.replace(temporary, path)
-    except BaseException:
-        Path(temporary).unlink(missing_ok=True)
-        raise
+    with replaced_atomically(path) as temporary, open(temporary, "w", encoding="utf-8") as stream:
+        json.dump(data, stream, allow_nan=False)
     return path
 
 
@@ -362,10 +355,14 @@ _NOT_REUSED = {
 }
 
 
-def _load_trial(path: Path, spec: TrialSpec, experiment: Experiment) -> tuple[dict | None, str | None]:
+def _load_trial(
+    path: Path, spec: TrialSpec, experiment: Experiment, other_code: bool = False
+) -> tuple[dict | None, str | None]:
     """The stored record of ``spec`` if ``path`` holds a readable one made with the settings
     ``spec`` gives now (its scenario dict and :func:`estimator_settings`), else None; and why it
-    is not reused (a key of :data:`_NOT_REUSED`; None when it is)."""
+    is not reused (a key of :data:`_NOT_REUSED`; None when it is). With ``other_code``, a record
+    that differs only in the code fingerprint is returned too, with the reason "other code"
+    (without, that is "other settings")."""
     try:
         record = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, ValueError):
@@ -376,11 +373,14 @@ def _load_trial(path: Path, spec: TrialSpec, experiment: Experiment) -> tuple[di
     if any(record.get(key) != getattr(spec, key) for key in keys):
         return None, "other trial"
     scenario = experiment.scenario(spec)
-    if record.get("scenario") != _as_stored(scenario.to_dict()) or record.get(
-        "estimator_settings"
-    ) != estimator_settings(scenario):
+    if record.get("scenario") != _as_stored(scenario.to_dict()):
         return None, "other settings"
-    return record, None
+    made, now = record.get("estimator_settings"), estimator_settings(scenario)
+    if made == now:
+        return record, None
+    if other_code and isinstance(made, dict) and {**made, "code": now["code"]} == now:
+        return record, "other code"
+    return None, "other settings"
 
 
 def _study_words(identity: dict) -> str:
@@ -680,20 +680,14 @@ def summarize_study(
             path = out / spec.relative_path
             if not path.exists():
                 break
-            record, reason = _load_trial(path, spec, experiment)
-            if reason == "other settings":
-                record = json.loads(path.read_text(encoding="utf-8"))
-                made = dict(record.get("estimator_settings") or {})
-                now = estimator_settings(experiment.scenario(spec))
-                made.pop("code", None)
-                if record.get("scenario") != _as_stored(experiment.scenario(spec).to_dict()) or made != {
-                    key: value for key, value in now.items() if key != "code"
-                }:
-                    raise ValueError(
-                        f"--out: {path} was made with another scenario or other estimator settings than "
-                        f"this version's {name!r} study gives (the study changed); --resume runs it again"
-                    )
+            record, reason = _load_trial(path, spec, experiment, other_code=True)
+            if reason == "other code":
                 other_code += 1
+            elif reason == "other settings":
+                raise ValueError(
+                    f"--out: {path} was made with another scenario or other estimator settings than "
+                    f"this version's {name!r} study gives (the study changed); --resume runs it again"
+                )
             elif reason is not None:
                 raise ValueError(f"--out: {path} {_NOT_REUSED[reason]}; --resume runs it again")
             row.append(record)
@@ -848,14 +842,8 @@ def write_summary(
     lines += [note + "\n" for note in summary.notes]
     lines += [f"![{path.stem}]({path.name})" for path in summary.figures]
     md_path = out / "summary.md"
-    handle, temporary = tempfile.mkstemp(dir=out, prefix=".summary.md.", suffix=".tmp")
-    try:  # replaced at once, so that a reader (or a second writer) never sees half a file
-        with os.fdopen(handle, "w", encoding="utf-8") as stream:
-            stream.write("\n".join(lines) + "\n")
-        os.replace(temporary, md_path)
-    except BaseException:
-        Path(temporary).unlink(missing_ok=True)
-        raise
+    with replaced_atomically(md_path) as temporary:
+        temporary.write_text("\n".join(lines) + "\n", encoding="utf-8")
     return json_path, md_path
 
 
